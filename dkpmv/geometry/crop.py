@@ -1,0 +1,95 @@
+"""Square crop windows: the map between image pixels and crop pixels.
+
+A crop of ``size`` x ``size`` pixels covers a square of side ``side`` image pixels centred
+at ``center``. Pixel centres are at integer coordinates in both frames, so the crop's
+continuous extent is [-0.5, size - 0.5) and the image square's is
+[center - side/2, center + side/2). The same map is used to make training labels
+(image -> crop) and to read predictions back (crop -> image).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = ["CropWindow", "crop_window_from_box"]
+
+
+@dataclass(frozen=True)
+class CropWindow:
+    """A square crop: centre (cx, cy) and side in image pixels, output size in crop pixels."""
+
+    cx: float
+    cy: float
+    side: float
+    size: int
+
+    @property
+    def scale(self) -> float:
+        """Crop pixels per image pixel."""
+        return self.size / self.side
+
+    @property
+    def x0(self) -> float:
+        """Image x of the crop's left edge (continuous)."""
+        return self.cx - self.side / 2.0
+
+    @property
+    def y0(self) -> float:
+        """Image y of the crop's top edge (continuous)."""
+        return self.cy - self.side / 2.0
+
+    def image_to_crop(self, uv_image: np.ndarray) -> np.ndarray:
+        """Map image pixels (..., 2) to crop pixels (..., 2)."""
+        uv = np.asarray(uv_image, dtype=np.float64)
+        origin = np.array([self.x0, self.y0])
+        return (uv + 0.5 - origin) * self.scale - 0.5
+
+    def crop_to_image(self, uv_crop: np.ndarray) -> np.ndarray:
+        """Map crop pixels (..., 2) to image pixels (..., 2)."""
+        uv = np.asarray(uv_crop, dtype=np.float64)
+        origin = np.array([self.x0, self.y0])
+        return (uv + 0.5) / self.scale + origin - 0.5
+
+    def affine_image_to_crop(self) -> np.ndarray:
+        """The (2, 3) affine matrix A with crop = A @ [u, v, 1] (OpenCV warpAffine form)."""
+        s = self.scale
+        return np.array(
+            [
+                [s, 0.0, (0.5 - self.x0) * s - 0.5],
+                [0.0, s, (0.5 - self.y0) * s - 0.5],
+            ]
+        )
+
+    def contains_crop(self, uv_crop: np.ndarray) -> np.ndarray:
+        """Boolean (...,): crop-pixel points inside the crop's extent [-0.5, size - 0.5)."""
+        uv = np.asarray(uv_crop, dtype=np.float64)
+        inside = (uv >= -0.5) & (uv < self.size - 0.5)
+        return np.all(inside, axis=-1) & np.all(np.isfinite(uv), axis=-1)
+
+    def as_array(self) -> np.ndarray:
+        """(4,) float array (cx, cy, side, size) for batching."""
+        return np.array([self.cx, self.cy, self.side, float(self.size)])
+
+    @classmethod
+    def from_array(cls, a: np.ndarray) -> CropWindow:
+        a = np.asarray(a, dtype=np.float64).reshape(4)
+        return cls(float(a[0]), float(a[1]), float(a[2]), int(round(a[3])))
+
+
+def crop_window_from_box(box_xyxy: np.ndarray, size: int, enlarge: float = 1.5) -> CropWindow:
+    """Square crop around a box (x1, y1, x2, y2) in image pixels, side = enlarge * max(w, h)."""
+    box = np.asarray(box_xyxy, dtype=np.float64).reshape(-1)
+    if box.shape != (4,) or not np.all(np.isfinite(box)):
+        raise ValueError(f"box_xyxy: expected 4 finite floats (x1, y1, x2, y2), got {box_xyxy!r}")
+    if size <= 0 or enlarge <= 0:
+        raise ValueError(f"size and enlarge must be positive, got size={size}, enlarge={enlarge}")
+    w = max(box[2] - box[0], 1.0)
+    h = max(box[3] - box[1], 1.0)
+    return CropWindow(
+        cx=float((box[0] + box[2]) / 2.0),
+        cy=float((box[1] + box[3]) / 2.0),
+        side=float(enlarge * max(w, h)),
+        size=int(size),
+    )

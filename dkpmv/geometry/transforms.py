@@ -1,0 +1,105 @@
+"""Rigid transforms in SE(3) and rotations in SO(3).
+
+All transforms are 4x4 homogeneous matrices acting on column vectors, named by frames:
+``T_cam_obj = T_cam_world @ T_world_obj``. Functions accept stacked inputs (*, 4, 4).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+__all__ = [
+    "check_transforms",
+    "make_transform",
+    "invert_transform",
+    "transform_points",
+    "rotation_from_axis_angle",
+    "axis_angle_from_rotation",
+    "rotation_angle_deg",
+    "random_rotation",
+    "project_to_so3",
+]
+
+
+def check_transforms(T: np.ndarray, name: str = "T") -> np.ndarray:
+    """Return ``T`` as float64, raising ``ValueError`` unless its shape is (*, 4, 4)."""
+    T = np.asarray(T, dtype=np.float64)
+    if T.ndim < 2 or T.shape[-2:] != (4, 4):
+        raise ValueError(f"{name}: expected shape (*, 4, 4), got {T.shape}")
+    return T
+
+
+def make_transform(R: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """Build (*, 4, 4) transforms from rotations (*, 3, 3) and translations (*, 3)."""
+    R = np.asarray(R, dtype=np.float64)
+    t = np.asarray(t, dtype=np.float64)
+    if R.shape[-2:] != (3, 3):
+        raise ValueError(f"R: expected shape (*, 3, 3), got {R.shape}")
+    if t.shape[-1:] != (3,) or t.shape[:-1] != R.shape[:-2]:
+        raise ValueError(f"t: expected shape {R.shape[:-2] + (3,)}, got {t.shape}")
+    T = np.zeros(R.shape[:-2] + (4, 4))
+    T[..., :3, :3] = R
+    T[..., :3, 3] = t
+    T[..., 3, 3] = 1.0
+    return T
+
+
+def invert_transform(T: np.ndarray) -> np.ndarray:
+    """Invert rigid transforms (*, 4, 4) in closed form: T_b_a from T_a_b."""
+    T = check_transforms(T)
+    R = T[..., :3, :3]
+    t = T[..., :3, 3]
+    Rt = np.swapaxes(R, -1, -2)
+    return make_transform(Rt, -np.einsum("...ij,...j->...i", Rt, t))
+
+
+def transform_points(T_a_b: np.ndarray, x_b: np.ndarray) -> np.ndarray:
+    """Map points (..., N, 3) in frame b into frame a with T_a_b (..., 4, 4)."""
+    T_a_b = check_transforms(T_a_b, "T_a_b")
+    x_b = np.asarray(x_b, dtype=np.float64)
+    if x_b.shape[-1] != 3:
+        raise ValueError(f"x_b: expected shape (..., N, 3), got {x_b.shape}")
+    R = T_a_b[..., :3, :3]
+    t = T_a_b[..., None, :3, 3]
+    return np.einsum("...ij,...nj->...ni", R, x_b) + t
+
+
+def rotation_from_axis_angle(rotvec: np.ndarray) -> np.ndarray:
+    """Rotation matrices (*, 3, 3) from axis-angle vectors (*, 3) in radians."""
+    rotvec = np.asarray(rotvec, dtype=np.float64)
+    flat = Rotation.from_rotvec(rotvec.reshape(-1, 3)).as_matrix()
+    return flat.reshape(rotvec.shape[:-1] + (3, 3))
+
+
+def axis_angle_from_rotation(R: np.ndarray) -> np.ndarray:
+    """Axis-angle vectors (*, 3), radians, from rotation matrices (*, 3, 3)."""
+    R = np.asarray(R, dtype=np.float64)
+    flat = Rotation.from_matrix(R.reshape(-1, 3, 3)).as_rotvec()
+    return flat.reshape(R.shape[:-2] + (3,))
+
+
+def rotation_angle_deg(R_a: np.ndarray, R_b: np.ndarray) -> np.ndarray:
+    """Geodesic angle (degrees) between rotations (*, 3, 3), numerically safe."""
+    R_a = np.asarray(R_a, dtype=np.float64)
+    R_b = np.asarray(R_b, dtype=np.float64)
+    trace = np.einsum("...ij,...ij->...", R_a, R_b)  # trace(R_a^T R_b)
+    cos = np.clip((trace - 1.0) / 2.0, -1.0, 1.0)
+    return np.degrees(np.arccos(cos))
+
+
+def random_rotation(rng: np.random.Generator, size: int | None = None) -> np.ndarray:
+    """Uniformly random rotations, (3, 3) or (size, 3, 3), from an explicit RNG."""
+    n = 1 if size is None else size
+    q = rng.normal(size=(n, 4))
+    R = Rotation.from_quat(q / np.linalg.norm(q, axis=1, keepdims=True)).as_matrix()
+    return R[0] if size is None else R
+
+
+def project_to_so3(M: np.ndarray) -> np.ndarray:
+    """Nearest rotation (Frobenius) to each matrix (*, 3, 3), via SVD."""
+    M = np.asarray(M, dtype=np.float64)
+    U, _, Vt = np.linalg.svd(M)
+    d = np.sign(np.linalg.det(U @ Vt))
+    U[..., :, 2] *= d[..., None]
+    return U @ Vt
