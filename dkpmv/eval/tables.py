@@ -1,0 +1,174 @@
+"""Result tables shaped like the paper's Table I/II: objects x metrics plus an ALL row.
+
+``ALL`` is the mean over objects of each column (as in the paper), not the recall pooled
+over instances; objects with no valid instance (NaN) are left out of the mean. Writers are
+atomic (temporary file + ``os.replace``) so a crashed run never leaves a half table.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import math
+import os
+import tempfile
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from dkpmv.eval.protocol import DEFAULT_CRITERIA, RecallAccumulator
+
+__all__ = ["ResultTable", "atomic_write_text", "table_from_accumulator", "ALL_ROW"]
+
+ALL_ROW = "ALL"
+
+
+def atomic_write_text(path: str | os.PathLike, text: str) -> Path:
+    """Write ``text`` to ``path`` atomically (temp file in the same folder + os.replace)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8", newline="") as f:
+            f.write(text)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+    return path
+
+
+def _nanmean(values: Sequence[float]) -> float:
+    vals = [v for v in values if v is not None and not math.isnan(v)]
+    return sum(vals) / len(vals) if vals else float("nan")
+
+
+@dataclass
+class ResultTable:
+    """A table of objects (rows) x metrics (columns), values in percent unless stated.
+
+    Fields:
+        title: caption (say which detector, sensor and view count it used).
+        columns: column keys in order.
+        rows: object -> column key -> value (NaN = not available).
+        labels: column key -> header text (defaults to the key).
+        meta: free-form run description stored in the JSON (detector, views, sensor, ...).
+        decimals: digits shown in markdown and CSV.
+    """
+
+    title: str
+    columns: list[str]
+    rows: dict[str, dict[str, float]]
+    labels: dict[str, str] = field(default_factory=dict)
+    meta: dict = field(default_factory=dict)
+    decimals: int = 1
+
+    def all_row(self) -> dict[str, float]:
+        """Mean over objects of every column (NaN entries skipped)."""
+        return {
+            c: _nanmean([r.get(c, float("nan")) for r in self.rows.values()]) for c in self.columns
+        }
+
+    def _fmt(self, v: float) -> str:
+        return "—" if v is None or math.isnan(v) else f"{v:.{self.decimals}f}"
+
+    def to_markdown(self) -> str:
+        head = ["Object"] + [self.labels.get(c, c) for c in self.columns]
+        lines = [
+            f"**{self.title}**",
+            "",
+            "| " + " | ".join(head) + " |",
+            "|" + "|".join(["---"] + ["---:"] * len(self.columns)) + "|",
+        ]
+        for name, r in list(self.rows.items()) + [(ALL_ROW, self.all_row())]:
+            cells = [f"**{name}**" if name == ALL_ROW else name]
+            cells += [self._fmt(r.get(c, float("nan"))) for c in self.columns]
+            lines.append("| " + " | ".join(cells) + " |")
+        return "\n".join(lines) + "\n"
+
+    def to_dict(self) -> dict:
+        """JSON-ready dict; NaN becomes null."""
+
+        def clean(d: Mapping[str, float]) -> dict:
+            return {
+                k: (None if isinstance(v, float) and math.isnan(v) else v) for k, v in d.items()
+            }
+
+        return {
+            "title": self.title,
+            "columns": list(self.columns),
+            "labels": {c: self.labels.get(c, c) for c in self.columns},
+            "rows": {k: clean(v) for k, v in self.rows.items()},
+            "all": clean(self.all_row()),
+            "meta": self.meta,
+        }
+
+    def to_csv(self) -> str:
+        buf = io.StringIO()
+        w = csv.writer(buf, lineterminator="\n")
+        w.writerow(["object"] + list(self.columns))
+        for name, r in list(self.rows.items()) + [(ALL_ROW, self.all_row())]:
+            vals = [r.get(c, float("nan")) for c in self.columns]
+            w.writerow(
+                [name] + ["" if math.isnan(v) else f"{v:.{self.decimals + 2}f}" for v in vals]
+            )
+        return buf.getvalue()
+
+    def write(self, out_dir: str | os.PathLike, stem: str = "results") -> dict[str, Path]:
+        """Write ``<stem>.md``, ``<stem>.json`` and ``<stem>.csv`` into ``out_dir`` atomically."""
+        out_dir = Path(out_dir)
+        return {
+            "markdown": atomic_write_text(out_dir / f"{stem}.md", self.to_markdown()),
+            "json": atomic_write_text(
+                out_dir / f"{stem}.json", json.dumps(self.to_dict(), indent=2) + "\n"
+            ),
+            "csv": atomic_write_text(out_dir / f"{stem}.csv", self.to_csv()),
+        }
+
+
+def table_from_accumulator(
+    acc: RecallAccumulator,
+    title: str,
+    objects: Sequence[str] | None = None,
+    extra: Mapping[str, Mapping[str, float]] | None = None,
+    extra_labels: Mapping[str, str] | None = None,
+    meta: Mapping | None = None,
+) -> ResultTable:
+    """A :class:`ResultTable` of recalls (%) per object from a :class:`RecallAccumulator`.
+
+    Args:
+        acc: accumulated scene results.
+        title: caption.
+        objects: row order (default: insertion order of ``acc``); objects absent from
+            ``acc`` get NaN rows.
+        extra: additional columns, object -> key -> value (e.g. matching precision/recall
+            in %, seconds per scene); their keys are appended after the criteria.
+        extra_labels: headers of the extra columns.
+        meta: stored in the JSON.
+    """
+    recalls = acc.recalls()
+    names = list(objects) if objects is not None else list(recalls)
+    crit_cols = [c.name for c in acc.criteria]
+    extra = extra or {}
+    extra_cols: list[str] = []
+    for per in extra.values():
+        extra_cols += [k for k in per if k not in extra_cols]
+    rows = {}
+    for n in names:
+        row = {c: recalls.get(n, {}).get(c, float("nan")) for c in crit_cols}
+        row.update({k: float(extra.get(n, {}).get(k, float("nan"))) for k in extra_cols})
+        rows[n] = row
+    labels = {c.name: c.label or c.name for c in acc.criteria}
+    labels.update(extra_labels or {})
+    m = dict(meta or {})
+    m.setdefault("n_valid", {n: acc.n_valid.get(n, 0) for n in names})
+    m.setdefault("n_scenes", {n: acc.n_scenes.get(n, 0) for n in names})
+    return ResultTable(
+        title=title, columns=crit_cols + extra_cols, rows=rows, labels=labels, meta=m
+    )
+
+
+# Column order of the paper's tables, for callers that build rows by hand.
+PAPER_COLUMNS = [c.name for c in DEFAULT_CRITERIA]
