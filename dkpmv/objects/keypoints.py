@@ -1,0 +1,91 @@
+"""FPS keypoints on an object's surface, cached in memory and on disk.
+
+Keypoints are a pure function of (mesh content, n, seed): ``dense`` points are sampled
+uniformly by area on the surface with ``numpy.random.default_rng(seed)``, then farthest
+point sampling picks ``n`` of them, starting from the dense point farthest from the mesh's
+bounding-box centre. The disk cache lives in ``$DKPMV_CACHE/keypoints`` (default
+``~/.cache/dkpmv/keypoints``), one atomically written ``.npy`` per key.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from dkpmv.geometry.sampling import farthest_point_sampling, sample_surface_points
+
+if TYPE_CHECKING:
+    from dkpmv.objects.catalog import ObjectModel
+
+__all__ = ["KEYPOINT_COUNTS", "DENSE_POINTS", "cache_dir", "compute_keypoints", "object_keypoints"]
+
+#: Keypoint counts used in the paper's experiments (others are accepted too).
+KEYPOINT_COUNTS = (32, 64, 128, 256, 512)
+#: Dense surface sample size FPS picks from.
+DENSE_POINTS = 20000
+
+_MEMORY: dict[tuple, np.ndarray] = {}
+
+
+def cache_dir() -> Path:
+    """Keypoint cache folder: ``$DKPMV_CACHE/keypoints`` or ``~/.cache/dkpmv/keypoints``."""
+    root = os.environ.get("DKPMV_CACHE") or str(Path.home() / ".cache" / "dkpmv")
+    return Path(root).expanduser() / "keypoints"
+
+
+def compute_keypoints(vertices: np.ndarray, faces: np.ndarray, n: int, seed: int = 0,
+                      dense: int = DENSE_POINTS) -> np.ndarray:
+    """(n, 3) FPS keypoints on the surface of a mesh (vertices (V, 3), faces (F, 3))."""
+    if int(n) < 1 or int(n) > dense:
+        raise ValueError(f"n: expected 1 <= n <= {dense}, got {n}")
+    rng = np.random.default_rng(seed)
+    points, _ = sample_surface_points(vertices, faces, dense, rng)
+    vertices = np.asarray(vertices, dtype=np.float64)
+    centre = 0.5 * (vertices.min(axis=0) + vertices.max(axis=0))
+    start = int(np.argmax(np.sum((points - centre) ** 2, axis=1)))
+    return points[farthest_point_sampling(points, int(n), start_index=start)]
+
+
+def object_keypoints(obj: ObjectModel, n: int, seed: int = 0, use_disk: bool = True
+                     ) -> np.ndarray:
+    """Cached :func:`compute_keypoints` for ``obj``; returns a fresh (n, 3) float64 copy."""
+    if isinstance(n, bool) or int(n) != n or int(n) < 1:
+        raise ValueError(f"n: expected a positive integer number of keypoints, got {n!r}")
+    n = int(n)
+    key = (obj.name, obj.mesh_hash, n, int(seed), DENSE_POINTS)
+    if key in _MEMORY:
+        return _MEMORY[key].copy()
+    path = cache_dir() / f"{obj.name}_{obj.mesh_hash}_n{n}_s{int(seed)}_d{DENSE_POINTS}.npy"
+    kp = None
+    if use_disk and path.is_file():
+        try:
+            loaded = np.load(path)
+            if loaded.shape == (n, 3) and np.isfinite(loaded).all():
+                kp = loaded.astype(np.float64)
+        except (OSError, ValueError):
+            kp = None  # corrupt cache entry: recompute and overwrite
+    if kp is None:
+        kp = compute_keypoints(obj.mesh.vertices, obj.mesh.faces, n, seed=seed)
+        if use_disk:
+            _atomic_save(path, kp)
+    _MEMORY[key] = kp
+    return kp.copy()
+
+
+def _atomic_save(path: Path, array: np.ndarray) -> None:
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
+        try:
+            with os.fdopen(fd, "wb") as f:
+                np.save(f, array)
+            os.replace(tmp, path)
+        except BaseException:
+            Path(tmp).unlink(missing_ok=True)
+            raise
+    except OSError:
+        pass  # read-only cache location: keep the in-memory result only
