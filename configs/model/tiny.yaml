@@ -1,0 +1,27 @@
+# KeypointNet-SAT, tiny: a CPU-trainable model (128 px crops, 2^5 grid = 4 px cells,
+# 128 keypoints, narrow ResNet-18-style backbone). Fields map 1:1 onto
+# dkpmv.models.KeypointNetConfig (schema model/schema; a typo fails at composition).
+# Parameters: 2.12 M with gnn=attention, 2.00 M with gnn=edgeconv
+# (scripts/bench_model.py prints them; docs/benchmarks.md, "Model").
+defaults:
+  - schema
+  - _self_
+
+crop_size: 128
+levels: 5
+initial_bits: 3
+num_keypoints: 128
+in_channels: 3
+stem_width: 24
+widths: [24, 48, 96, 192]
+blocks: [2, 2, 2, 2]
+decoder_widths: [96, 48, 32]
+node_dim: 64
+knn: 20
+gnn: ${gnn}
+num_heads: 4
+initial_gnn_layers: 2
+refine_gnn_layers: 1
+position_encoding: true
+mask_head: true
+teacher_forcing: false

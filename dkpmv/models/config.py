@@ -1,0 +1,138 @@
+"""Typed configuration of KeypointNet-SAT and its loss (DESIGN.md §4).
+
+``configs/model/*.yaml`` map 1:1 onto :class:`KeypointNetConfig` (the ConfigStore schema
+``model/schema`` registered by :func:`register_model_schema` backs them, so a typo fails at
+composition). Components receive these dataclasses, never a Hydra cfg.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+__all__ = ["GNN_TYPES", "KeypointNetConfig", "LossConfig", "register_model_schema"]
+
+#: Node-update types: the original max-aggregation EdgeConv and attentional aggregation.
+GNN_TYPES = ("edgeconv", "attention")
+
+
+@dataclass
+class KeypointNetConfig:
+    """Architecture of KeypointNet-SAT.
+
+    Attributes:
+        crop_size: input crop side S in pixels (a multiple of 32).
+        levels: total bit levels L; the crop is a 2^L x 2^L grid of cells of S / 2^L px.
+        initial_bits: bits b per axis predicted by the initial stage (with the ROI bit);
+            each of the L - b refinement stages adds one x bit and one y bit.
+        num_keypoints: N, must equal the number of 3D keypoints given to the model.
+        in_channels: image channels (3: grayscale is repeated to RGB).
+        stem_width: channels of the 7x7/2 stem convolution.
+        widths: channels of the four residual stages (strides 4, 8, 16, 32).
+        blocks: basic blocks per stage ([2,2,2,2] ResNet-18, [3,4,6,3] ResNet-34).
+        decoder_widths: channels of the decoder maps at strides 16, 8, 4.
+        node_dim: GNN node feature width d.
+        knn: neighbours per keypoint in the static graph, self included (clipped to N).
+        gnn: ``"edgeconv"`` or ``"attention"``.
+        num_heads: attention heads (``node_dim`` must be divisible by it).
+        initial_gnn_layers: GNN layers of the initial stage.
+        refine_gnn_layers: GNN layers of each refinement stage.
+        position_encoding: add an MLP encoding of the normalised 3D keypoint position to
+            the initial node features.
+        mask_head: predict visible/full object masks at stride 4.
+        teacher_forcing: in training mode, refinement stages sample features at the cell
+            given by the ground-truth bits (``teacher_codes``) instead of the network's
+            own thresholded bits (CheckerPose uses its own bits; DESIGN.md §7).
+    """
+
+    crop_size: int = 256
+    levels: int = 6
+    initial_bits: int = 3
+    num_keypoints: int = 256
+    in_channels: int = 3
+    stem_width: int = 64
+    widths: list[int] = field(default_factory=lambda: [64, 128, 256, 512])
+    blocks: list[int] = field(default_factory=lambda: [3, 4, 6, 3])
+    decoder_widths: list[int] = field(default_factory=lambda: [256, 128, 64])
+    node_dim: int = 128
+    knn: int = 20
+    gnn: str = "attention"
+    num_heads: int = 4
+    initial_gnn_layers: int = 3
+    refine_gnn_layers: int = 1
+    position_encoding: bool = True
+    mask_head: bool = True
+    teacher_forcing: bool = False
+
+    def __post_init__(self) -> None:
+        self.widths = [int(w) for w in self.widths]
+        self.blocks = [int(b) for b in self.blocks]
+        self.decoder_widths = [int(w) for w in self.decoder_widths]
+        if self.gnn not in GNN_TYPES:
+            raise ValueError(f"gnn: expected one of {GNN_TYPES}, got {self.gnn!r}")
+        if self.crop_size <= 0 or self.crop_size % 32:
+            raise ValueError(f"crop_size: expected a positive multiple of 32, got {self.crop_size}")
+        if not 1 <= self.initial_bits <= self.levels <= 16:
+            raise ValueError(
+                f"levels/initial_bits: expected 1 <= initial_bits <= levels <= 16, "
+                f"got initial_bits={self.initial_bits}, levels={self.levels}"
+            )
+        if self.crop_size % 2**self.levels:
+            raise ValueError(
+                f"levels: 2^levels must divide crop_size, got levels={self.levels}, "
+                f"crop_size={self.crop_size}"
+            )
+        if len(self.widths) != 4 or len(self.blocks) != 4:
+            raise ValueError(
+                f"widths/blocks: expected 4 entries each (strides 4..32), "
+                f"got widths={self.widths}, blocks={self.blocks}"
+            )
+        if len(self.decoder_widths) != 3:
+            raise ValueError(
+                f"decoder_widths: expected 3 entries (strides 16, 8, 4), got {self.decoder_widths}"
+            )
+        if min(self.widths + self.blocks + self.decoder_widths) < 1 or self.stem_width < 1:
+            raise ValueError("widths, blocks, decoder_widths and stem_width must be positive")
+        if self.num_keypoints < 1 or self.knn < 1 or self.node_dim < 1:
+            raise ValueError(
+                f"num_keypoints, knn and node_dim must be positive, got {self.num_keypoints}, "
+                f"{self.knn}, {self.node_dim}"
+            )
+        if self.num_heads < 1 or self.node_dim % self.num_heads:
+            raise ValueError(
+                f"num_heads: must divide node_dim={self.node_dim}, got {self.num_heads}"
+            )
+        if self.initial_gnn_layers < 0 or self.refine_gnn_layers < 0:
+            raise ValueError("initial_gnn_layers and refine_gnn_layers must be >= 0")
+
+    @property
+    def refine_stages(self) -> int:
+        """Number of refinement stages, L - b."""
+        return self.levels - self.initial_bits
+
+
+@dataclass
+class LossConfig:
+    """Weights of the KeypointNet-SAT loss (DESIGN.md §4).
+
+    Attributes:
+        roi_weight: weight of the ROI-bit BCE (all keypoints).
+        code_weight: weight of the summed per-level code BCE (keypoints with GT ROI = 1).
+        level_weights: optional per-level weights (length L, MSB first); default all 1.
+        mask_weight: weight of the visible+full mask BCE (only when the model has masks).
+    """
+
+    roi_weight: float = 1.0
+    code_weight: float = 1.0
+    level_weights: list[float] | None = None
+    mask_weight: float = 1.0
+
+
+def register_model_schema() -> None:
+    """Register ``KeypointNetConfig`` as the Hydra schema ``model/schema`` (idempotent).
+
+    The model yamls start with ``defaults: [schema, _self_]``; call this before composing
+    (scripts do it at import time).
+    """
+    from hydra.core.config_store import ConfigStore
+
+    ConfigStore.instance().store(group="model", name="schema", node=KeypointNetConfig)
