@@ -1,0 +1,187 @@
+"""Triangulation of keypoints seen in calibrated views, batched over points.
+
+* :func:`triangulate_two_view` — closed-form midpoint of the two viewing rays, for all N
+  points (and any leading batch of view pairs) at once; exact without noise.
+* :func:`triangulate_multiview` — linear multi-view DLT per point from a (V, N) mask of
+  usable views and optional weights, batched over points: the homogeneous system is
+  preconditioned (world shifted and scaled to the cameras, pixels mapped by K^-1) and
+  its least singular vector taken from the 4x4 normal matrix.
+
+Views are ``K`` (V, 3, 3) and ``T_cam_world`` (V, 4, 4); points are world mm.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from dkpmv.geometry.camera import check_intrinsics
+from dkpmv.geometry.transforms import check_transforms
+
+__all__ = [
+    "TriangulationResult",
+    "normalized_coordinates",
+    "viewing_rays",
+    "triangulate_two_view",
+    "triangulate_multiview",
+]
+
+
+@dataclass(frozen=True)
+class TriangulationResult:
+    """Triangulated points.
+
+    Attributes:
+        points: (..., N, 3) world points, mm; NaN where not reconstructed.
+        valid: (..., N) bool, True where the point was reconstructed with positive depth
+            in every view that was used.
+    """
+
+    points: np.ndarray
+    valid: np.ndarray
+
+
+def normalized_coordinates(K: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """Map pixels (..., N, 2) through K^-1 (..., 3, 3) to normalised coordinates (..., N, 2)."""
+    K = check_intrinsics(K)
+    x = np.asarray(x, dtype=np.float64)
+    fx, fy = K[..., None, 0, 0], K[..., None, 1, 1]
+    s, cx, cy = K[..., None, 0, 1], K[..., None, 0, 2], K[..., None, 1, 2]
+    y = (x[..., 1] - cy) / fy
+    return np.stack([(x[..., 0] - cx - s * y) / fx, y], axis=-1)
+
+
+def viewing_rays(
+    K: np.ndarray, T_cam_world: np.ndarray, x: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Camera centres (..., 3) and world ray directions (..., N, 3) through pixels (..., N, 2).
+
+    Directions have unit camera-z component, so the ray parameter is the depth in mm.
+    """
+    T_cam_world = check_transforms(T_cam_world, "T_cam_world")
+    xn = normalized_coordinates(K, x)
+    R = T_cam_world[..., :3, :3]
+    t = T_cam_world[..., :3, 3]
+    centers = -np.einsum("...ji,...j->...i", R, t)
+    d_cam = np.concatenate([xn, np.ones(xn.shape[:-1] + (1,))], axis=-1)
+    dirs = np.einsum("...ji,...nj->...ni", R, d_cam)  # R^T d
+    return centers, dirs
+
+
+def triangulate_two_view(
+    K_a: np.ndarray,
+    T_a_world: np.ndarray,
+    x_a: np.ndarray,
+    K_b: np.ndarray,
+    T_b_world: np.ndarray,
+    x_b: np.ndarray,
+) -> TriangulationResult:
+    """Midpoint triangulation of N correspondences between two views, all at once.
+
+    Args:
+        K_a, K_b: (..., 3, 3) intrinsics; a leading batch (e.g. view pairs) is allowed.
+        T_a_world, T_b_world: (..., 4, 4) world -> camera.
+        x_a, x_b: (..., N, 2) pixels.
+
+    Returns:
+        :class:`TriangulationResult` with points (..., N, 3); invalid (NaN) where the rays
+        are (near) parallel, a pixel is not finite, or the point lies behind a camera.
+    """
+    x_a = np.asarray(x_a, dtype=np.float64)
+    x_b = np.asarray(x_b, dtype=np.float64)
+    if x_a.shape[-1:] != (2,) or x_a.shape != x_b.shape:
+        raise ValueError(
+            f"x_a, x_b: expected equal shapes (..., N, 2), got {x_a.shape} and {x_b.shape}"
+        )
+    c_a, d_a = viewing_rays(K_a, T_a_world, x_a)
+    c_b, d_b = viewing_rays(K_b, T_b_world, x_b)
+    w = (c_a - c_b)[..., None, :]
+    a = np.sum(d_a * d_a, axis=-1)
+    b = np.sum(d_a * d_b, axis=-1)
+    c = np.sum(d_b * d_b, axis=-1)
+    d = np.sum(d_a * w, axis=-1)
+    e = np.sum(d_b * w, axis=-1)
+    den = a * c - b * b
+    ok = den > 1e-12 * a * c
+    with np.errstate(divide="ignore", invalid="ignore"):
+        s = np.where(ok, (b * e - c * d) / den, np.nan)  # depth in view a
+        u = np.where(ok, (a * e - b * d) / den, np.nan)  # depth in view b
+    points = 0.5 * (c_a[..., None, :] + s[..., None] * d_a + c_b[..., None, :] + u[..., None] * d_b)
+    valid = ok & (s > 0) & (u > 0) & np.all(np.isfinite(points), axis=-1)
+    points = np.where(valid[..., None], points, np.nan)
+    return TriangulationResult(points=points, valid=valid)
+
+
+def triangulate_multiview(
+    K: np.ndarray,
+    T_cam_world: np.ndarray,
+    x: np.ndarray,
+    mask: np.ndarray | None = None,
+    weights: np.ndarray | None = None,
+) -> TriangulationResult:
+    """Weighted linear (DLT) triangulation of N points, each from its own subset of views.
+
+    Args:
+        K: (V, 3, 3) intrinsics.
+        T_cam_world: (V, 4, 4) world -> camera.
+        x: (V, N, 2) pixels; non-finite entries are ignored.
+        mask: (V, N) bool, which (view, point) observations to use (default: all finite).
+        weights: (V, N) non-negative weights; each observation's two DLT rows are scaled
+            by sqrt(weight), i.e. weighted least squares on the algebraic error.
+
+    Returns:
+        :class:`TriangulationResult` with points (N, 3); a point is valid when it has at
+        least two used views with positive weight and lies in front of all of them.
+    """
+    K = check_intrinsics(K)
+    T_cam_world = check_transforms(T_cam_world, "T_cam_world")
+    x = np.asarray(x, dtype=np.float64)
+    if K.ndim != 3 or T_cam_world.shape != (K.shape[0], 4, 4):
+        raise ValueError(
+            f"K, T_cam_world: expected (V, 3, 3) and (V, 4, 4), got {K.shape} and "
+            f"{T_cam_world.shape}"
+        )
+    V = K.shape[0]
+    if x.ndim != 3 or x.shape[0] != V or x.shape[2] != 2:
+        raise ValueError(f"x: expected shape ({V}, N, 2), got {x.shape}")
+    N = x.shape[1]
+    use = np.all(np.isfinite(x), axis=-1)
+    if mask is not None:
+        mask = np.asarray(mask, dtype=bool)
+        if mask.shape != (V, N):
+            raise ValueError(f"mask: expected shape ({V}, {N}), got {mask.shape}")
+        use &= mask
+    w = np.ones((V, N))
+    if weights is not None:
+        weights = np.asarray(weights, dtype=np.float64)
+        if weights.shape != (V, N):
+            raise ValueError(f"weights: expected shape ({V}, {N}), got {weights.shape}")
+        w = np.where(np.isfinite(weights) & (weights > 0), weights, 0.0)
+    w = np.where(use, w, 0.0)
+
+    # Precondition: world origin at the mean camera centre, scaled by the mean distance
+    # of the centres to it, so the homogeneous unknown's columns are all of order one.
+    R = T_cam_world[:, :3, :3]
+    t = T_cam_world[:, :3, 3]
+    centers = -np.einsum("vji,vj->vi", R, t)
+    c0 = centers.mean(axis=0)
+    scale = max(float(np.mean(np.linalg.norm(centers - c0, axis=1))), 1e-9)
+    P = np.concatenate([R * scale, (t + R @ c0)[:, :, None]], axis=2)  # (V, 3, 4)
+
+    xn = normalized_coordinates(K, np.where(use[..., None], x, 0.0))  # (V, N, 2)
+    sw = np.sqrt(w)[..., None]  # (V, N, 1)
+    rows_u = sw * (xn[..., 0:1] * P[:, None, 2, :] - P[:, None, 0, :])  # (V, N, 4)
+    rows_v = sw * (xn[..., 1:2] * P[:, None, 2, :] - P[:, None, 1, :])
+    M = np.einsum("vni,vnj->nij", rows_u, rows_u) + np.einsum("vni,vnj->nij", rows_v, rows_v)
+    _, vecs = np.linalg.eigh(M)
+    X = vecs[:, :, 0]  # (N, 4) least eigenvector
+    count = np.sum(w > 0, axis=0)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        Xn = X[:, :3] / X[:, 3:4]
+        depth = np.einsum("vj,nj->vn", P[:, 2, :3], Xn) + P[:, 2, 3][:, None]
+    front = np.all((depth > 0) | (w <= 0), axis=0)
+    points = Xn * scale + c0
+    valid = (count >= 2) & front & np.all(np.isfinite(points), axis=1)
+    points = np.where(valid[:, None], points, np.nan)
+    return TriangulationResult(points=points, valid=valid)

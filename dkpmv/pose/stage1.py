@@ -1,0 +1,131 @@
+"""Stage 1: a dense, outlier-free point cloud from multi-view keypoints.
+
+RANSAC over view pairs: each pair triangulates every keypoint seen in both views (all
+pairs and points in one batched midpoint triangulation), the points are reprojected into
+every view and each (point, view) observation within tau1 px is an inlier. The best pair
+(score: the paper's inliers / (1 + summed inlier error), or MSAC) fixes the inlier mask;
+each point is then re-triangulated by weighted multi-view DLT from its inlier views
+(>= 2), optionally re-gated and re-triangulated once more.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from dkpmv.geometry.ransac import all_pairs, sample_pairs
+from dkpmv.geometry.triangulation import triangulate_multiview, triangulate_two_view
+from dkpmv.pose.types import MultiViewKeypoints, SolverConfig
+
+__all__ = ["Stage1Result", "reproject", "reprojection_errors", "reconstruct_points"]
+
+
+@dataclass
+class Stage1Result:
+    """Stage-1 output.
+
+    Attributes:
+        points: (N, 3) world points, mm; NaN where not reconstructed.
+        valid: (N,) bool, reconstructed from >= 2 inlier views.
+        inliers: (V, N) bool, (point, view) inliers of the reconstructed points.
+        pair: (2,) the winning view pair (-1, -1 if none).
+        message: why nothing was reconstructed (empty otherwise).
+    """
+
+    points: np.ndarray
+    valid: np.ndarray
+    inliers: np.ndarray
+    pair: tuple[int, int]
+    message: str = ""
+
+
+def reproject(K: np.ndarray, T_cam_world: np.ndarray, X: np.ndarray) -> np.ndarray:
+    """Pixels (..., V, N, 2) of world points X (..., N, 3) in V views; NaN behind a camera."""
+    R = T_cam_world[:, :3, :3]
+    t = T_cam_world[:, :3, 3]
+    xc = np.einsum("vij,...nj->...vni", R, X) + t[:, None, :]
+    z = xc[..., 2]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        x = xc[..., 0] / z
+        y = xc[..., 1] / z
+    fx, fy = K[:, None, 0, 0], K[:, None, 1, 1]
+    s, cx, cy = K[:, None, 0, 1], K[:, None, 0, 2], K[:, None, 1, 2]
+    uv = np.stack([fx * x + s * y + cx, fy * y + cy], axis=-1)
+    return np.where((z > 0)[..., None], uv, np.nan)
+
+
+def reprojection_errors(
+    K: np.ndarray, T_cam_world: np.ndarray, X: np.ndarray, keypoints: np.ndarray,
+    usable: np.ndarray,
+) -> np.ndarray:
+    """Reprojection errors (..., V, N), px, of X (..., N, 3); inf where unusable or NaN."""
+    uv = reproject(K, T_cam_world, X)
+    d = uv - keypoints
+    e = np.sqrt(d[..., 0] ** 2 + d[..., 1] ** 2)
+    return np.where(usable & np.isfinite(e), e, np.inf)
+
+
+def reconstruct_points(
+    obs: MultiViewKeypoints, config: SolverConfig, rng: np.random.Generator
+) -> Stage1Result:
+    """Run stage 1 on ``obs`` (see the module docstring)."""
+    V, N = obs.num_views, obs.num_points
+    usable = obs.usable()
+    kp = np.where(usable[..., None], obs.keypoints, np.nan)
+    K, T = obs.K, obs.T_cam_world
+    empty = Stage1Result(
+        points=np.full((N, 3), np.nan), valid=np.zeros(N, bool),
+        inliers=np.zeros((V, N), bool), pair=(-1, -1),
+    )
+    views_ok = np.flatnonzero(usable.sum(axis=1) >= 1)
+    if len(views_ok) < 2:
+        empty.message = f"fewer than 2 views with usable keypoints ({len(views_ok)})"
+        return empty
+
+    # Candidate pairs among the usable views: all of them up to 8 views, else a sample.
+    if len(views_ok) <= 8:
+        pairs = views_ok[all_pairs(len(views_ok))]
+    else:
+        pairs = views_ok[sample_pairs(rng, len(views_ok), config.max_view_pairs)]
+    shared = usable[pairs[:, 0]] & usable[pairs[:, 1]]  # (P, N)
+    keep = shared.sum(axis=1) >= 3
+    if not np.any(keep):
+        empty.message = "no view pair shares 3 or more usable keypoints"
+        return empty
+    pairs, shared = pairs[keep], shared[keep]
+
+    a, b = pairs[:, 0], pairs[:, 1]
+    tri = triangulate_two_view(K[a], T[a], kp[a], K[b], T[b], kp[b])  # (P, N, 3)
+    ok = tri.valid & shared
+    err = reprojection_errors(K, T, tri.points, kp, usable)  # (P, V, N)
+    err = np.where(ok[:, None, :], err, np.inf)
+    tau = config.tau1_px
+    inl = err < tau
+    if config.pair_score == "paper":
+        count = inl.sum(axis=(1, 2))
+        total = np.where(inl, err, 0.0).sum(axis=(1, 2))
+        score = count / (1.0 + total)
+    else:
+        score = np.where(inl, 1.0 - (err / tau) ** 2, 0.0).sum(axis=(1, 2))
+    best = int(np.argmax(score))  # first maximum: deterministic
+    mask = inl[best]
+
+    weights = obs.weight_array()
+    res = triangulate_multiview(K, T, kp, mask=mask, weights=weights)
+    for _ in range(config.stage1_refits):
+        X = np.where(res.valid[:, None], res.points, np.nan)
+        e = reprojection_errors(K, T, X, kp, usable)
+        new_mask = (e < tau) & res.valid[None, :]
+        # Points lost by the re-gate keep their previous mask (no worse than before).
+        lost = res.valid & (new_mask.sum(axis=0) < 2)
+        new_mask[:, lost] = mask[:, lost]
+        mask = new_mask
+        res = triangulate_multiview(K, T, kp, mask=mask, weights=weights)
+    valid = res.valid
+    mask &= valid[None, :]
+    msg = "" if valid.sum() >= 3 else f"only {int(valid.sum())} points reconstructed (need 3)"
+    return Stage1Result(
+        points=res.points, valid=valid, inliers=mask, pair=(int(a[best]), int(b[best])),
+        message=msg,
+    )

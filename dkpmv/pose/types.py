@@ -1,0 +1,199 @@
+"""Inputs, configuration and result of the multi-view pose solver."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+__all__ = ["MultiViewKeypoints", "SolverConfig", "PoseEstimate", "LOSSES", "PAIR_SCORES"]
+
+LOSSES = ("linear", "huber", "soft_l1", "cauchy")
+PAIR_SCORES = ("paper", "msac")
+
+
+def _finite_array(value, name: str, shape: tuple, dtype=np.float64) -> np.ndarray:
+    arr = np.asarray(value)
+    if arr.dtype.kind not in "fiu":
+        raise ValueError(f"{name}: expected a real numeric array, got dtype {arr.dtype}")
+    arr = arr.astype(dtype, copy=False)
+    if arr.shape != shape:
+        dims = ", ".join(str(s) for s in shape)
+        raise ValueError(f"{name}: expected shape ({dims}), got {arr.shape}")
+    return arr
+
+
+@dataclass(frozen=True)
+class MultiViewKeypoints:
+    """2D keypoints of one object instance in V calibrated views.
+
+    Attributes:
+        keypoints: (V, N, 2) float pixels (OpenCV, pixel centres at integers); NaN/inf
+            entries are treated as not visible.
+        visible: (V, N) bool, predicted visibility / ROI bit.
+        K: (V, 3, 3) intrinsics.
+        T_cam_world: (V, 4, 4) world -> camera extrinsics (mm).
+        weights: optional (V, N) per-keypoint confidences in [0, 1] (finite, >= 0); they
+            weight the triangulation and the refinement.
+    """
+
+    keypoints: np.ndarray
+    visible: np.ndarray
+    K: np.ndarray
+    T_cam_world: np.ndarray
+    weights: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        kp = np.asarray(self.keypoints)
+        if kp.ndim != 3 or kp.shape[2] != 2:
+            raise ValueError(f"keypoints: expected shape (V, N, 2), got {kp.shape}")
+        V, N = kp.shape[:2]
+        if V < 1 or N < 1:
+            raise ValueError(f"keypoints: expected V >= 1 and N >= 1, got shape {kp.shape}")
+        kp = _finite_array(kp, "keypoints", (V, N, 2))
+        vis = np.asarray(self.visible)
+        if vis.dtype != np.bool_:
+            raise ValueError(f"visible: expected a bool array of shape ({V}, {N}), got {vis.dtype}")
+        if vis.shape != (V, N):
+            raise ValueError(f"visible: expected shape ({V}, {N}), got {vis.shape}")
+        K = _finite_array(self.K, "K", (V, 3, 3))
+        T = _finite_array(self.T_cam_world, "T_cam_world", (V, 4, 4))
+        if not (np.all(np.isfinite(K)) and np.all(np.isfinite(T))):
+            raise ValueError("K, T_cam_world: expected finite values")
+        if np.any(K[:, 0, 0] <= 0) or np.any(K[:, 1, 1] <= 0):
+            raise ValueError("K: expected positive focal lengths K[:, 0, 0] and K[:, 1, 1]")
+        w = self.weights
+        if w is not None:
+            w = _finite_array(w, "weights", (V, N))
+            if not np.all(np.isfinite(w)) or np.any(w < 0):
+                raise ValueError("weights: expected finite values >= 0")
+        object.__setattr__(self, "keypoints", kp)
+        object.__setattr__(self, "visible", vis)
+        object.__setattr__(self, "K", K)
+        object.__setattr__(self, "T_cam_world", T)
+        object.__setattr__(self, "weights", w)
+
+    @property
+    def num_views(self) -> int:
+        return self.keypoints.shape[0]
+
+    @property
+    def num_points(self) -> int:
+        return self.keypoints.shape[1]
+
+    def usable(self) -> np.ndarray:
+        """(V, N) bool: visible, finite, and (when weighted) of positive weight."""
+        ok = self.visible & np.all(np.isfinite(self.keypoints), axis=-1)
+        if self.weights is not None:
+            ok &= self.weights > 0
+        return ok
+
+    def weight_array(self) -> np.ndarray:
+        """(V, N) weights, ones when none were given."""
+        if self.weights is None:
+            return np.ones(self.visible.shape)
+        return self.weights
+
+
+@dataclass
+class SolverConfig:
+    """Configuration of the three-stage solver (:func:`dkpmv.pose.estimate_pose`).
+
+    Attributes:
+        tau1_px: stage-1 (point, view) inlier threshold on the reprojection error, px.
+        pair_score: stage-1 view-pair score: "paper" (inliers / (1 + summed inlier
+            error), the paper's) or "msac" (sum over observations of max(0, 1 - e²/tau1²)).
+        max_view_pairs: pairs evaluated when V > 8 (sampled); with V <= 8 every pair is.
+        stage1_refits: re-gating/re-triangulation rounds after the first multi-view DLT.
+        tau2_mm: stage-2 inlier threshold on the 3D alignment residual, mm.
+        stage2_batch: 3-point hypotheses drawn and scored per batch.
+        stage2_max_hypotheses: cap on the hypotheses drawn in total.
+        stage2_confidence: RANSAC confidence for the adaptive stop (checked per batch).
+        stage2_refits: weighted-Umeyama refits on the inliers (re-gating between them).
+        refine: run stage 3 (nonlinear reprojection refinement); False is "w/o NO".
+        refine_tau_px: gate for the (point, view) pairs entering stage 3, applied to the
+            reprojection error at the stage-2 pose; None uses 2 * tau1_px.
+        loss: robust loss of stage 3: "linear", "huber", "soft_l1" or "cauchy".
+        f_scale_px: robust loss scale, px.
+        max_nfev: cap on residual evaluations in stage 3.
+        seed: seed of all randomness (same input and seed -> same output).
+    """
+
+    tau1_px: float = 8.0
+    pair_score: str = "paper"
+    max_view_pairs: int = 28
+    stage1_refits: int = 1
+    tau2_mm: float = 4.0
+    stage2_batch: int = 64
+    stage2_max_hypotheses: int = 512
+    stage2_confidence: float = 0.999
+    stage2_refits: int = 2
+    refine: bool = True
+    refine_tau_px: float | None = None
+    loss: str = "huber"
+    f_scale_px: float = 2.0
+    max_nfev: int = 30
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        positive = ("tau1_px", "tau2_mm", "f_scale_px", "stage2_confidence")
+        for name in positive:
+            if not float(getattr(self, name)) > 0:
+                raise ValueError(f"SolverConfig.{name}: expected > 0, got {getattr(self, name)}")
+        if not self.stage2_confidence < 1:
+            raise ValueError(f"SolverConfig.stage2_confidence: expected < 1, got {self.stage2_confidence}")
+        for name in ("max_view_pairs", "stage2_batch", "stage2_max_hypotheses", "max_nfev"):
+            if int(getattr(self, name)) < 1:
+                raise ValueError(f"SolverConfig.{name}: expected >= 1, got {getattr(self, name)}")
+        for name in ("stage1_refits", "stage2_refits"):
+            if int(getattr(self, name)) < 0:
+                raise ValueError(f"SolverConfig.{name}: expected >= 0, got {getattr(self, name)}")
+        if self.refine_tau_px is not None and not float(self.refine_tau_px) > 0:
+            raise ValueError(f"SolverConfig.refine_tau_px: expected > 0 or None, got {self.refine_tau_px}")
+        if self.loss not in LOSSES:
+            raise ValueError(f"SolverConfig.loss: expected one of {LOSSES}, got {self.loss!r}")
+        if self.pair_score not in PAIR_SCORES:
+            raise ValueError(
+                f"SolverConfig.pair_score: expected one of {PAIR_SCORES}, got {self.pair_score!r}"
+            )
+
+
+@dataclass
+class PoseEstimate:
+    """Result of a pose solver.
+
+    Attributes:
+        success: whether a pose was found.
+        T_world_obj: (4, 4) object -> world, mm; all NaN when ``success`` is False.
+        inliers: (V, N) bool (point, view) observations consistent with the final pose
+            (reprojection error below tau1).
+        points_3d: (N, 3) stage-1 reconstructed keypoints, world mm, NaN where not
+            reconstructed (all NaN for solvers without a reconstruction).
+        reprojection_rmse_px: RMSE of the reprojection error over ``inliers``, px (NaN
+            when there are none).
+        timings_ms: wall time per stage, ms: {"stage1", "stage2", "stage3"}.
+        message: why it failed (empty on success).
+    """
+
+    success: bool
+    T_world_obj: np.ndarray
+    inliers: np.ndarray
+    points_3d: np.ndarray
+    reprojection_rmse_px: float
+    timings_ms: dict[str, float] = field(default_factory=dict)
+    message: str = ""
+
+    @staticmethod
+    def failure(num_views: int, num_points: int, message: str, timings_ms=None) -> PoseEstimate:
+        """A failed estimate with NaN pose and no inliers."""
+        timings = {"stage1": 0.0, "stage2": 0.0, "stage3": 0.0}
+        timings.update(timings_ms or {})
+        return PoseEstimate(
+            success=False,
+            T_world_obj=np.full((4, 4), np.nan),
+            inliers=np.zeros((num_views, num_points), dtype=bool),
+            points_3d=np.full((num_points, 3), np.nan),
+            reprojection_rmse_px=float("nan"),
+            timings_ms=timings,
+            message=message,
+        )
