@@ -171,15 +171,16 @@ def triangulate_multiview(
 
     xn = normalized_coordinates(K, np.where(use[..., None], x, 0.0))  # (V, N, 2)
     sw = np.sqrt(w)[..., None]  # (V, N, 1)
-    rows_u = sw * (xn[..., 0:1] * P[:, None, 2, :] - P[:, None, 0, :])  # (V, N, 4)
-    rows_v = sw * (xn[..., 1:2] * P[:, None, 2, :] - P[:, None, 1, :])
-    M = np.einsum("vni,vnj->nij", rows_u, rows_u) + np.einsum("vni,vnj->nij", rows_v, rows_v)
+    rows = np.empty((N, 2 * V, 4))
+    rows[:, :V] = np.swapaxes(sw * (xn[..., 0:1] * P[:, None, 2, :] - P[:, None, 0, :]), 0, 1)
+    rows[:, V:] = np.swapaxes(sw * (xn[..., 1:2] * P[:, None, 2, :] - P[:, None, 1, :]), 0, 1)
+    M = np.swapaxes(rows, 1, 2) @ rows  # (N, 4, 4) normal matrices
     _, vecs = np.linalg.eigh(M)
     X = vecs[:, :, 0]  # (N, 4) least eigenvector
     count = np.sum(w > 0, axis=0)
     with np.errstate(divide="ignore", invalid="ignore"):
         Xn = X[:, :3] / X[:, 3:4]
-        depth = np.einsum("vj,nj->vn", P[:, 2, :3], Xn) + P[:, 2, 3][:, None]
+        depth = P[:, 2, :3] @ Xn.T + P[:, 2, 3][:, None]
     front = np.all((depth > 0) | (w <= 0), axis=0)
     points = Xn * scale + c0
     valid = (count >= 2) & front & np.all(np.isfinite(points), axis=1)

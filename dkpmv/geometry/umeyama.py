@@ -39,7 +39,8 @@ def umeyama(src: np.ndarray, dst: np.ndarray, weights: np.ndarray | None = None)
     wsum = np.maximum(np.sum(w, axis=-1, keepdims=True), 1e-300)  # (..., 1)
     mu_s = np.sum(w[..., None] * src, axis=-2) / wsum
     mu_d = np.sum(w[..., None] * dst, axis=-2) / wsum
-    cov = np.einsum("...m,...mi,...mj->...ij", w, dst - mu_d[..., None, :], src - mu_s[..., None, :])
+    dst_c = w[..., None] * (dst - mu_d[..., None, :])
+    cov = np.swapaxes(dst_c, -1, -2) @ (src - mu_s[..., None, :])  # (..., 3, 3)
     U, _, Vt = np.linalg.svd(cov)
     d = np.sign(np.linalg.det(U) * np.linalg.det(Vt))
     d = np.where(d == 0, 1.0, d)

@@ -143,7 +143,8 @@ def refine_pose(
         observations = gate_observations(obs, model_points, T_init, tau)
     observations = observations & obs.usable()
     if observations.sum() < 3:
-        return RefineResult(T_init, observations, 0, False, "fewer than 3 observations to refine on")
+        msg = "fewer than 3 observations to refine on"
+        return RefineResult(T_init, observations, 0, False, msg)
     prob = _Problem(obs, model_points, observations, T_init[:3, :3])
     x0 = np.concatenate([np.zeros(3), T_init[:3, 3]])
     sol = least_squares(

@@ -41,18 +41,19 @@ class Stage1Result:
 
 
 def reproject(K: np.ndarray, T_cam_world: np.ndarray, X: np.ndarray) -> np.ndarray:
-    """Pixels (..., V, N, 2) of world points X (..., N, 3) in V views; NaN behind a camera."""
-    R = T_cam_world[:, :3, :3]
-    t = T_cam_world[:, :3, 3]
-    xc = np.einsum("vij,...nj->...vni", R, X) + t[:, None, :]
-    z = xc[..., 2]
+    """Pixels (..., V, N, 2) of world points X (..., N, 3) in V views; NaN behind a camera.
+
+    One GEMM against the stacked camera matrices (the hot path of stages 1 and 3).
+    """
+    V = K.shape[0]
+    Pm = K @ T_cam_world[:, :3, :]  # (V, 3, 4)
+    A = Pm[:, :, :3].reshape(3 * V, 3).T  # (3, 3V)
+    h = (X.reshape(-1, 3) @ A + Pm[:, :, 3].reshape(3 * V)).reshape(X.shape[:-1] + (V, 3))
+    z = h[..., 2]
     with np.errstate(divide="ignore", invalid="ignore"):
-        x = xc[..., 0] / z
-        y = xc[..., 1] / z
-    fx, fy = K[:, None, 0, 0], K[:, None, 1, 1]
-    s, cx, cy = K[:, None, 0, 1], K[:, None, 0, 2], K[:, None, 1, 2]
-    uv = np.stack([fx * x + s * y + cx, fy * y + cy], axis=-1)
-    return np.where((z > 0)[..., None], uv, np.nan)
+        uv = h[..., :2] / z[..., None]
+    uv[~(z > 0)] = np.nan
+    return np.swapaxes(uv, -2, -3)
 
 
 def reprojection_errors(
@@ -60,10 +61,10 @@ def reprojection_errors(
     usable: np.ndarray,
 ) -> np.ndarray:
     """Reprojection errors (..., V, N), px, of X (..., N, 3); inf where unusable or NaN."""
-    uv = reproject(K, T_cam_world, X)
-    d = uv - keypoints
+    d = reproject(K, T_cam_world, X) - keypoints
     e = np.sqrt(d[..., 0] ** 2 + d[..., 1] ** 2)
-    return np.where(usable & np.isfinite(e), e, np.inf)
+    e[~(usable & np.isfinite(e))] = np.inf
+    return e
 
 
 def reconstruct_points(

@@ -38,9 +38,12 @@ class Stage2Result:
 
 def _residuals(T: np.ndarray, src: np.ndarray, dst: np.ndarray) -> np.ndarray:
     """Squared residuals (..., M) of dst - T src for transforms (..., 4, 4)."""
-    pred = np.einsum("...ij,mj->...mi", T[..., :3, :3], src) + T[..., None, :3, 3]
-    d = pred - dst
-    return np.einsum("...i,...i->...", d, d)
+    batch = T.shape[:-2]
+    R = T[..., :3, :3].reshape(-1, 3, 3)
+    # One GEMM for all hypotheses: src (M, 3) @ [R_1^T ... R_H^T] (3, 3H).
+    pred = (src @ np.swapaxes(R, 1, 2).transpose(1, 0, 2).reshape(3, -1)).reshape(len(src), -1, 3)
+    d = np.swapaxes(pred, 0, 1) + T[..., :3, 3].reshape(-1, 1, 3) - dst
+    return (d[..., 0] ** 2 + d[..., 1] ** 2 + d[..., 2] ** 2).reshape(batch + (len(src),))
 
 
 def align_points(

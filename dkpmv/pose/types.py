@@ -120,7 +120,7 @@ class SolverConfig:
     """
 
     tau1_px: float = 8.0
-    pair_score: str = "paper"
+    pair_score: str = "msac"
     max_view_pairs: int = 28
     stage1_refits: int = 1
     tau2_mm: float = 4.0
@@ -141,7 +141,9 @@ class SolverConfig:
             if not float(getattr(self, name)) > 0:
                 raise ValueError(f"SolverConfig.{name}: expected > 0, got {getattr(self, name)}")
         if not self.stage2_confidence < 1:
-            raise ValueError(f"SolverConfig.stage2_confidence: expected < 1, got {self.stage2_confidence}")
+            raise ValueError(
+                f"SolverConfig.stage2_confidence: expected < 1, got {self.stage2_confidence}"
+            )
         for name in ("max_view_pairs", "stage2_batch", "stage2_max_hypotheses", "max_nfev"):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"SolverConfig.{name}: expected >= 1, got {getattr(self, name)}")
@@ -149,7 +151,9 @@ class SolverConfig:
             if int(getattr(self, name)) < 0:
                 raise ValueError(f"SolverConfig.{name}: expected >= 0, got {getattr(self, name)}")
         if self.refine_tau_px is not None and not float(self.refine_tau_px) > 0:
-            raise ValueError(f"SolverConfig.refine_tau_px: expected > 0 or None, got {self.refine_tau_px}")
+            raise ValueError(
+                f"SolverConfig.refine_tau_px: expected > 0 or None, got {self.refine_tau_px}"
+            )
         if self.loss not in LOSSES:
             raise ValueError(f"SolverConfig.loss: expected one of {LOSSES}, got {self.loss!r}")
         if self.pair_score not in PAIR_SCORES:

@@ -1,0 +1,200 @@
+"""Baseline solvers behind the :class:`~dkpmv.pose.solver.Solver` protocol.
+
+* :class:`Min3PSolver` — the minimal 3-point generalized-camera solver (gP3P, the paper's
+  Min3P) in PoseLib's LO-RANSAC with its own bundle refinement, from all model keypoint
+  <-> 2D keypoint correspondences of every view; optionally followed by our stage 3.
+* :class:`PnPFusionSolver` — per-view OpenCV ``solvePnPRansac``; the per-view pose with
+  the best multi-view reprojection score wins (CosyPose-style pose-level fusion),
+  optionally refined by our stage 3.
+
+PoseLib and OpenCV are optional (extra ``baselines``) and imported on first use; a
+missing package raises :class:`BaselineUnavailable` with the install hint.
+"""
+
+from __future__ import annotations
+
+import time
+import warnings
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from dkpmv.geometry.transforms import invert_transform, rotation_from_axis_angle
+from dkpmv.pose.refine import refine_pose
+from dkpmv.pose.solver import check_model_points, finalize_estimate
+from dkpmv.pose.stage1 import reprojection_errors
+from dkpmv.pose.types import MultiViewKeypoints, PoseEstimate, SolverConfig
+
+__all__ = [
+    "BaselineUnavailable",
+    "Min3PConfig",
+    "Min3PSolver",
+    "PnPFusionConfig",
+    "PnPFusionSolver",
+]
+
+
+class BaselineUnavailable(ImportError):
+    """A baseline's optional package (PoseLib or OpenCV) is not installed."""
+
+
+def _import(module: str, baseline: str):
+    try:
+        return __import__(module)
+    except ImportError as exc:  # pragma: no cover - depends on the environment
+        raise BaselineUnavailable(
+            f"baseline {baseline!r} needs the optional package {module!r}: "
+            "pip install 'dkpmv[baselines]'"
+        ) from exc
+
+
+@dataclass
+class Min3PConfig:
+    """PoseLib generalized absolute pose (gP3P LO-RANSAC + bundle refinement).
+
+    Attributes:
+        max_reproj_error_px: RANSAC inlier threshold, px.
+        min_iterations, max_iterations, success_prob: PoseLib RANSAC settings
+            (PoseLib's defaults: 1000, 100000, 0.9999).
+        refine: follow with our stage 3 (settings from ``stage3``).
+        stage3: stage-3 settings (loss, scale, gate) when ``refine``; its tau1_px is also
+            the threshold of the reported inliers.
+        seed: PoseLib's RANSAC seed.
+    """
+
+    max_reproj_error_px: float = 8.0
+    min_iterations: int = 1000
+    max_iterations: int = 100000
+    success_prob: float = 0.9999
+    refine: bool = False
+    stage3: SolverConfig = field(default_factory=SolverConfig)
+    seed: int = 0
+
+
+@dataclass
+class PnPFusionConfig:
+    """Per-view OpenCV PnP RANSAC with pose-level fusion.
+
+    Attributes:
+        reproj_error_px: per-view RANSAC threshold, px; also the fusion score's tau.
+        iterations, confidence: ``solvePnPRansac`` settings.
+        method: OpenCV PnP flag name used inside RANSAC, e.g. "SOLVEPNP_AP3P", "SOLVEPNP_EPNP",
+            "SOLVEPNP_ITERATIVE", "SOLVEPNP_SQPNP".
+        refine: follow the fused pose with our stage 3 (settings from ``stage3``).
+        stage3: stage-3 settings when ``refine``; its tau1_px thresholds the reported inliers.
+    """
+
+    reproj_error_px: float = 8.0
+    iterations: int = 200
+    confidence: float = 0.999
+    method: str = "SOLVEPNP_AP3P"
+    refine: bool = False
+    stage3: SolverConfig = field(default_factory=SolverConfig)
+
+
+def _fusion_score(errors: np.ndarray, tau: float) -> np.ndarray:
+    """MSAC-type multi-view score (...,) from reprojection errors (..., V, N)."""
+    return np.where(errors < tau, 1.0 - (errors / tau) ** 2, 0.0).sum(axis=(-1, -2))
+
+
+class Min3PSolver:
+    """gP3P LO-RANSAC over all views' 2D-3D correspondences (PoseLib), see module doc."""
+
+    def __init__(self, config: Min3PConfig | None = None):
+        self.config = config if config is not None else Min3PConfig()
+        self._poselib = _import("poselib", "min3p")
+
+    def estimate(self, obs: MultiViewKeypoints, model_points: np.ndarray) -> PoseEstimate:
+        cfg = self.config
+        P = check_model_points(model_points, obs.num_points)
+        V, N = obs.num_views, obs.num_points
+        pl = self._poselib
+        usable = obs.usable()
+        t0 = time.perf_counter()
+        views = [v for v in range(V) if usable[v].any()]
+        if len(views) < 1 or usable.sum() < 3:
+            return PoseEstimate.failure(V, N, "min3p: fewer than 3 usable correspondences")
+        pts2d, pts3d, exts, cams = [], [], [], []
+        for v in views:
+            m = usable[v]
+            pts2d.append(np.ascontiguousarray(obs.keypoints[v, m]))
+            pts3d.append(np.ascontiguousarray(P[m]))
+            ext = pl.CameraPose()
+            ext.R = obs.T_cam_world[v, :3, :3]
+            ext.t = obs.T_cam_world[v, :3, 3]
+            exts.append(ext)
+            K = obs.K[v]
+            cams.append({
+                "model": "PINHOLE", "width": 0, "height": 0,
+                "params": [K[0, 0], K[1, 1], K[0, 2], K[1, 2]],
+            })
+        ransac = {
+            "max_reproj_error": cfg.max_reproj_error_px, "min_iterations": cfg.min_iterations,
+            "max_iterations": cfg.max_iterations, "success_prob": cfg.success_prob,
+            "seed": cfg.seed,
+        }
+        pose, info = pl.estimate_generalized_absolute_pose(pts2d, pts3d, exts, cams, ransac, {})
+        t1 = time.perf_counter()
+        T = np.eye(4)
+        T[:3, :3] = pose.R
+        T[:3, 3] = pose.t
+        timings = {"stage1": 1e3 * (t1 - t0), "stage2": 0.0, "stage3": 0.0}
+        if info.get("num_inliers", 0) < 3 or not np.all(np.isfinite(T)):
+            return PoseEstimate.failure(V, N, "min3p: RANSAC found no pose", timings)
+        if cfg.refine:
+            with warnings.catch_warnings(), np.errstate(all="ignore"):
+                warnings.simplefilter("ignore", RuntimeWarning)
+                T = refine_pose(obs, P, T, cfg.stage3).T_world_obj
+            timings["stage3"] = 1e3 * (time.perf_counter() - t1)
+        return finalize_estimate(obs, P, T, cfg.stage3.tau1_px, None, timings)
+
+
+class PnPFusionSolver:
+    """Per-view ``cv2.solvePnPRansac`` + pose-level fusion, see module doc."""
+
+    def __init__(self, config: PnPFusionConfig | None = None):
+        self.config = config if config is not None else PnPFusionConfig()
+        self._cv2 = _import("cv2", "pnp_fusion")
+        if not hasattr(self._cv2, self.config.method):
+            raise ValueError(f"PnPFusionConfig.method: unknown OpenCV flag {self.config.method!r}")
+
+    def estimate(self, obs: MultiViewKeypoints, model_points: np.ndarray) -> PoseEstimate:
+        cfg = self.config
+        cv2 = self._cv2
+        P = check_model_points(model_points, obs.num_points)
+        V, N = obs.num_views, obs.num_points
+        usable = obs.usable()
+        t0 = time.perf_counter()
+        flag = getattr(cv2, cfg.method)
+        candidates = []
+        for v in range(V):
+            m = usable[v]
+            if m.sum() < 6:
+                continue
+            ok, rvec, tvec, _ = cv2.solvePnPRansac(
+                P[m], obs.keypoints[v, m], obs.K[v], None, iterationsCount=cfg.iterations,
+                reprojectionError=cfg.reproj_error_px, confidence=cfg.confidence, flags=flag,
+            )
+            if not ok:
+                continue
+            T_cam_obj = np.eye(4)
+            T_cam_obj[:3, :3] = rotation_from_axis_angle(rvec.reshape(3))
+            T_cam_obj[:3, 3] = tvec.reshape(3)
+            candidates.append(invert_transform(obs.T_cam_world[v]) @ T_cam_obj)
+        t1 = time.perf_counter()
+        timings = {"stage1": 1e3 * (t1 - t0), "stage2": 0.0, "stage3": 0.0}
+        if not candidates:
+            return PoseEstimate.failure(V, N, "pnp_fusion: no view gave a PnP pose", timings)
+        Ts = np.stack(candidates)  # (C, 4, 4)
+        X = np.einsum("cij,nj->cni", Ts[:, :3, :3], P) + Ts[:, None, :3, 3]
+        with np.errstate(all="ignore"):
+            e = reprojection_errors(obs.K, obs.T_cam_world, X, obs.keypoints, usable)
+        T = Ts[int(np.argmax(_fusion_score(e, cfg.reproj_error_px)))]
+        t2 = time.perf_counter()
+        timings["stage2"] = 1e3 * (t2 - t1)
+        if cfg.refine:
+            with warnings.catch_warnings(), np.errstate(all="ignore"):
+                warnings.simplefilter("ignore", RuntimeWarning)
+                T = refine_pose(obs, P, T, cfg.stage3).T_world_obj
+            timings["stage3"] = 1e3 * (time.perf_counter() - t2)
+        return finalize_estimate(obs, P, T, cfg.stage3.tau1_px, None, timings)
