@@ -178,3 +178,101 @@ def robi_fx():
         write_mask_png=write_mask_png, write_test_scene=write_test_scene,
         write_synthetic_frame=write_synthetic_frame,
     )
+
+
+# --------------------------------------------------------------------------- rendered piles
+
+
+@dataclass
+class RenderedPile:
+    """A depth-rendered pile: per-instance masks and depths, for label checks."""
+
+    K: np.ndarray
+    T_world_cam: np.ndarray
+    T_world_obj: np.ndarray  # (M, 4, 4)
+    ids: np.ndarray  # (H, W) uint8, mask id m + 1 for instance m, 0 background
+    depth: np.ndarray  # (H, W) scene depth mm, 0 = background
+    full: np.ndarray  # (M, H, W) bool unoccluded silhouettes
+    visibility: np.ndarray  # (M,)
+    image: np.ndarray  # (H, W) uint8 shading
+
+
+def render_pile(mesh, T_world_obj: np.ndarray, K: np.ndarray, T_world_cam: np.ndarray,
+                size: tuple[int, int]) -> RenderedPile:
+    """Render instance depths with pyrender (offscreen EGL) and compose masks by z-test."""
+    np.infty = np.inf  # noqa: NPY201  (pyrender 0.1.45 on NumPy 2)
+    import pyrender
+
+    w, h = size
+    renderer = pyrender.OffscreenRenderer(w, h)
+    try:
+        scene = pyrender.Scene()
+        # one pyrender.Mesh per node: visibility is a property of the mesh, not the node
+        nodes = [scene.add(pyrender.Mesh.from_trimesh(mesh), pose=T) for T in T_world_obj]
+        # pixel centres at integers (OpenCV) vs pixel corners (OpenGL): +0.5 on c
+        cam = pyrender.IntrinsicsCamera(K[0, 0], K[1, 1], K[0, 2] + 0.5, K[1, 2] + 0.5,
+                                        znear=10.0, zfar=5000.0)
+        scene.add(cam, pose=T_world_cam @ np.diag([1.0, -1.0, -1.0, 1.0]))
+        depths = []
+        for node in nodes:
+            for other in nodes:
+                other.mesh.is_visible = False
+            node.mesh.is_visible = True
+            depths.append(renderer.render(scene, flags=pyrender.RenderFlags.DEPTH_ONLY).copy())
+            node.mesh.is_visible = False
+        for node in nodes:
+            node.mesh.is_visible = True
+    finally:
+        renderer.delete()
+    d = np.stack(depths)
+    d_inf = np.where(d > 0, d, np.inf)
+    nearest = d_inf.argmin(axis=0)
+    depth = d_inf.min(axis=0)
+    fg = np.isfinite(depth)
+    ids = np.where(fg, nearest + 1, 0).astype(np.uint8)
+    full = d > 0
+    vis = np.array([(ids == m + 1).sum() / max(full[m].sum(), 1) for m in range(len(d))])
+    depth = np.where(fg, depth, 0.0)
+    image = np.where(fg, 255 - np.clip((depth - depth[fg].min()) * 3, 0, 200), 20)
+    return RenderedPile(K, T_world_cam, T_world_obj, ids, depth, full, vis,
+                        image.astype(np.uint8))
+
+
+def write_rendered_frame(obj_dir: Path, stem: str, pile: RenderedPile, first_key: int = 2):
+    """Write a rendered pile as a synthetic-layout frame (keys Object_<first_key>...)."""
+    instances = [
+        {"key": f"Object_{first_key + m}", "mask_id": m + 1,
+         "visibility": float(pile.visibility[m]), "T_world_obj": pile.T_world_obj[m]}
+        for m in range(len(pile.T_world_obj))
+    ]
+    return write_synthetic_frame(obj_dir, stem, T_world_cam=pile.T_world_cam,
+                                 instances=instances, image=pile.image, mask=pile.ids,
+                                 cam_K=pile.K,
+                                 depth=np.round(pile.depth / 0.03125).astype(np.uint16))
+
+
+def pile_poses(n: int, rng: np.random.Generator, spread: float = 25.0) -> np.ndarray:
+    """(n, 4, 4) random poses in a tight heap around the origin (overlaps occur)."""
+    t = rng.uniform(-spread, spread, (n, 3))
+    t[:, 2] = np.linspace(0.0, 10.0 * n, n)
+    return make_transform(random_rotation(rng, n), t)
+
+
+@pytest.fixture(scope="session")
+def rendered_gear(tmp_path_factory):
+    """A synthetic-layout directory of 3 rendered gear piles (keys from Object_2), 320x256."""
+    from dkpmv.objects import get_object
+
+    obj = get_object("gear")
+    K = get_sensor("ensenso").K(0.25)
+    rng = np.random.default_rng(7)
+    obj_dir = tmp_path_factory.mktemp("synth") / "Gear_synthetic"
+    piles = []
+    for f in range(3):
+        eye = np.array([rng.uniform(-60, 60), rng.uniform(-60, 60), 320.0])
+        T_world_cam = look_at(eye, np.array([0.0, 0.0, 10.0]), up=(0.0, 1.0, 0.0))
+        # the look_at target must sit at the principal point-ish; poses around it
+        pile = render_pile(obj.mesh, pile_poses(4, rng), K, T_world_cam, (320, 256))
+        write_rendered_frame(obj_dir, f"{f:06d}_00", pile)
+        piles.append(pile)
+    return obj_dir, piles
