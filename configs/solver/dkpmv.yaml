@@ -1,0 +1,20 @@
+# The DKPMV three-stage solver (stage 1 view-pair RANSAC + DLT, stage 2 Umeyama RANSAC,
+# stage 3 robust reprojection refinement). Fields: dkpmv.pose.SolverConfig.
+_target_: dkpmv.pose.DKPMVSolver
+config:
+  _target_: dkpmv.pose.SolverConfig
+  tau1_px: 8.0
+  pair_score: msac
+  max_view_pairs: 28
+  stage1_refits: 1
+  tau2_mm: 4.0
+  stage2_batch: 64
+  stage2_max_hypotheses: 512
+  stage2_confidence: 0.999
+  stage2_refits: 2
+  refine: true
+  refine_tau_px: null
+  loss: huber
+  f_scale_px: 2.0
+  max_nfev: 30
+  seed: 0
