@@ -1,0 +1,664 @@
+"""Multi-view instance matching (DESIGN.md §1 step 3): detections of one object type in V
+calibrated views -> tracks of (view, instance) that see the same physical object.
+
+Algorithm (:func:`match_instances`):
+1. View pairs (among views with detections) are visited in increasing camera baseline.
+   The first pair is the closest-baseline pair of the design; later pairs only seed tracks
+   for instances still unmatched (objects missed in the first pair's views, or seen in
+   only some views), when ``MatchingConfig.seed_all_pairs`` is on.
+2. For a pair (u, v) the distance between instance i in u and j in v is the mean (or
+   median) Sampson distance, under F_vu from the known cameras, over the keypoints visible
+   in both; all (i, j) at once as one array op. Mutual nearest pairs below
+   ``sampson_threshold_px`` (with at least ``min_common_keypoints``) seed tracks.
+3. Each seed's co-visible keypoints are triangulated (DLT in normalised camera coordinates).
+   The remaining views are visited in order of their distance to the pair; in each, every
+   track gets at most one still-unmatched instance, the one whose visible keypoints best fit
+   the track's 3D points by mean reprojection error (Hungarian or greedy unique assignment,
+   ``reprojection_threshold_px``). After each view the tracks' points are re-triangulated
+   from all their members, so later views are scored against a wider-baseline cloud.
+4. Detections that fit nothing (false detections, objects seen in one view only) stay
+   unmatched; they never join a track because every admission is thresholded.
+
+Inputs are per view: keypoints (I_v, N, 2) image pixels and visibility (I_v, N) bool of the
+same N model keypoints (from the keypoint network), K (V, 3, 3) and T_cam_world (V, 4, 4).
+Only NumPy/SciPy are used; the fundamental matrix and Sampson distance come from
+:mod:`dkpmv.geometry.epipolar`.
+"""
+
+from __future__ import annotations
+
+import time
+import warnings
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.optimize import linear_sum_assignment
+
+from dkpmv.geometry.camera import camera_centers, check_intrinsics, project_world_points
+from dkpmv.geometry.epipolar import fundamental_from_cameras, sampson_distance
+from dkpmv.geometry.transforms import check_transforms
+
+__all__ = [
+    "MatchingConfig",
+    "Track",
+    "MatchResult",
+    "MultiViewMatcher",
+    "match_instances",
+    "pair_sampson_distances",
+    "reprojection_costs",
+    "candidate_reprojection_costs",
+    "triangulate_tracks",
+    "mutual_nearest_pairs",
+    "MatchingScores",
+    "matching_precision_recall",
+]
+
+
+@dataclass(frozen=True)
+class MatchingConfig:
+    """Parameters of :func:`match_instances` (configs/matching/default.yaml).
+
+    Fields:
+        sampson_threshold_px: largest mean Sampson distance (px) for a seed pair.
+        reprojection_threshold_px: largest mean reprojection error (px) for an instance of
+            another view to join a track.
+        min_common_keypoints: keypoints that must be visible in both instances (pair) or
+            triangulated and visible (other views) for a distance to be defined.
+        statistic: ``"mean"`` (the design) or ``"median"`` (robust to keypoint outliers) over
+            the keypoints of a distance.
+        assignment: ``"hungarian"`` (optimal one-to-one) or ``"greedy"`` (cheapest first) in
+            the non-seed views.
+        seed_all_pairs: also seed tracks from further view pairs, by baseline, for instances
+            still unmatched; off = only the closest pair seeds tracks.
+        retriangulate: with ``candidate_triangulation`` off, re-triangulate each track from
+            all its members after every view (the candidate mode always uses all members).
+        candidate_triangulation: score a candidate instance of view w by the reprojection
+            error in w of the track's points triangulated from its members AND the candidate
+            (:func:`candidate_reprojection_costs`); off = the plain reprojection error of the
+            track's current points (:func:`reprojection_costs`). On is robust to the large
+            depth uncertainty of a short-baseline seed pair; with many members both agree.
+        max_keypoints: distances use an evenly spread fixed subset of at most this many
+            keypoints (None = all); the tracks' ``points_3d`` always use all keypoints.
+        min_baseline_mm: view pairs closer than this are skipped (degenerate epipolar
+            geometry).
+    """
+
+    sampson_threshold_px: float = 6.0
+    reprojection_threshold_px: float = 10.0
+    min_common_keypoints: int = 6
+    statistic: str = "mean"
+    assignment: str = "hungarian"
+    seed_all_pairs: bool = True
+    retriangulate: bool = True
+    candidate_triangulation: bool = True
+    max_keypoints: int | None = 64
+    min_baseline_mm: float = 1.0
+
+    def __post_init__(self) -> None:
+        if self.sampson_threshold_px <= 0 or self.reprojection_threshold_px <= 0:
+            raise ValueError("MatchingConfig: thresholds must be > 0 px")
+        if self.min_common_keypoints < 1:
+            raise ValueError("MatchingConfig.min_common_keypoints: expected >= 1")
+        if self.statistic not in ("mean", "median"):
+            raise ValueError(
+                f"MatchingConfig.statistic: expected 'mean' or 'median', got {self.statistic!r}"
+            )
+        if self.assignment not in ("hungarian", "greedy"):
+            raise ValueError(
+                "MatchingConfig.assignment: expected 'hungarian' or 'greedy', "
+                f"got {self.assignment!r}"
+            )
+
+
+@dataclass
+class Track:
+    """One physical object: which instance it is in each view that sees it.
+
+    Fields:
+        members: view index -> instance index in that view (at least two views).
+        seed_views: the view pair (u, v) that seeded the track.
+        costs_px: view index -> cost with which the member joined (mean Sampson distance
+            for the seed views, mean reprojection error for the others), px.
+        points_3d: (N, 3) keypoints triangulated from all members, world frame, mm; NaN
+            where fewer than two members see a keypoint.
+    """
+
+    members: dict[int, int]
+    seed_views: tuple[int, int]
+    costs_px: dict[int, float] = field(default_factory=dict)
+    points_3d: np.ndarray | None = None
+
+    @property
+    def views(self) -> list[int]:
+        return sorted(self.members)
+
+    def __len__(self) -> int:
+        return len(self.members)
+
+
+@dataclass
+class MatchResult:
+    """Tracks plus the per-view assignment.
+
+    Fields:
+        tracks: list of :class:`Track`.
+        assignment: per view, (I_v,) int track index of every instance, -1 = unmatched.
+        timings_ms: wall time of the matching, ms (``{"total": ...}``).
+    """
+
+    tracks: list[Track]
+    assignment: list[np.ndarray]
+    timings_ms: dict[str, float] = field(default_factory=dict)
+
+    @property
+    def unmatched(self) -> list[tuple[int, int]]:
+        """(view, instance) pairs that belong to no track."""
+        return [(v, int(i)) for v, a in enumerate(self.assignment) for i in np.flatnonzero(a < 0)]
+
+
+def _reduce(err: np.ndarray, mask: np.ndarray, statistic: str, min_count: int) -> np.ndarray:
+    """Mean/median of ``err`` over the last axis where ``mask``; inf when too few entries."""
+    mask = mask & np.isfinite(err)
+    count = mask.sum(axis=-1)
+    if statistic == "mean":
+        with np.errstate(invalid="ignore", divide="ignore"):
+            out = np.where(mask, err, 0.0).sum(axis=-1) / count
+    else:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            out = np.nanmedian(np.where(mask, err, np.nan), axis=-1)
+    return np.where(count >= min_count, out, np.inf)
+
+
+def pair_sampson_distances(
+    kp_u: np.ndarray,
+    vis_u: np.ndarray,
+    kp_v: np.ndarray,
+    vis_v: np.ndarray,
+    F_vu: np.ndarray,
+    min_common: int = 1,
+    statistic: str = "mean",
+) -> np.ndarray:
+    """(A, B) mean (or median) Sampson distance (px) between all instance pairs of two views.
+
+    Args:
+        kp_u, kp_v: (A, N, 2) and (B, N, 2) keypoints, pixels.
+        vis_u, vis_v: (A, N) and (B, N) visibility.
+        F_vu: (3, 3) with x_v^T F_vu x_u = 0.
+        min_common: pairs with fewer co-visible keypoints get inf.
+    """
+    A, B = kp_u.shape[0], kp_v.shape[0]
+    N = kp_u.shape[1]
+    xu = np.broadcast_to(kp_u[:, None], (A, B, N, 2))
+    xv = np.broadcast_to(kp_v[None], (A, B, N, 2))
+    d = sampson_distance(F_vu, xu, xv)  # (A, B, N)
+    return _reduce(d, vis_u[:, None] & vis_v[None], statistic, min_common)
+
+
+def mutual_nearest_pairs(D: np.ndarray, threshold: float) -> np.ndarray:
+    """(P, 2) index pairs (i, j) that are each other's nearest in D (A, B) with D < threshold."""
+    if D.size == 0:
+        return np.zeros((0, 2), dtype=np.int64)
+    j_of_i = np.argmin(D, axis=1)
+    i_of_j = np.argmin(D, axis=0)
+    i = np.arange(D.shape[0])
+    ok = (i_of_j[j_of_i] == i) & (D[i, j_of_i] < threshold)
+    return np.stack([i[ok], j_of_i[ok]], axis=1)
+
+
+def triangulate_tracks(
+    kp: np.ndarray, vis: np.ndarray, K: np.ndarray, T_cam_world: np.ndarray
+) -> np.ndarray:
+    """Linear (DLT) triangulation of T tracks' keypoints from their member views at once.
+
+    Least squares on the stacked DLT rows (normal equations, closed-form 3x3 solves), exact
+    for noise-free observations.
+
+    Args:
+        kp: (T, W, N, 2) pixels of each track's instance in each of W views.
+        vis: (T, W, N) bool, False where the view is not a member or the keypoint is unseen.
+        K: (W, 3, 3); T_cam_world: (W, 4, 4).
+
+    Returns:
+        (T, N, 3) world points, mm; NaN where fewer than two views see a keypoint or the
+        point falls behind a camera that sees it.
+    """
+    vis = vis & np.all(np.isfinite(kp), axis=-1)
+    # Sum of the per-view DLT normal matrices, then the inhomogeneous solve (X_h = [X, 1]);
+    # rows in normalised camera coordinates keep it well conditioned.
+    Q = sum(_normal_matrices(kp[:, w], vis[:, w], K[w], T_cam_world[w]) for w in range(kp.shape[1]))
+    X = _solve3(Q[..., :3, :3], -Q[..., :3, 3])
+    n_views = vis.sum(axis=1)  # (T, N)
+    with np.errstate(invalid="ignore"):
+        z = np.einsum("wj,tnj->tnw", T_cam_world[:, 2, :3], X) + T_cam_world[:, 2, 3]
+    behind = np.any((z <= 0) & np.moveaxis(vis, 1, 2), axis=-1)
+    bad = (n_views < 2) | behind | ~np.all(np.isfinite(X), axis=-1)
+    X[bad] = np.nan
+    return X
+
+
+def reprojection_costs(
+    points: np.ndarray,
+    kp_w: np.ndarray,
+    vis_w: np.ndarray,
+    K_w: np.ndarray,
+    T_w: np.ndarray,
+    min_common: int = 1,
+    statistic: str = "mean",
+) -> np.ndarray:
+    """(T, F) mean (or median) reprojection error (px) of T tracks' points in F instances.
+
+    Args:
+        points: (T, N, 3) world points, NaN where unknown.
+        kp_w: (F, N, 2) keypoints of the candidate instances in view w; vis_w (F, N).
+        K_w: (3, 3); T_w: (4, 4) world -> camera of view w.
+    """
+    Tn, N, _ = points.shape
+    uv, z = project_world_points(points.reshape(-1, 3), K_w[None], T_w[None])
+    uv = uv.reshape(Tn, N, 2)
+    known = np.all(np.isfinite(uv), axis=-1) & (z.reshape(Tn, N) > 0)
+    err = np.linalg.norm(uv[:, None] - kp_w[None], axis=-1)  # (T, F, N)
+    return _reduce(err, known[:, None] & vis_w[None], statistic, min_common)
+
+
+def _normal_matrices(
+    kp: np.ndarray, vis: np.ndarray, K: np.ndarray, T_cw: np.ndarray
+) -> np.ndarray:
+    """DLT normal matrices A^T A (..., N, 4, 4) of keypoints (..., N, 2) seen in one view.
+
+    Rows are built in normalised camera coordinates (K^-1 [u, v, 1]); unseen keypoints
+    (``vis`` False or non-finite) contribute zero.
+    """
+    vis = vis & np.all(np.isfinite(kp), axis=-1)
+    kp = np.where(vis[..., None], kp, 0.0)
+    Kinv = np.linalg.inv(K)
+    x = kp[..., 0] * Kinv[0, 0] + kp[..., 1] * Kinv[0, 1] + Kinv[0, 2]
+    y = kp[..., 1] * Kinv[1, 1] + Kinv[1, 2]
+    P = T_cw[:3, :]
+    a1 = x[..., None] * P[2] - P[0]
+    a2 = y[..., None] * P[2] - P[1]
+    Q = a1[..., :, None] * a1[..., None, :] + a2[..., :, None] * a2[..., None, :]
+    return Q * vis[..., None, None]
+
+
+def _track_normals(tracks, ids, Qv, viss, N) -> tuple[np.ndarray, np.ndarray]:
+    """Summed normal matrices (T, N, 4, 4) and view counts (T, N) of tracks' members."""
+    Q = np.zeros((len(ids), N, 4, 4))
+    n = np.zeros((len(ids), N), dtype=np.int64)
+    for a, t in enumerate(ids):
+        for w, inst in tracks[t].members.items():
+            Q[a] += Qv[w][inst]
+            n[a] += viss[w][inst]
+    return Q, n
+
+
+def _solve3(M: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Solve batched 3x3 systems M x = b, (..., 3, 3) and (..., 3), by the adjugate.
+
+    Much faster than LAPACK for many tiny systems; singular systems give non-finite x.
+    """
+    m = [[M[..., i, j] for j in range(3)] for i in range(3)]
+    # Columns of adj(M): r1 x r2, r2 x r0, r0 x r1 (r_i the rows of M).
+    c0 = (
+        m[1][1] * m[2][2] - m[1][2] * m[2][1],
+        m[1][2] * m[2][0] - m[1][0] * m[2][2],
+        m[1][0] * m[2][1] - m[1][1] * m[2][0],
+    )
+    c1 = (
+        m[2][1] * m[0][2] - m[2][2] * m[0][1],
+        m[2][2] * m[0][0] - m[2][0] * m[0][2],
+        m[2][0] * m[0][1] - m[2][1] * m[0][0],
+    )
+    c2 = (
+        m[0][1] * m[1][2] - m[0][2] * m[1][1],
+        m[0][2] * m[1][0] - m[0][0] * m[1][2],
+        m[0][0] * m[1][1] - m[0][1] * m[1][0],
+    )
+    det = m[0][0] * c0[0] + m[0][1] * c0[1] + m[0][2] * c0[2]
+    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
+    adj_b = np.stack([c0[k] * b0 + c1[k] * b1 + c2[k] * b2 for k in range(3)], axis=-1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return adj_b / det[..., None]
+
+
+def candidate_reprojection_costs(
+    Q_track: np.ndarray,
+    n_track: np.ndarray,
+    kp_w: np.ndarray,
+    vis_w: np.ndarray,
+    K_w: np.ndarray,
+    T_w: np.ndarray,
+    min_common: int = 1,
+    statistic: str = "mean",
+    Q_candidates: np.ndarray | None = None,
+) -> np.ndarray:
+    """(T, F) reprojection error (px) in view w of each track's points re-triangulated with
+    each candidate instance of w added, all (track, candidate, keypoint) at once.
+
+    The points come from the linear least-squares DLT of the members' and the candidate's
+    observations (normal equations, closed-form 3x3 solves); the error is measured in the
+    candidate's own view. For a short-baseline track the candidate fixes the poorly known
+    depth, so the error is its distance from the members' viewing rays; for a
+    well-constrained track it is the plain reprojection error of the track's points.
+
+    Args:
+        Q_track: (T, N, 4, 4) summed DLT normal matrices of the tracks' members.
+        n_track: (T, N) number of member views seeing each keypoint.
+        kp_w: (F, N, 2) candidate keypoints in view w; vis_w: (F, N).
+        K_w: (3, 3); T_w: (4, 4) world -> camera of view w.
+        Q_candidates: optional precomputed (F, N, 4, 4) normal matrices of the candidates.
+    """
+    if Q_candidates is None:
+        Q_candidates = _normal_matrices(kp_w, vis_w, K_w, T_w)
+    vis_w = vis_w & np.all(np.isfinite(kp_w), axis=-1)
+    # Only the symmetric 3x3 block and the last column are needed (x_h = [X, 1]).
+    M = Q_track[:, None, :, :3, :3] + Q_candidates[None, :, :, :3, :3]  # (T, F, N, 3, 3)
+    b = -(Q_track[:, None, :, :3, 3] + Q_candidates[None, :, :, :3, 3])  # (T, F, N, 3)
+    ok = (n_track[:, None] >= 1) & vis_w[None]  # (T, F, N): two or more views
+    X = _solve3(M, b)
+    Tn, Fn, N, _ = X.shape
+    R, t = T_w[:3, :3], T_w[:3, 3]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        xc = X @ R.T + t
+        z = xc[..., 2]
+        u = K_w[0, 0] * xc[..., 0] / z + K_w[0, 1] * xc[..., 1] / z + K_w[0, 2]
+        v = K_w[1, 1] * xc[..., 1] / z + K_w[1, 2]
+        err = np.hypot(u - kp_w[None, ..., 0], v - kp_w[None, ..., 1])
+    ok &= z > 0
+    return _reduce(err, ok, statistic, min_common)
+
+
+def _assign(cost: np.ndarray, threshold: float, method: str) -> np.ndarray:
+    """(P, 2) one-to-one (row, col) pairs with cost < threshold."""
+    if cost.size == 0:
+        return np.zeros((0, 2), dtype=np.int64)
+    ok = np.isfinite(cost) & (cost < threshold)
+    if method == "hungarian":
+        big = np.where(ok, cost, threshold * 10.0 + 1e6)
+        r, c = linear_sum_assignment(big)
+        keep = ok[r, c]
+        return np.stack([r[keep], c[keep]], axis=1)
+    pairs = []
+    used_r = np.zeros(cost.shape[0], bool)
+    used_c = np.zeros(cost.shape[1], bool)
+    flat = np.argsort(np.where(ok, cost, np.inf), axis=None, kind="stable")
+    for k in flat[: int(ok.sum())]:
+        r, c = np.unravel_index(k, cost.shape)
+        if not (used_r[r] or used_c[c]):
+            used_r[r] = used_c[c] = True
+            pairs.append((r, c))
+    return np.asarray(pairs, dtype=np.int64).reshape(-1, 2)
+
+
+def _check_inputs(
+    keypoints: Sequence[np.ndarray], visible: Sequence[np.ndarray], K, T_cam_world
+) -> tuple[list[np.ndarray], list[np.ndarray], np.ndarray, np.ndarray]:
+    K = check_intrinsics(K)
+    T_cam_world = check_transforms(T_cam_world, "T_cam_world")
+    V = len(keypoints)
+    if K.shape != (V, 3, 3) or T_cam_world.shape != (V, 4, 4) or len(visible) != V:
+        raise ValueError(
+            f"K, T_cam_world, visible: expected ({V}, 3, 3), ({V}, 4, 4) and {V} views like "
+            f"keypoints, got {K.shape}, {T_cam_world.shape}, {len(visible)}"
+        )
+    kps, viss = [], []
+    N = None
+    for v in range(V):
+        kp = np.asarray(keypoints[v], dtype=np.float64)
+        vs = np.asarray(visible[v], dtype=bool)
+        if kp.ndim != 3 or kp.shape[-1] != 2:
+            raise ValueError(f"keypoints[{v}]: expected shape (I, N, 2), got {kp.shape}")
+        if kp.shape[0] > 0:
+            if N is None:
+                N = kp.shape[1]
+            if kp.shape[1] != N:
+                raise ValueError(f"keypoints[{v}]: expected N = {N} keypoints, got {kp.shape}")
+        if vs.shape != kp.shape[:2]:
+            raise ValueError(f"visible[{v}]: expected shape {kp.shape[:2]}, got {vs.shape}")
+        viss.append(vs & np.all(np.isfinite(kp), axis=-1))
+        kps.append(kp)
+    return kps, viss, K, T_cam_world
+
+
+def match_instances(
+    keypoints: Sequence[np.ndarray],
+    visible: Sequence[np.ndarray],
+    K: np.ndarray,
+    T_cam_world: np.ndarray,
+    config: MatchingConfig | None = None,
+) -> MatchResult:
+    """Group per-view instances of one object type into multi-view tracks.
+
+    Args:
+        keypoints: per view v, (I_v, N, 2) keypoint pixels of its I_v detected instances
+            (I_v may be 0).
+        visible: per view v, (I_v, N) bool predicted visibility (ROI bit).
+        K: (V, 3, 3) intrinsics; T_cam_world: (V, 4, 4) world -> camera.
+        config: :class:`MatchingConfig`.
+
+    Returns:
+        :class:`MatchResult`. Deterministic; invariant to the order of instances in a view
+        (up to the order of the tracks).
+    """
+    cfg = config or MatchingConfig()
+    t0 = time.perf_counter()
+    kps_all, viss_all, K, T_cw = _check_inputs(keypoints, visible, K, T_cam_world)
+    V = len(kps_all)
+    N_all = next((kp.shape[1] for kp in kps_all if kp.shape[0]), 0)
+    if cfg.max_keypoints and N_all > cfg.max_keypoints:
+        # An evenly spread fixed subset: plenty to tell instances apart, and much cheaper.
+        sub = np.unique(np.round(np.linspace(0, N_all - 1, cfg.max_keypoints)).astype(int))
+        kps = [kp[:, sub] if kp.shape[0] else kp for kp in kps_all]
+        viss = [vs[:, sub] if vs.shape[0] else vs for vs in viss_all]
+    else:
+        kps, viss = kps_all, viss_all
+    assignment = [np.full(kp.shape[0], -1, dtype=np.int64) for kp in kps]
+    tracks: list[Track] = []
+    active = [v for v in range(V) if kps[v].shape[0] > 0]
+    centers = camera_centers(T_cw) if V else np.zeros((0, 3))
+    pairs = sorted(
+        (float(np.linalg.norm(centers[u] - centers[v])), u, v)
+        for a, u in enumerate(active)
+        for v in active[a + 1 :]
+    )
+    pairs = [p for p in pairs if p[0] >= cfg.min_baseline_mm]
+    if not cfg.seed_all_pairs:
+        pairs = pairs[:1]
+    N = next((kp.shape[1] for kp in kps if kp.shape[0]), 0)
+    plain = not cfg.candidate_triangulation
+    Qv = [] if plain else [_normal_matrices(kps[v], viss[v], K[v], T_cw[v]) for v in range(V)]
+
+    for _, u, v in pairs:
+        free_u = np.flatnonzero(assignment[u] < 0)
+        free_v = np.flatnonzero(assignment[v] < 0)
+        if free_u.size == 0 or free_v.size == 0:
+            continue
+        F_vu = fundamental_from_cameras(K[u], T_cw[u], K[v], T_cw[v])
+        D = pair_sampson_distances(
+            kps[u][free_u],
+            viss[u][free_u],
+            kps[v][free_v],
+            viss[v][free_v],
+            F_vu,
+            cfg.min_common_keypoints,
+            cfg.statistic,
+        )
+        seeds = mutual_nearest_pairs(D, cfg.sampson_threshold_px)
+        if seeds.size == 0:
+            continue
+        new = []
+        for i, j in seeds:
+            tid = len(tracks)
+            iu, iv = int(free_u[i]), int(free_v[j])
+            cost = float(D[i, j])
+            tracks.append(Track({u: iu, v: iv}, (u, v), {u: cost, v: cost}))
+            assignment[u][iu] = assignment[v][iv] = tid
+            new.append(tid)
+        if plain:
+            points = _triangulate(tracks, new, kps, viss, K, T_cw, N)
+        # Remaining views, nearest to the seed pair first.
+        others = [w for w in active if w not in (u, v)]
+        dist = [
+            min(np.linalg.norm(centers[w] - centers[u]), np.linalg.norm(centers[w] - centers[v]))
+            for w in others
+        ]
+        for w in [others[k] for k in np.argsort(dist, kind="stable")]:
+            free_w = np.flatnonzero(assignment[w] < 0)
+            if free_w.size == 0:
+                continue
+            if not plain:
+                Q, n_seen = _track_normals(tracks, new, Qv, viss, N)
+                C = candidate_reprojection_costs(
+                    Q,
+                    n_seen,
+                    kps[w][free_w],
+                    viss[w][free_w],
+                    K[w],
+                    T_cw[w],
+                    cfg.min_common_keypoints,
+                    cfg.statistic,
+                    Q_candidates=Qv[w][free_w],
+                )
+            else:
+                C = reprojection_costs(
+                    points,
+                    kps[w][free_w],
+                    viss[w][free_w],
+                    K[w],
+                    T_cw[w],
+                    cfg.min_common_keypoints,
+                    cfg.statistic,
+                )
+            joined = _assign(C, cfg.reprojection_threshold_px, cfg.assignment)
+            for r, c in joined:
+                tid = new[int(r)]
+                inst = int(free_w[c])
+                tracks[tid].members[w] = inst
+                tracks[tid].costs_px[w] = float(C[r, c])
+                assignment[w][inst] = tid
+            if plain and cfg.retriangulate and len(joined):
+                points = _triangulate(tracks, new, kps, viss, K, T_cw, N)
+    if tracks:  # final points from every member of every track, one batched DLT
+        pts = _triangulate(tracks, list(range(len(tracks))), kps_all, viss_all, K, T_cw, N_all)
+        for k, track in enumerate(tracks):
+            track.points_3d = pts[k]
+    return MatchResult(tracks, assignment, {"total": (time.perf_counter() - t0) * 1e3})
+
+
+def _triangulate(tracks, ids, kps, viss, K, T_cw, N) -> np.ndarray:
+    """(len(ids), N, 3) DLT points of the given tracks over the views of their members."""
+    views = sorted({w for t in ids for w in tracks[t].members})
+    kp = np.full((len(ids), len(views), N, 2), np.nan)
+    vis = np.zeros((len(ids), len(views), N), dtype=bool)
+    for a, t in enumerate(ids):
+        for b, w in enumerate(views):
+            inst = tracks[t].members.get(w)
+            if inst is not None:
+                kp[a, b] = kps[w][inst]
+                vis[a, b] = viss[w][inst]
+    return triangulate_tracks(kp, vis, K[views], T_cw[views])
+
+
+class MultiViewMatcher:
+    """Callable wrapper holding a :class:`MatchingConfig` (what the pipeline instantiates)."""
+
+    def __init__(self, config: MatchingConfig | None = None) -> None:
+        self.config = config or MatchingConfig()
+
+    def __call__(self, keypoints, visible, K, T_cam_world) -> MatchResult:
+        return match_instances(keypoints, visible, K, T_cam_world, self.config)
+
+    match = __call__
+
+
+@dataclass(frozen=True)
+class MatchingScores:
+    """Quality of tracks against a known ground-truth assignment.
+
+    Fields:
+        precision: correct track memberships / all track memberships (1.0 with no tracks).
+        recall: correct memberships / matchable detections (true detections of objects
+            detected in at least two views; 1.0 when there are none).
+        n_members: (view, instance) memberships over all tracks.
+        n_correct: memberships whose ground-truth object is the track's object.
+        n_matchable: the recall denominator.
+        n_tracks: predicted tracks; n_objects: ground-truth objects detected in >= 2 views.
+        false_unmatched: fraction of false detections (gt id < 0) left out of every track
+            (1.0 when there are none).
+    """
+
+    precision: float
+    recall: float
+    n_members: int
+    n_correct: int
+    n_matchable: int
+    n_tracks: int
+    n_objects: int
+    false_unmatched: float
+
+
+def matching_precision_recall(
+    result: MatchResult | Sequence[np.ndarray], gt_ids: Sequence[np.ndarray]
+) -> MatchingScores:
+    """Score tracks against the ground truth of which object each detection is.
+
+    A track's object is the most frequent ground-truth id among its members (ties: the
+    smallest id); when several tracks claim one object, the track with more members of it
+    keeps it (then the earlier track) and the others count as wrong. A membership is correct
+    when its detection is the track's object.
+
+    Args:
+        result: a :class:`MatchResult` or its per-view assignment arrays (I_v,) (-1 = none).
+        gt_ids: per view, (I_v,) int ground-truth object id of each detection, -1 for a false
+            detection.
+    """
+    assignment = result.assignment if isinstance(result, MatchResult) else list(result)
+    if len(assignment) != len(gt_ids):
+        raise ValueError(f"gt_ids: expected {len(assignment)} views, got {len(gt_ids)}")
+    members: dict[int, list[int]] = {}
+    views_of_obj: dict[int, set[int]] = {}
+    n_false = n_false_un = 0
+    for v, (a, g) in enumerate(zip(assignment, gt_ids)):
+        a = np.asarray(a)
+        g = np.asarray(g)
+        if a.shape != g.shape:
+            raise ValueError(f"gt_ids[{v}]: expected shape {a.shape}, got {g.shape}")
+        for t, gid in zip(a.tolist(), g.tolist()):
+            if gid >= 0:
+                views_of_obj.setdefault(gid, set()).add(v)
+            else:
+                n_false += 1
+                n_false_un += t < 0
+            if t >= 0:
+                members.setdefault(t, []).append(gid)
+    matchable_objs = {o for o, vs in views_of_obj.items() if len(vs) >= 2}
+    n_matchable = sum(int(np.sum(np.asarray(g) == o)) for g in gt_ids for o in matchable_objs)
+    claims = []  # (-count, track, obj)
+    for t, gids in members.items():
+        real = [x for x in gids if x >= 0]
+        if not real:
+            continue
+        vals, counts = np.unique(real, return_counts=True)
+        obj = int(vals[np.argmax(counts)])
+        claims.append((-int(counts.max()), t, obj))
+    owner: dict[int, int] = {}
+    n_correct = n_correct_matchable = 0
+    for negc, t, obj in sorted(claims):
+        if obj in owner:
+            continue
+        owner[obj] = t
+        n_correct += -negc
+        if obj in matchable_objs:
+            n_correct_matchable += -negc
+    n_members = sum(len(g) for g in members.values())
+    return MatchingScores(
+        precision=n_correct / n_members if n_members else 1.0,
+        recall=n_correct_matchable / n_matchable if n_matchable else 1.0,
+        n_members=n_members,
+        n_correct=n_correct,
+        n_matchable=n_matchable,
+        n_tracks=len(members),
+        n_objects=len(matchable_objs),
+        false_unmatched=n_false_un / n_false if n_false else 1.0,
+    )
