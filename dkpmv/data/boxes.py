@@ -13,7 +13,21 @@ from scipy import ndimage
 from dkpmv.geometry.camera import check_intrinsics, project_points
 from dkpmv.geometry.transforms import check_transforms
 
-__all__ = ["boxes_from_mask", "boxes_from_projection", "clip_boxes", "box_sizes"]
+__all__ = [
+    "box_from_binary_mask", "boxes_from_mask", "boxes_from_projection", "clip_boxes", "box_sizes",
+]
+
+
+def box_from_binary_mask(mask: np.ndarray) -> np.ndarray:
+    """Box (4,) xyxy of the true pixels of a (H, W) boolean mask; NaN when it has none."""
+    mask = np.asarray(mask)
+    if mask.ndim != 2:
+        raise ValueError(f"mask: expected shape (H, W), got {mask.shape}")
+    rows = np.flatnonzero(mask.any(axis=1))
+    if len(rows) == 0:
+        return np.full(4, np.nan)
+    cols = np.flatnonzero(mask.any(axis=0))
+    return np.array([cols[0] - 0.5, rows[0] - 0.5, cols[-1] + 0.5, rows[-1] + 0.5])
 
 
 def boxes_from_mask(mask: np.ndarray, ids: np.ndarray) -> np.ndarray:

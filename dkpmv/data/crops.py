@@ -29,7 +29,7 @@ import cv2
 import numpy as np
 import torch
 
-from dkpmv.data.boxes import boxes_from_mask, boxes_from_projection
+from dkpmv.data.boxes import box_from_binary_mask, boxes_from_projection
 from dkpmv.data.image_ops import extract_crop, to_network_input
 from dkpmv.data.robi import (
     RobiFormatError,
@@ -230,8 +230,11 @@ def rasterize_silhouette(vertices: np.ndarray, faces: np.ndarray, K: np.ndarray,
                          T_cam_obj: np.ndarray, window: CropWindow) -> np.ndarray:
     """Unoccluded silhouette (size, size) uint8 {0, 1} of a mesh in a crop window.
 
-    Fills every projected triangle (their union is the silhouette) with sub-pixel
-    precision; triangles with a vertex behind the camera are dropped.
+    The silhouette is the union of all projected triangles. Each is filled on its own
+    (``cv2.fillPoly`` with several polygons applies an even-odd rule, which would punch
+    holes where front and back faces overlap), with 1/16-pixel vertex precision;
+    OpenCV also sets boundary pixels, so the result is dilated by up to half a pixel.
+    Triangles with a vertex behind the camera or entirely outside the crop are skipped.
     """
     x_cam = vertices @ T_cam_obj[:3, :3].T + T_cam_obj[:3, 3]
     uv_img, z = project_points(K, x_cam)
@@ -242,15 +245,15 @@ def rasterize_silhouette(vertices: np.ndarray, faces: np.ndarray, K: np.ndarray,
     keep = (np.all(z[faces] > 0, axis=1) & np.all(hi >= -1.0, axis=1)
             & np.all(lo <= S, axis=1))
     out = np.zeros((S, S), np.uint8)
-    if keep.any():
-        shift = 4
-        pts = np.round(tri[keep] * (1 << shift)).astype(np.int32)
-        cv2.fillPoly(out, list(pts), 1, lineType=cv2.LINE_8, shift=shift)
+    shift = 4
+    pts = np.round(tri[keep] * (1 << shift)).astype(np.int32)
+    for p in pts:
+        cv2.fillConvexPoly(out, p, 1, lineType=cv2.LINE_8, shift=shift)
     return out
 
 
 def _downsample_mask(mask: np.ndarray, stride: int) -> np.ndarray:
-    """(S, S) {0,1} -> (S/stride, S/stride) float32 {0,1}: area average >= 0.5."""
+    """(S, S) coverage in [0, 1] -> (S/stride, S/stride) float32 {0, 1}: area mean >= 0.5."""
     S = mask.shape[0]
     small = cv2.resize(mask.astype(np.float32), (S // stride, S // stride),
                        interpolation=cv2.INTER_AREA)
@@ -398,9 +401,9 @@ class KeypointCropDataset(torch.utils.data.Dataset):
         """The generator of item ``index`` in the current epoch."""
         return np.random.default_rng([self.config.seed, self.epoch, int(index)])
 
-    def _box(self, frame: SyntheticFrame, inst: SyntheticInstance, ids: np.ndarray,
+    def _box(self, frame: SyntheticFrame, inst: SyntheticInstance, inst_mask: np.ndarray,
              T_raw: np.ndarray, image_size: tuple[int, int]) -> np.ndarray:
-        box = boxes_from_mask(ids, [inst.mask_id])[0]
+        box = box_from_binary_mask(inst_mask)
         if np.all(np.isfinite(box)):
             return box
         box = boxes_from_projection(self.vertices, frame.K, T_raw[None], image_size)[0]
@@ -424,7 +427,8 @@ class KeypointCropDataset(torch.utils.data.Dataset):
         T_raw = frame.T_cam_world @ inst.T_world_obj
         T = (canonicalize_pose(T_raw, self.symmetries_discrete, self.symmetries_continuous,
                                cfg.n_continuous) if cfg.sat else T_raw)
-        box = self._box(frame, inst, ids, T_raw, (image.shape[1], image.shape[0]))
+        inst_mask = ids == inst.mask_id
+        box = self._box(frame, inst, inst_mask, T_raw, (image.shape[1], image.shape[0]))
         S = cfg.crop_size
         if cfg.jitter:
             window = jitter_window(box, S, cfg.enlarge, rng, cfg.jitter_scale, cfg.jitter_shift)
@@ -435,7 +439,7 @@ class KeypointCropDataset(torch.utils.data.Dataset):
         if cfg.augment:
             crop = augment_crop(crop, rng, cfg.augmentation)
         labels = keypoint_labels(self.keypoints_3d, frame.K, T, window, cfg.levels)
-        visible = extract_crop((ids == inst.mask_id).astype(np.float32), window) >= 0.5
+        visible = extract_crop(inst_mask.astype(np.float32), window)
         full = rasterize_silhouette(self.vertices, self.faces, frame.K, T_raw, window)
 
         def t(a, dtype=torch.float32):

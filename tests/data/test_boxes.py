@@ -1,7 +1,13 @@
 import numpy as np
 import pytest
 
-from dkpmv.data.boxes import box_sizes, boxes_from_mask, boxes_from_projection, clip_boxes
+from dkpmv.data.boxes import (
+    box_from_binary_mask,
+    box_sizes,
+    boxes_from_mask,
+    boxes_from_projection,
+    clip_boxes,
+)
 from dkpmv.geometry.transforms import make_transform
 
 
@@ -54,3 +60,10 @@ def test_mask_and_projection_boxes_agree_on_renders(rendered_gear):
             np.testing.assert_allclose(proj[m], full, atol=1.5)  # pixel sampling of tips
             checked += 1
     assert checked >= 9
+
+
+def test_binary_mask_box_matches_labelled():
+    rng = np.random.default_rng(0)
+    m = (rng.random((30, 40)) > 0.97).astype(np.int32) * 3
+    np.testing.assert_array_equal(box_from_binary_mask(m == 3), boxes_from_mask(m, [3])[0])
+    assert np.isnan(box_from_binary_mask(np.zeros((4, 4), bool))).all()

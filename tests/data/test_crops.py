@@ -1,3 +1,4 @@
+import cv2
 import numpy as np
 import pytest
 import torch
@@ -12,6 +13,7 @@ from dkpmv.data.crops import (
     scene_key,
     split_frames,
 )
+from dkpmv.data.image_ops import extract_crop
 from dkpmv.geometry.camera import project_points
 from dkpmv.geometry.crop import CropWindow
 from dkpmv.geometry.transforms import invert_transform
@@ -91,19 +93,28 @@ def test_keypoints_of_visible_surface_fall_inside_instance_masks(rendered_gear, 
     assert hits / total > 0.95
 
 
+def _stride4(mask_image: np.ndarray, window: CropWindow) -> np.ndarray:
+    crop = extract_crop(mask_image.astype(np.float32), window)
+    return cv2.resize(crop, (S // 4, S // 4), interpolation=cv2.INTER_AREA) >= 0.5
+
+
 def test_masks_match_the_render(rendered_gear, gear):
-    """Visible mask = the instance's pixels; full mask (rasterised mesh) = its unoccluded
-    render, both at stride 4."""
+    """Visible mask = the instance's rendered pixels; full mask (rasterised mesh) = its
+    unoccluded render; both at stride 4."""
     obj_dir, piles = rendered_gear
-    ds = KeypointCropDataset(obj_dir, gear, _cfg(augment=False, jitter=False))
+    ds = KeypointCropDataset(obj_dir, gear, _cfg(augment=False))
+    ious = []
     for i in range(len(ds)):
         item = ds[i]
+        _, stem, key = ds.describe(i)
+        pile, m = piles[int(stem[:6])], int(key.split("_")[1]) - 2
+        window = CropWindow.from_array(item["crop"].numpy())
         vis, full = item["mask_visible"].numpy() > 0, item["mask_full"].numpy() > 0
-        assert vis.sum() > 0
-        assert (vis & full).sum() >= 0.9 * vis.sum()  # visible part of the silhouette
-        if float(item["visibility"]) > 0.97:
-            iou = (vis & full).sum() / (vis | full).sum()
-            assert iou > 0.8
+        np.testing.assert_array_equal(vis, _stride4(pile.ids == m + 1, window))
+        ref = _stride4(pile.full[m], window)
+        ious.append((full & ref).sum() / (full | ref).sum())
+        assert (vis & full).sum() >= 0.95 * vis.sum()  # the visible part of the silhouette
+    assert min(ious) > 0.8 and np.mean(ious) > 0.86, ious
 
 
 def test_codes_decode_to_within_half_a_cell(rendered_gear, gear):
