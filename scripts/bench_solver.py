@@ -2,7 +2,8 @@
 
 Simulates ROBI-like multi-view keypoints (dkpmv.pose.simulation), runs every method on
 the same cases in one process on ONE CPU thread, prints a table and writes one JSON per
-setting to ``output_dir``.
+setting to ``output_dir``. Times are per instance: wall clock and process CPU time (the
+latter is robust to other processes sharing the machine).
 
     python scripts/bench_solver.py               # full (make bench)
     python scripts/bench_solver.py quick=true    # quick (make demo)
@@ -72,13 +73,14 @@ class OracleSolver:
         self.config = SolverConfig(loss="linear", max_nfev=50)
 
     def estimate_case(self, case):
-        t0 = time.perf_counter()
         res = refine_pose(case.obs, case.model_points, case.T_world_obj, self.config,
                           observations=case.true_inliers)
-        return res.T_world_obj, True, 1e3 * (time.perf_counter() - t0)
+        return res.T_world_obj, True
 
 
-def summarize(errors: dict[str, np.ndarray], times_ms: np.ndarray) -> dict[str, float]:
+def summarize(
+    errors: dict[str, np.ndarray], times_ms: np.ndarray, cpu_ms: np.ndarray
+) -> dict[str, float]:
     """Recalls (%), median errors and time statistics of one method on one setting."""
     r, t, add, diam = errors["rot"], errors["trans"], errors["add"], errors["diameter"]
     return {
@@ -90,6 +92,8 @@ def summarize(errors: dict[str, np.ndarray], times_ms: np.ndarray) -> dict[str, 
         "failures": int(np.sum(~errors["success"])),
         "median_ms": float(np.median(times_ms)),
         "p90_ms": float(np.percentile(times_ms, 90)),
+        "median_cpu_ms": float(np.median(cpu_ms)),
+        "p90_cpu_ms": float(np.percentile(cpu_ms, 90)),
     }
 
 
@@ -102,16 +106,16 @@ def run_setting(name, sim: SimulationConfig, solvers: dict, oracle: bool, n: int
         methods["oracle"] = OracleSolver()
     out = {}
     for mname, solver in methods.items():
-        rot, trans, add, ok, ms = [], [], [], [], []
+        rot, trans, add, ok, ms, cpu = [], [], [], [], [], []
         for case in tqdm(cases, desc=f"{name} {mname}", leave=False, disable=None):
+            t0, c0 = time.perf_counter(), time.process_time()
             if isinstance(solver, OracleSolver):
-                T, success, dt = solver.estimate_case(case)
+                T, success = solver.estimate_case(case)
             else:
-                t0 = time.perf_counter()
                 est = solver.estimate(case.obs, case.model_points)
-                dt = 1e3 * (time.perf_counter() - t0)
                 T, success = est.T_world_obj, est.success
-            ms.append(dt)
+            ms.append(1e3 * (time.perf_counter() - t0))
+            cpu.append(1e3 * (time.process_time() - c0))
             ok.append(bool(success))
             if success:
                 rot.append(float(rotation_error_deg(T, case.T_world_obj)))
@@ -123,21 +127,22 @@ def run_setting(name, sim: SimulationConfig, solvers: dict, oracle: bool, n: int
                 add.append(np.inf)
         errors = {"rot": np.array(rot), "trans": np.array(trans), "add": np.array(add),
                   "success": np.array(ok), "diameter": cases[0].diameter}
-        out[mname] = summarize(errors, np.array(ms))
+        out[mname] = summarize(errors, np.array(ms), np.array(cpu))
     return out
 
 
 def format_table(results: dict[str, dict[str, dict]]) -> str:
     """Markdown table: one row per (setting, method)."""
     head = ("| setting | method | (5mm,10°) % | (2mm,3°) % | ADD<0.1d % | med rot ° | "
-            "med trans mm | med ms | p90 ms |")
-    lines = [head, "|" + "---|" * 9]
+            "med trans mm | med ms | p90 ms | med CPU ms |")
+    lines = [head, "|" + "---|" * 10]
     for setting, methods in results.items():
         for m, s in methods.items():
             lines.append(
                 f"| {setting} | {m} | {s['recall_5mm_10deg']:.1f} | {s['recall_2mm_3deg']:.1f} | "
                 f"{s['recall_add_0.1d']:.1f} | {s['median_rot_deg']:.2f} | "
-                f"{s['median_trans_mm']:.2f} | {s['median_ms']:.1f} | {s['p90_ms']:.1f} |"
+                f"{s['median_trans_mm']:.2f} | {s['median_ms']:.1f} | {s['p90_ms']:.1f} | "
+                f"{s['median_cpu_ms']:.1f} |"
             )
     return "\n".join(lines)
 

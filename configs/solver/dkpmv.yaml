@@ -6,6 +6,7 @@ config:
   tau1_px: 8.0
   pair_score: msac
   max_view_pairs: 28
+  stage1_score_points: 64
   stage1_refits: 1
   tau2_mm: 4.0
   stage2_batch: 64
@@ -14,6 +15,7 @@ config:
   stage2_refits: 2
   refine: true
   refine_tau_px: null
+  refine_rounds: 2
   loss: huber
   f_scale_px: 2.0
   max_nfev: 30

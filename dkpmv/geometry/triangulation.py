@@ -65,7 +65,7 @@ def viewing_rays(
     t = T_cam_world[..., :3, 3]
     centers = -np.einsum("...ji,...j->...i", R, t)
     d_cam = np.concatenate([xn, np.ones(xn.shape[:-1] + (1,))], axis=-1)
-    dirs = np.einsum("...ji,...nj->...ni", R, d_cam)  # R^T d
+    dirs = d_cam @ R  # rows (R^T d)^T
     return centers, dirs
 
 

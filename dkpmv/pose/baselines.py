@@ -20,7 +20,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from dkpmv.geometry.transforms import invert_transform, rotation_from_axis_angle
-from dkpmv.pose.refine import refine_pose
+from dkpmv.pose.refine import run_stage3
 from dkpmv.pose.solver import check_model_points, finalize_estimate
 from dkpmv.pose.stage1 import reprojection_errors
 from dkpmv.pose.types import MultiViewKeypoints, PoseEstimate, SolverConfig
@@ -144,7 +144,7 @@ class Min3PSolver:
         if cfg.refine:
             with warnings.catch_warnings(), np.errstate(all="ignore"):
                 warnings.simplefilter("ignore", RuntimeWarning)
-                T = refine_pose(obs, P, T, cfg.stage3).T_world_obj
+                T = run_stage3(obs, P, T, cfg.stage3).T_world_obj
             timings["stage3"] = 1e3 * (time.perf_counter() - t1)
         return finalize_estimate(obs, P, T, cfg.stage3.tau1_px, None, timings)
 
@@ -195,6 +195,6 @@ class PnPFusionSolver:
         if cfg.refine:
             with warnings.catch_warnings(), np.errstate(all="ignore"):
                 warnings.simplefilter("ignore", RuntimeWarning)
-                T = refine_pose(obs, P, T, cfg.stage3).T_world_obj
+                T = run_stage3(obs, P, T, cfg.stage3).T_world_obj
             timings["stage3"] = 1e3 * (time.perf_counter() - t2)
         return finalize_estimate(obs, P, T, cfg.stage3.tau1_px, None, timings)

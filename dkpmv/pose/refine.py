@@ -17,7 +17,14 @@ from dkpmv.geometry.epipolar import skew
 from dkpmv.pose.stage1 import reprojection_errors
 from dkpmv.pose.types import MultiViewKeypoints, SolverConfig
 
-__all__ = ["RefineResult", "so3_exp", "so3_left_jacobian", "refine_pose", "gate_observations"]
+__all__ = [
+    "RefineResult",
+    "so3_exp",
+    "so3_left_jacobian",
+    "gate_observations",
+    "refine_pose",
+    "run_stage3",
+]
 
 
 @dataclass
@@ -71,58 +78,76 @@ def gate_observations(
 
 
 class _Problem:
-    """Residuals and Jacobian of the reprojection cost, sharing work between the two."""
+    """Residuals (2L,) and Jacobian (2L, 6) of the reprojection cost on L observations.
+
+    Cameras are applied to all N model points in one GEMM and the observed (view, point)
+    entries gathered; the Jacobian reuses the residual pass's intermediates.
+    """
 
     def __init__(self, obs, model_points, observations, R0):
-        v, n = np.nonzero(observations)
+        self.v, self.n = np.nonzero(observations)
         self.R0 = R0
-        self.P = model_points[n]  # (L, 3)
-        self.Rv = obs.T_cam_world[v, :3, :3]  # (L, 3, 3)
-        self.tv = obs.T_cam_world[v, :3, 3]  # (L, 3)
-        Kv = obs.K[v]
+        self.P = model_points
+        Rc = obs.T_cam_world[:, :3, :3]
+        self.A_all = Rc.reshape(-1, 3).T  # (3, 3V): stacked camera rotations, transposed
+        self.t_all = obs.T_cam_world[:, :3, 3].reshape(-1)  # (3V,)
+        self.Rv = Rc[self.v]  # (L, 3, 3)
+        Kv = obs.K[self.v]
         self.fx, self.fy = Kv[:, 0, 0], Kv[:, 1, 1]
         self.s, self.cx, self.cy = Kv[:, 0, 1], Kv[:, 0, 2], Kv[:, 1, 2]
-        self.x = obs.keypoints[v, n]  # (L, 2)
-        self.sw = np.sqrt(obs.weight_array()[v, n])  # (L,)
+        self.x = obs.keypoints[self.v, self.n]  # (L, 2)
+        self.sw = np.sqrt(obs.weight_array()[self.v, self.n])  # (L,)
+        self.V = Rc.shape[0]
         self._key = None
 
-    def _eval(self, params):
+    def _forward(self, params):
         key = params.tobytes()
         if key == self._key:
             return
         self._key = key
         omega, t = params[:3], params[3:]
-        R = so3_exp(omega) @ self.R0
-        q = self.P @ R.T  # rotated model points (L, 3)
-        xc = np.einsum("lij,lj->li", self.Rv, q + t) + self.tv
-        z = np.where(np.abs(xc[:, 2]) > 1e-9, xc[:, 2], 1e-9)
-        a, b = xc[:, 0] / z, xc[:, 1] / z
-        u = self.fx * a + self.s * b + self.cx
-        w = self.fy * b + self.cy
+        self.R = so3_exp(omega) @ self.R0
+        q = self.P @ self.R.T  # (N, 3) rotated model points
+        xc = ((q + t) @ self.A_all + self.t_all).reshape(len(q), self.V, 3)[self.n, self.v]
+        z = xc[:, 2]
+        self.z = np.where(np.abs(z) > 1e-9, z, 1e-9)
+        self.a, self.b = xc[:, 0] / self.z, xc[:, 1] / self.z
+        self.q = q[self.n]
+        u = self.fx * self.a + self.s * self.b + self.cx
+        w = self.fy * self.b + self.cy
         res = np.empty((len(u), 2))
         res[:, 0] = self.sw * (u - self.x[:, 0])
         res[:, 1] = self.sw * (w - self.x[:, 1])
-        self._res = res.reshape(-1)
-        # d pi / d xc (L, 2, 3), then through R_v: A = J_pi R_v.
-        Jpi = np.zeros((len(u), 2, 3))
-        Jpi[:, 0, 0] = self.fx / z
-        Jpi[:, 0, 1] = self.s / z
-        Jpi[:, 0, 2] = -(self.fx * a + self.s * b) / z
-        Jpi[:, 1, 1] = self.fy / z
-        Jpi[:, 1, 2] = -self.fy * b / z
-        A = np.einsum("lij,ljk->lik", Jpi, self.Rv) * self.sw[:, None, None]
-        J = np.empty((len(u), 2, 6))
-        J[:, :, 3:] = A
-        J[:, :, :3] = -np.cross(A, q[:, None, :]) @ so3_left_jacobian(omega)
-        self._jac = J.reshape(-1, 6)
+        self.res = res.reshape(-1)
 
     def residuals(self, params):
-        self._eval(params)
-        return self._res
+        self._forward(params)
+        return self.res
 
     def jacobian(self, params):
-        self._eval(params)
-        return self._jac
+        self._forward(params)
+        iz = self.sw / self.z
+        R0, R1, R2 = self.Rv[:, 0], self.Rv[:, 1], self.Rv[:, 2]
+        # Rows of d pi / d xc @ R_v (scaled by sqrt(w)): derivatives w.r.t. the world point.
+        du = iz[:, None] * (self.fx[:, None] * R0 + self.s[:, None] * R1
+                            - (self.fx * self.a + self.s * self.b)[:, None] * R2)
+        dv = iz[:, None] * (self.fy[:, None] * (R1 - self.b[:, None] * R2))
+        J = np.empty((len(iz), 2, 6))
+        J[:, 0, 3:] = du
+        J[:, 1, 3:] = dv
+        # d(world point)/d omega = -[q]_x J_l: row g -> (g x q) J_l  (g^T [q]_x = (g x q)^T).
+        Jl = so3_left_jacobian(self.params_omega(params))
+        q = self.q
+        for k, g in ((0, du), (1, dv)):
+            gxq = np.stack([g[:, 1] * q[:, 2] - g[:, 2] * q[:, 1],
+                            g[:, 2] * q[:, 0] - g[:, 0] * q[:, 2],
+                            g[:, 0] * q[:, 1] - g[:, 1] * q[:, 0]], axis=1)
+            J[:, k, :3] = -(gxq @ Jl)
+        return J.reshape(-1, 6)
+
+    @staticmethod
+    def params_omega(params):
+        return params[:3]
 
 
 def refine_pose(
@@ -150,7 +175,7 @@ def refine_pose(
     sol = least_squares(
         prob.residuals, x0, jac=prob.jacobian, method="trf", loss=config.loss,
         f_scale=config.f_scale_px, max_nfev=config.max_nfev, x_scale="jac",
-        ftol=1e-10, xtol=1e-10, gtol=1e-10,
+        ftol=1e-8, xtol=1e-8, gtol=1e-8,
     )
     if not np.all(np.isfinite(sol.x)):
         return RefineResult(T_init, observations, int(sol.nfev), False, "non-finite solution")
@@ -158,3 +183,25 @@ def refine_pose(
     T[:3, :3] = so3_exp(sol.x[:3]) @ T_init[:3, :3]
     T[:3, 3] = sol.x[3:]
     return RefineResult(T, observations, int(sol.nfev), True, str(sol.message))
+
+
+def run_stage3(
+    obs: MultiViewKeypoints, model_points: np.ndarray, T_init: np.ndarray, config: SolverConfig
+) -> RefineResult:
+    """Stage 3 as the solvers run it: ``config.refine_rounds`` rounds of :func:`refine_pose`.
+
+    Round 1 gates the observations at ``refine_tau_px`` (default 2 tau1) around T_init;
+    each later round re-gates at tau1 around the previous round's pose, so observations
+    the coarse pose could not yet tell apart are decided by the better one.
+    """
+    res = refine_pose(obs, model_points, T_init, config)
+    for _ in range(config.refine_rounds - 1):
+        if not res.success:
+            break
+        gate = gate_observations(obs, model_points, res.T_world_obj, config.tau1_px)
+        nxt = refine_pose(obs, model_points, res.T_world_obj, config, observations=gate)
+        if not nxt.success:
+            break
+        res = RefineResult(nxt.T_world_obj, nxt.observations, res.nfev + nxt.nfev, True,
+                           nxt.message)
+    return res

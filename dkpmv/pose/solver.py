@@ -13,7 +13,7 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 
-from dkpmv.pose.refine import refine_pose
+from dkpmv.pose.refine import run_stage3
 from dkpmv.pose.stage1 import reconstruct_points, reprojection_errors
 from dkpmv.pose.stage2 import align_points
 from dkpmv.pose.types import MultiViewKeypoints, PoseEstimate, SolverConfig
@@ -99,7 +99,7 @@ def estimate_pose(
             return est
         T = s2.T_world_obj
         if config.refine:
-            T = refine_pose(obs, P, T, config).T_world_obj
+            T = run_stage3(obs, P, T, config).T_world_obj
         timings["stage3"] = 1e3 * (time.perf_counter() - t2)
         return finalize_estimate(obs, P, T, config.tau1_px, s1.points, timings)
 

@@ -67,6 +67,24 @@ def reprojection_errors(
     return e
 
 
+def _pair_errors(K, T, kp, usable, pairs, shared):
+    """Reprojection errors (P, V, N) of each pair's two-view triangulation; inf if unusable."""
+    a, b = pairs[:, 0], pairs[:, 1]
+    tri = triangulate_two_view(K[a], T[a], kp[a], K[b], T[b], kp[b])  # (P, N, 3)
+    err = reprojection_errors(K, T, tri.points, kp, usable)  # (P, V, N)
+    err[~np.broadcast_to((tri.valid & shared)[:, None, :], err.shape)] = np.inf
+    return err
+
+
+def _pair_scores(K, T, kp, usable, pairs, shared, tau, kind):
+    """Score (P,) of every view pair: the paper's inliers / (1 + summed error), or MSAC."""
+    err = _pair_errors(K, T, kp, usable, pairs, shared)
+    inl = err < tau
+    if kind == "paper":
+        return inl.sum(axis=(1, 2)) / (1.0 + np.where(inl, err, 0.0).sum(axis=(1, 2)))
+    return np.where(inl, 1.0 - (err / tau) ** 2, 0.0).sum(axis=(1, 2))
+
+
 def reconstruct_points(
     obs: MultiViewKeypoints, config: SolverConfig, rng: np.random.Generator
 ) -> Stage1Result:
@@ -96,21 +114,20 @@ def reconstruct_points(
         return empty
     pairs, shared = pairs[keep], shared[keep]
 
-    a, b = pairs[:, 0], pairs[:, 1]
-    tri = triangulate_two_view(K[a], T[a], kp[a], K[b], T[b], kp[b])  # (P, N, 3)
-    ok = tri.valid & shared
-    err = reprojection_errors(K, T, tri.points, kp, usable)  # (P, V, N)
-    err = np.where(ok[:, None, :], err, np.inf)
     tau = config.tau1_px
-    inl = err < tau
-    if config.pair_score == "paper":
-        count = inl.sum(axis=(1, 2))
-        total = np.where(inl, err, 0.0).sum(axis=(1, 2))
-        score = count / (1.0 + total)
+    # Score the pairs on a random subset of the points seen in >= 2 views (all of them
+    # when few), then build the winner's inlier mask from every point.
+    cand = np.flatnonzero(usable.sum(axis=0) >= 2)
+    if len(pairs) > 1 and len(cand) > config.stage1_score_points:
+        sub = np.sort(rng.choice(cand, size=config.stage1_score_points, replace=False))
     else:
-        score = np.where(inl, 1.0 - (err / tau) ** 2, 0.0).sum(axis=(1, 2))
+        sub = cand
+    score = _pair_scores(K, T, kp[:, sub], usable[:, sub], pairs, shared[:, sub], tau,
+                         config.pair_score)
     best = int(np.argmax(score))  # first maximum: deterministic
-    mask = inl[best]
+    a, b = pairs[:, 0], pairs[:, 1]
+    err = _pair_errors(K, T, kp, usable, pairs[best : best + 1], shared[best : best + 1])[0]
+    mask = err < tau
 
     weights = obs.weight_array()
     res = triangulate_multiview(K, T, kp, mask=mask, weights=weights)

@@ -104,6 +104,8 @@ class SolverConfig:
         pair_score: stage-1 view-pair score: "paper" (inliers / (1 + summed inlier
             error), the paper's) or "msac" (sum over observations of max(0, 1 - e²/tau1²)).
         max_view_pairs: pairs evaluated when V > 8 (sampled); with V <= 8 every pair is.
+        stage1_score_points: points (seen in >= 2 views, drawn at random) on which the
+            pairs are scored; the winning pair's inlier mask uses every point.
         stage1_refits: re-gating/re-triangulation rounds after the first multi-view DLT.
         tau2_mm: stage-2 inlier threshold on the 3D alignment residual, mm.
         stage2_batch: 3-point hypotheses drawn and scored per batch.
@@ -113,6 +115,8 @@ class SolverConfig:
         refine: run stage 3 (nonlinear reprojection refinement); False is "w/o NO".
         refine_tau_px: gate for the (point, view) pairs entering stage 3, applied to the
             reprojection error at the stage-2 pose; None uses 2 * tau1_px.
+        refine_rounds: refinement rounds; rounds after the first re-gate at tau1_px
+            around the previous round's pose.
         loss: robust loss of stage 3: "linear", "huber", "soft_l1" or "cauchy".
         f_scale_px: robust loss scale, px.
         max_nfev: cap on residual evaluations in stage 3.
@@ -122,6 +126,7 @@ class SolverConfig:
     tau1_px: float = 8.0
     pair_score: str = "msac"
     max_view_pairs: int = 28
+    stage1_score_points: int = 64
     stage1_refits: int = 1
     tau2_mm: float = 4.0
     stage2_batch: int = 64
@@ -130,6 +135,7 @@ class SolverConfig:
     stage2_refits: int = 2
     refine: bool = True
     refine_tau_px: float | None = None
+    refine_rounds: int = 2
     loss: str = "huber"
     f_scale_px: float = 2.0
     max_nfev: int = 30
@@ -144,7 +150,8 @@ class SolverConfig:
             raise ValueError(
                 f"SolverConfig.stage2_confidence: expected < 1, got {self.stage2_confidence}"
             )
-        for name in ("max_view_pairs", "stage2_batch", "stage2_max_hypotheses", "max_nfev"):
+        for name in ("max_view_pairs", "stage1_score_points", "stage2_batch",
+                     "stage2_max_hypotheses", "max_nfev", "refine_rounds"):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"SolverConfig.{name}: expected >= 1, got {getattr(self, name)}")
         for name in ("stage1_refits", "stage2_refits"):

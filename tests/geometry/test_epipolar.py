@@ -37,9 +37,10 @@ def test_sampson_zero_for_true_correspondences(seed):
     F = fundamental_from_cameras(K[0], T[0], K[1], T[1])
     d = sampson_distance(F, uv[0], uv[1])
     assert np.all(d < 1e-6)
-    # A point moved off its epipolar line has a clearly positive distance.
-    moved = uv[1] + np.array([5.0, -5.0])
-    assert np.median(sampson_distance(F, uv[0], moved)) > 0.1
+    # A point moved 5 px off its epipolar line has a clearly positive distance.
+    lines = np.concatenate([uv[0], np.ones((40, 1))], axis=1) @ F.T
+    normal = lines[:, :2] / np.linalg.norm(lines[:, :2], axis=1, keepdims=True)
+    assert np.all(sampson_distance(F, uv[0], uv[1] + 5.0 * normal) > 1.0)
 
 
 def test_fundamental_batched_and_shape_errors():

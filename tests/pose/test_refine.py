@@ -1,0 +1,68 @@
+import numpy as np
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from dkpmv.geometry.transforms import rotation_angle_deg
+from dkpmv.pose import SolverConfig, refine_pose
+from dkpmv.pose.refine import _Problem, run_stage3, so3_exp, so3_left_jacobian
+from dkpmv.pose.simulation import SimulationConfig, simulate_case
+
+
+@settings(max_examples=20, deadline=None)
+@given(st.integers(0, 2**32 - 1))
+def test_analytic_jacobian_matches_finite_differences(seed):
+    rng = np.random.default_rng(seed)
+    case = simulate_case(SimulationConfig(num_views=3, num_points=24), rng)
+    w = rng.uniform(0.2, 1.0, case.obs.visible.shape)
+    obs = type(case.obs)(case.obs.keypoints, case.obs.visible, case.obs.K,
+                         case.obs.T_cam_world, weights=w)
+    prob = _Problem(obs, case.model_points, obs.usable(), case.T_world_obj[:3, :3])
+    x = np.concatenate([rng.normal(0, 0.3, 3), case.T_world_obj[:3, 3] + rng.normal(0, 2, 3)])
+    J = prob.jacobian(x).copy()
+    Jn = np.empty_like(J)
+    for i in range(6):
+        d = np.zeros(6)
+        d[i] = 1e-6
+        Jn[:, i] = (prob.residuals(x + d) - prob.residuals(x - d)) / 2e-6
+    np.testing.assert_allclose(J, Jn, rtol=1e-4, atol=1e-4 * np.abs(J).max())
+
+
+def test_so3_helpers():
+    rng = np.random.default_rng(0)
+    for omega in [np.zeros(3), 1e-9 * np.ones(3), rng.normal(size=3)]:
+        R = so3_exp(omega)
+        np.testing.assert_allclose(R @ R.T, np.eye(3), atol=1e-12)
+        q = rng.normal(size=3)
+        # d(exp(w) q)/dw = -[exp(w) q]_x J_l(w), checked numerically.
+        num = np.stack([(so3_exp(omega + e) @ q - so3_exp(omega - e) @ q) / 2e-6
+                        for e in 1e-6 * np.eye(3)], axis=1)
+        p = R @ q
+        Px = np.array([[0, -p[2], p[1]], [p[2], 0, -p[0]], [-p[1], p[0], 0]])
+        np.testing.assert_allclose(-Px @ so3_left_jacobian(omega), num, atol=1e-6)
+
+
+def test_refinement_recovers_perturbed_pose_and_is_robust():
+    case = simulate_case(SimulationConfig(num_views=4, num_points=128, noise_px=0.0,
+                                          outlier_ratio=0.2), np.random.default_rng(5))
+    T0 = case.T_world_obj.copy()
+    T0[:3, :3] = so3_exp(np.array([0.01, -0.01, 0.005])) @ T0[:3, :3]
+    T0[:3, 3] += [0.5, -0.5, 1.0]
+    truth = case.true_inliers
+    res = refine_pose(case.obs, case.model_points, T0, SolverConfig(loss="linear"),
+                      observations=truth)
+    assert res.success
+    assert rotation_angle_deg(res.T_world_obj[:3, :3], case.T_world_obj[:3, :3]) < 1e-4
+    assert np.linalg.norm(res.T_world_obj[:3, 3] - case.T_world_obj[:3, 3]) < 1e-4
+    # With outliers in the cost a robust loss stays close; the two-round stage 3 even more.
+    robust = run_stage3(case.obs, case.model_points, T0, SolverConfig(loss="cauchy"))
+    assert np.linalg.norm(robust.T_world_obj[:3, 3] - case.T_world_obj[:3, 3]) < 0.05
+
+
+def test_refinement_with_too_few_observations_returns_init():
+    case = simulate_case(SimulationConfig(num_views=2, num_points=8), np.random.default_rng(1))
+    mask = np.zeros_like(case.obs.visible)
+    mask[0, 0] = True
+    res = refine_pose(case.obs, case.model_points, case.T_world_obj, SolverConfig(),
+                      observations=mask)
+    assert not res.success and res.message
+    np.testing.assert_array_equal(res.T_world_obj, case.T_world_obj)
