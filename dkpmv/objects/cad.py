@@ -89,15 +89,16 @@ def gear(teeth: int = 14, module: float = 2.5, width: float = 8.0, bore: float =
     r_pitch = module * teeth / 2.0
     r_tip, r_root = r_pitch + module, r_pitch - 1.25 * module
     pitch_angle = 2.0 * np.pi / teeth
-    # Half-angle of a tooth at root and tip; each tooth centred on angle k·pitch_angle so
-    # the outline is mirror-symmetric about the x axis.
-    half_root, half_tip = 0.29 * pitch_angle, 0.14 * pitch_angle
+    # Tooth half-angles at root, pitch and tip radius (an involute-like bulged taper, tooth
+    # thickness ~ half the circular pitch on the pitch circle). Each tooth is centred on
+    # angle k·pitch_angle, so the outline is mirror-symmetric about the x axis.
+    flank = ((r_root, 0.30), (r_pitch, 0.25), (r_tip, 0.15))
     pts = []
     for k in range(teeth):
         c = k * pitch_angle
-        for r, h in ((r_root, -half_root), (r_tip, -half_tip), (r_tip, half_tip),
-                     (r_root, half_root)):
-            pts.append((r * np.cos(c + h), r * np.sin(c + h)))
+        side = [(r, -h * pitch_angle) for r, h in flank]
+        side += [(r, h * pitch_angle) for r, h in reversed(flank)]
+        pts += [(r * np.cos(c + a), r * np.sin(c + a)) for r, a in side]
         # Root arc between this tooth and the next, one midpoint.
         m = c + pitch_angle / 2.0
         pts.append((r_root * np.cos(m), r_root * np.sin(m)))

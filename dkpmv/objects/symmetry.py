@@ -83,21 +83,20 @@ def discrete_from_bop(entries: Sequence[Sequence[float]]) -> list[np.ndarray]:
 
 
 def dedupe_transforms(T: np.ndarray, atol_rot: float = 1e-6, atol_t: float = 1e-4) -> np.ndarray:
-    """Drop near-duplicate transforms from (M, 4, 4), keeping the first of each; (M', 4, 4)."""
+    """Drop duplicate transforms from (M, 4, 4), keeping the first of each, in order.
+
+    Two transforms are duplicates when their rotation entries agree on a grid of step
+    ``atol_rot`` and their translations on a grid of step ``atol_t`` (vectorised: one
+    ``np.unique`` over the quantised entries)."""
     T = check_transforms(T, "T")
     if T.ndim != 3:
         raise ValueError(f"T: expected shape (M, 4, 4), got {T.shape}")
-    keep: list[int] = []
-    for i in range(len(T)):
-        if keep:
-            K = T[keep]
-            same = (np.abs(K[:, :3, :3] - T[i, :3, :3]).max(axis=(1, 2)) <= atol_rot) & (
-                np.abs(K[:, :3, 3] - T[i, :3, 3]).max(axis=1) <= atol_t
-            )
-            if same.any():
-                continue
-        keep.append(i)
-    return T[keep]
+    keys = np.concatenate(
+        [np.round(T[:, :3, :3].reshape(-1, 9) / atol_rot), np.round(T[:, :3, 3] / atol_t)],
+        axis=1,
+    ).astype(np.int64)
+    _, first = np.unique(keys, axis=0, return_index=True)
+    return T[np.sort(first)]
 
 
 def enumerate_symmetries(
