@@ -20,7 +20,6 @@ once per epoch for fresh augmentation.
 from __future__ import annotations
 
 import math
-import re
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
@@ -103,9 +102,8 @@ class CropConfig:
         num_keypoints: N, FPS keypoints of the model (``obj.keypoints(N)``).
         levels: L, bits per axis of the cell codes (a 2^L grid, 2^L <= S).
         enlarge: square side = enlarge * max(box w, box h).
-        jitter: randomise the box (training) or not (validation).
-        jitter_scale: side multiplied by U(1 - s, 1 + s).
-        jitter_shift: centre moved by U(-f, f) * (box w, box h).
+        jitter: box jitter magnitude j (training; 0 = none, validation): the centre moves
+            by U(-j, j) x (box w, box h) and the side is scaled by U(1 - j, 1 + j).
         sat: label with the SAT-canonical pose (symmetric objects).
         augment: apply :class:`AugmentConfig` (training) or not (validation).
         augmentation: the photometric augmentation parameters.
@@ -120,9 +118,7 @@ class CropConfig:
     num_keypoints: int = 256
     levels: int = 6
     enlarge: float = 1.5
-    jitter: bool = True
-    jitter_scale: float = 0.15
-    jitter_shift: float = 0.1
+    jitter: float = 0.1
     sat: bool = True
     augment: bool = True
     augmentation: AugmentConfig = field(default_factory=AugmentConfig)
@@ -145,9 +141,9 @@ class CropConfig:
             raise ValueError(f"CropConfig.num_keypoints: expected >= 1, got {self.num_keypoints}")
         if not self.enlarge > 0:
             raise ValueError(f"CropConfig.enlarge: expected > 0, got {self.enlarge}")
-        if not (0 <= self.jitter_scale < 1 and 0 <= self.jitter_shift < 1):
-            raise ValueError(f"CropConfig.jitter_scale/jitter_shift: expected [0, 1), got "
-                             f"{self.jitter_scale}, {self.jitter_shift}")
+        if isinstance(self.jitter, bool) or not 0 <= self.jitter < 1:
+            raise ValueError(f"CropConfig.jitter: expected a magnitude in [0, 1), got "
+                             f"{self.jitter!r}")
         if not 0 <= self.min_visibility <= 1:
             raise ValueError(f"CropConfig.min_visibility: expected [0, 1], got "
                              f"{self.min_visibility}")
@@ -286,21 +282,20 @@ def augment_crop(crop: np.ndarray, rng: np.random.Generator, cfg: AugmentConfig)
 # --------------------------------------------------------------------------- frames / splits
 
 
-_DIGITS = re.compile(r"\d+")
-
-
 def scene_key(stem: str) -> str:
-    """The scene a synthetic frame stem belongs to: its first run of digits
-    (``"000012_03"`` and ``"scene_000012_view_3"`` -> ``"000012"``), else the stem."""
-    m = _DIGITS.search(stem)
-    return m.group(0) if m else stem
+    """The scene of a synthetic frame stem: the writer names frames ``<scene>_<view>``,
+    so the stem without a trailing ``_<digits>`` (``"000012_03"`` -> ``"000012"``); a stem
+    without that suffix is its own scene."""
+    head, sep, tail = stem.rpartition("_")
+    return head if sep and tail.isdigit() and head else stem
 
 
 def load_frames(source, sensor: str = "ensenso") -> list[tuple[Path, SyntheticFrame]]:
-    """(obj_dir, frame) pairs from a synthetic directory, a list of them, or frames.
+    """(obj_dir, frame) pairs from synthetic directories, frame stems or frames.
 
-    ``source``: a path, a sequence of paths, or a sequence of ``(obj_dir, SyntheticFrame)``
-    pairs / ``SyntheticFrame`` objects (whose files are located by their own paths).
+    ``source``: a path or a sequence whose items are directories (all their complete
+    frames), ``(obj_dir, stem)`` pairs, ``(obj_dir, SyntheticFrame)`` pairs or
+    ``SyntheticFrame`` objects (located by their own paths).
     """
     if isinstance(source, str | Path):
         source = [source]
@@ -310,6 +305,8 @@ def load_frames(source, sensor: str = "ensenso") -> list[tuple[Path, SyntheticFr
             out.append((item.image_path.parent, item))
         elif isinstance(item, tuple) and len(item) == 2 and isinstance(item[1], SyntheticFrame):
             out.append((Path(item[0]), item[1]))
+        elif isinstance(item, tuple) and len(item) == 2 and isinstance(item[1], str):
+            out.append((Path(item[0]), read_synthetic_frame(Path(item[0]), item[1], sensor)))
         else:
             obj_dir = Path(item)
             stems = list_synthetic_frames(obj_dir)
@@ -324,16 +321,18 @@ def split_frames(frames: Sequence, val_fraction: float, seed: int = 0,
                  key: Callable[[str], str] = scene_key) -> tuple[list, list]:
     """Hold out whole scenes for validation: (train, val) lists of the input items.
 
-    Items are frames, ``(obj_dir, frame)`` pairs or stems; their scene is ``key(stem)``
-    (together with the directory, when known). ``ceil(val_fraction * scenes)`` scenes,
-    chosen by ``default_rng(seed)``, go to validation; at least one stays in training.
+    Items are frames, ``(obj_dir, frame)`` / ``(obj_dir, stem)`` pairs or stems; their
+    scene is ``key(stem)`` (together with the directory, when known).
+    ``ceil(val_fraction * scenes)`` scenes, chosen by ``default_rng(seed)``, go to
+    validation; at least one stays in training.
     """
     if not 0 <= val_fraction < 1:
         raise ValueError(f"val_fraction: expected [0, 1), got {val_fraction}")
 
     def group(item) -> tuple[str, str]:
         if isinstance(item, tuple):
-            return str(item[0]), key(item[1].stem)
+            stem = item[1] if isinstance(item[1], str) else item[1].stem
+            return str(item[0]), key(stem)
         if isinstance(item, SyntheticFrame):
             return str(item.image_path.parent), key(item.stem)
         return "", key(str(item))
@@ -430,8 +429,8 @@ class KeypointCropDataset(torch.utils.data.Dataset):
         inst_mask = ids == inst.mask_id
         box = self._box(frame, inst, inst_mask, T_raw, (image.shape[1], image.shape[0]))
         S = cfg.crop_size
-        if cfg.jitter:
-            window = jitter_window(box, S, cfg.enlarge, rng, cfg.jitter_scale, cfg.jitter_shift)
+        if cfg.jitter > 0:
+            window = jitter_window(box, S, cfg.enlarge, rng, cfg.jitter, cfg.jitter)
         else:
             window = crop_window_from_box(box, S, cfg.enlarge)
 

@@ -170,7 +170,7 @@ def test_augmentation_deterministic_under_seed(rendered_gear, gear):
     c = KeypointCropDataset(obj_dir, gear, _cfg(seed=4))
     assert not torch.equal(a[0]["crop"], c[0]["crop"])  # jitter follows the seed
     # without jitter and augmentation the crop is the box's, whatever the seed
-    d, e = (KeypointCropDataset(obj_dir, gear, _cfg(seed=s, jitter=False, augment=False))
+    d, e = (KeypointCropDataset(obj_dir, gear, _cfg(seed=s, jitter=0.0, augment=False))
             for s in (0, 1))
     assert torch.equal(d[0]["image"], e[0]["image"])
 
@@ -194,6 +194,8 @@ def test_config_validation_and_round_trip():
         CropConfig(crop_size=66)
     with pytest.raises(ValueError, match="levels"):
         CropConfig(crop_size=64, levels=7)
+    with pytest.raises(ValueError, match="jitter"):
+        CropConfig(jitter=True)
     with pytest.raises(ValueError, match="contrast"):
         AugmentConfig(contrast=(2.0, 1.0))
     cfg = CropConfig(crop_size=96, levels=4, augmentation=AugmentConfig(blur_prob=0.9))
@@ -211,4 +213,8 @@ def test_split_holds_out_whole_scenes(rendered_gear):
     frames = load_frames(obj_dir)
     tr, va = split_frames(frames, 0.34, seed=0)
     assert len(va) == 2 and len(tr) == 1
-    assert scene_key("scene_000012_view_3") == "000012"
+    assert scene_key("scene_000012_view_3") == "scene_000012_view"
+    assert scene_key("000012") == "000012"
+    pairs = [(obj_dir, f.stem) for _, f in frames]
+    assert [f.stem for _, f in load_frames(pairs)] == [f.stem for _, f in frames]
+    assert [p[1] for p in split_frames(pairs, 0.34, seed=0)[1]] == [f.stem for _, f in va]
