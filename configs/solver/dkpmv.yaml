@@ -16,6 +16,7 @@ config:
   refine: true
   refine_tau_px: null
   refine_rounds: 2
+  refine_coarse_observations: 256
   loss: huber
   f_scale_px: 2.0
   max_nfev: 30

@@ -99,6 +99,7 @@ class _Problem:
         self.sw = np.sqrt(obs.weight_array()[self.v, self.n])  # (L,)
         self.V = Rc.shape[0]
         self._key = None
+        self._C0 = self._C1 = self._R2 = None
 
     def _forward(self, params):
         key = params.tobytes()
@@ -126,28 +127,25 @@ class _Problem:
 
     def jacobian(self, params):
         self._forward(params)
-        iz = self.sw / self.z
-        R0, R1, R2 = self.Rv[:, 0], self.Rv[:, 1], self.Rv[:, 2]
+        if self._C0 is None:
+            # Constant per observation: sqrt(w) (fx R_v[0] + s R_v[1]), sqrt(w) fy R_v[1].
+            sw = self.sw[:, None]
+            Rv = self.Rv
+            self._C0 = sw * (self.fx[:, None] * Rv[:, 0] + self.s[:, None] * Rv[:, 1])
+            self._C1 = sw * (self.fy[:, None] * Rv[:, 1])
+            self._R2 = sw * Rv[:, 2]
+        iz = (1.0 / self.z)[:, None]
         # Rows of d pi / d xc @ R_v (scaled by sqrt(w)): derivatives w.r.t. the world point.
-        du = iz[:, None] * (self.fx[:, None] * R0 + self.s[:, None] * R1
-                            - (self.fx * self.a + self.s * self.b)[:, None] * R2)
-        dv = iz[:, None] * (self.fy[:, None] * (R1 - self.b[:, None] * R2))
-        J = np.empty((len(iz), 2, 6))
+        du = iz * (self._C0 - (self.fx * self.a + self.s * self.b)[:, None] * self._R2)
+        dv = iz * (self._C1 - (self.fy * self.b)[:, None] * self._R2)
+        J = np.empty((len(self.z), 2, 6))
         J[:, 0, 3:] = du
         J[:, 1, 3:] = dv
-        # d(world point)/d omega = -[q]_x J_l: row g -> (g x q) J_l  (g^T [q]_x = (g x q)^T).
-        Jl = so3_left_jacobian(self.params_omega(params))
-        q = self.q
-        for k, g in ((0, du), (1, dv)):
-            gxq = np.stack([g[:, 1] * q[:, 2] - g[:, 2] * q[:, 1],
-                            g[:, 2] * q[:, 0] - g[:, 0] * q[:, 2],
-                            g[:, 0] * q[:, 1] - g[:, 1] * q[:, 0]], axis=1)
-            J[:, k, :3] = -(gxq @ Jl)
+        # d(world point)/d omega = -[q]_x J_l: row g -> -(g x q) J_l (g^T [q]_x = (g x q)^T).
+        nJl = -so3_left_jacobian(params[:3])
+        J[:, 0, :3] = np.cross(du, self.q) @ nJl
+        J[:, 1, :3] = np.cross(dv, self.q) @ nJl
         return J.reshape(-1, 6)
-
-    @staticmethod
-    def params_omega(params):
-        return params[:3]
 
 
 def refine_pose(
@@ -156,12 +154,13 @@ def refine_pose(
     T_init: np.ndarray,
     config: SolverConfig,
     observations: np.ndarray | None = None,
+    tol: float = 1e-8,
 ) -> RefineResult:
     """Refine T_init (4, 4) on ``observations`` (V, N) bool (default: gated at T_init).
 
     The gate keeps usable observations within ``config.refine_tau_px`` (default 2 tau1)
     of the initial pose's reprojection. Needs >= 3 observations (6 residuals); otherwise
-    T_init is returned with ``success=False``.
+    T_init is returned with ``success=False``. ``tol`` is the optimiser's ftol/xtol/gtol.
     """
     if observations is None:
         tau = config.refine_tau_px if config.refine_tau_px is not None else 2 * config.tau1_px
@@ -175,7 +174,7 @@ def refine_pose(
     sol = least_squares(
         prob.residuals, x0, jac=prob.jacobian, method="trf", loss=config.loss,
         f_scale=config.f_scale_px, max_nfev=config.max_nfev, x_scale="jac",
-        ftol=1e-8, xtol=1e-8, gtol=1e-8,
+        ftol=tol, xtol=tol, gtol=tol,
     )
     if not np.all(np.isfinite(sol.x)):
         return RefineResult(T_init, observations, int(sol.nfev), False, "non-finite solution")
@@ -190,11 +189,26 @@ def run_stage3(
 ) -> RefineResult:
     """Stage 3 as the solvers run it: ``config.refine_rounds`` rounds of :func:`refine_pose`.
 
-    Round 1 gates the observations at ``refine_tau_px`` (default 2 tau1) around T_init;
-    each later round re-gates at tau1 around the previous round's pose, so observations
-    the coarse pose could not yet tell apart are decided by the better one.
+    Round 1 gates the observations at ``refine_tau_px`` (default 2 tau1) around T_init
+    (with more than one round, on a random subset of at most
+    ``refine_coarse_observations`` of them); each later round re-gates at tau1 around the
+    previous round's pose, on all observations, so those the coarse pose could not yet
+    tell apart are decided by the better one.
     """
-    res = refine_pose(obs, model_points, T_init, config)
+    tau = config.refine_tau_px if config.refine_tau_px is not None else 2 * config.tau1_px
+    gate = gate_observations(obs, model_points, T_init, tau)
+    coarse = config.refine_coarse_observations
+    if config.refine_rounds > 1 and coarse and gate.sum() > coarse:
+        # The first round only has to bring the pose close enough for the tau1 re-gate:
+        # a random subset of the gated observations does that at a fraction of the cost.
+        rng = np.random.default_rng(config.seed)
+        keep = rng.choice(int(gate.sum()), size=coarse, replace=False)
+        sub = np.zeros(gate.size, dtype=bool)
+        sub[np.flatnonzero(gate.reshape(-1))[keep]] = True
+        gate = sub.reshape(gate.shape)
+    # A coarse first round (before a re-gate) needs no tight convergence.
+    first_tol = 1e-5 if config.refine_rounds > 1 else 1e-8
+    res = refine_pose(obs, model_points, T_init, config, observations=gate, tol=first_tol)
     for _ in range(config.refine_rounds - 1):
         if not res.success:
             break

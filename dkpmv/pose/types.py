@@ -117,6 +117,8 @@ class SolverConfig:
             reprojection error at the stage-2 pose; None uses 2 * tau1_px.
         refine_rounds: refinement rounds; rounds after the first re-gate at tau1_px
             around the previous round's pose.
+        refine_coarse_observations: with several rounds, the first one uses a random
+            subset of at most this many gated observations (0: all).
         loss: robust loss of stage 3: "linear", "huber", "soft_l1" or "cauchy".
         f_scale_px: robust loss scale, px.
         max_nfev: cap on residual evaluations in stage 3.
@@ -136,6 +138,7 @@ class SolverConfig:
     refine: bool = True
     refine_tau_px: float | None = None
     refine_rounds: int = 2
+    refine_coarse_observations: int = 256
     loss: str = "huber"
     f_scale_px: float = 2.0
     max_nfev: int = 30
@@ -154,7 +157,7 @@ class SolverConfig:
                      "stage2_max_hypotheses", "max_nfev", "refine_rounds"):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"SolverConfig.{name}: expected >= 1, got {getattr(self, name)}")
-        for name in ("stage1_refits", "stage2_refits"):
+        for name in ("stage1_refits", "stage2_refits", "refine_coarse_observations"):
             if int(getattr(self, name)) < 0:
                 raise ValueError(f"SolverConfig.{name}: expected >= 0, got {getattr(self, name)}")
         if self.refine_tau_px is not None and not float(self.refine_tau_px) > 0:
