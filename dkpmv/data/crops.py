@@ -55,6 +55,8 @@ __all__ = [
     "scene_key",
     "split_frames",
     "load_frames",
+    "draw_item",
+    "label_grid",
 ]
 
 #: Output stride of the mask labels (and of the network's mask heads).
@@ -459,3 +461,53 @@ class KeypointCropDataset(torch.utils.data.Dataset):
             "visibility": t(inst.visibility),
             "index": t(index, torch.int64),
         }
+
+
+# --------------------------------------------------------------------------- visual check
+
+_IN_ROI = (0, 230, 0)
+_OUT_ROI = (255, 40, 40)
+_VISIBLE = (60, 140, 255)
+_FULL = (255, 220, 0)
+
+
+def draw_item(item: dict, scale: int = 2) -> np.ndarray:
+    """RGB uint8 picture (S*scale, S*scale, 3) of one item: the (augmented) crop, the
+    keypoint labels (green: ROI bit 1, red: 0, drawn where they fall, clipped to the
+    border), the visible mask outline (blue) and the full silhouette outline (yellow)."""
+    from dkpmv.data.image_ops import INPUT_MEAN, INPUT_STD
+
+    img = item["image"].numpy().transpose(1, 2, 0) * INPUT_STD + INPUT_MEAN
+    img = np.clip(np.round(img * 255), 0, 255).astype(np.uint8)
+    S = img.shape[0]
+    big = cv2.resize(img, (S * scale, S * scale), interpolation=cv2.INTER_NEAREST)
+    for key, colour in (("mask_full", _FULL), ("mask_visible", _VISIBLE)):
+        m = cv2.resize(item[key].numpy().astype(np.uint8), (S * scale, S * scale),
+                       interpolation=cv2.INTER_NEAREST)
+        contours, _ = cv2.findContours(m, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+        cv2.drawContours(big, contours, -1, colour, 1)
+    uv = np.clip((item["keypoints"].numpy() + 0.5) * scale - 0.5, 0, S * scale - 1)
+    roi = item["roi"].numpy() > 0
+    for (u, v), r in zip(np.round(uv).astype(int), roi):
+        cv2.circle(big, (int(u), int(v)), max(1, scale), _IN_ROI if r else _OUT_ROI, -1)
+    return big
+
+
+def label_grid(dataset: KeypointCropDataset, indices: Sequence[int], cols: int = 4,
+               scale: int = 2) -> np.ndarray:
+    """RGB uint8 grid of :func:`draw_item` pictures of ``indices``, captioned with the
+    index and visibility."""
+    if not len(indices):
+        raise ValueError("indices: expected at least one item index")
+    tiles = []
+    for i in indices:
+        item = dataset[int(i)]
+        tile = draw_item(item, scale)
+        cv2.putText(tile, f"{int(i)} v={float(item['visibility']):.2f}", (3, 12),
+                    cv2.FONT_HERSHEY_SIMPLEX, 0.35, (255, 255, 255), 1, cv2.LINE_AA)
+        tiles.append(np.pad(tile, ((2, 2), (2, 2), (0, 0))))
+    cols = max(1, min(cols, len(tiles)))
+    rows = -(-len(tiles) // cols)
+    tiles += [np.zeros_like(tiles[0])] * (rows * cols - len(tiles))
+    return np.concatenate([np.concatenate(tiles[r * cols:(r + 1) * cols], axis=1)
+                           for r in range(rows)], axis=0)
