@@ -180,12 +180,21 @@ def get_object(name: str, models_root: str | Path | None = None) -> ObjectModel:
             file is missing, the procedural CAD model is used.
     """
     short = resolve_name(name)
-    root = None if models_root in (None, "") else str(Path(models_root).expanduser().resolve())
-    return _get_object_cached(short, root)
+    if models_root in (None, ""):
+        return _get_object_cached(short, None, None)
+    root = Path(models_root).expanduser().resolve()
+    # The files' state is part of the cache key: a mesh added or replaced later is seen.
+    stamp = tuple(
+        (p.stat().st_mtime_ns, p.stat().st_size) if p.is_file() else None
+        for p in (root / f"{OBJECT_NAMES[short]}.stl", root / "models_info.json")
+    )
+    if stamp[0] is None:  # no real mesh there: the (shared) procedural model
+        return _get_object_cached(short, None, None)
+    return _get_object_cached(short, str(root), stamp)
 
 
 @functools.cache
-def _get_object_cached(short: str, root: str | None) -> ObjectModel:
+def _get_object_cached(short: str, root: str | None, stamp: tuple | None) -> ObjectModel:
     robi = OBJECT_NAMES[short]
     obj_id = list(OBJECT_NAMES).index(short) + 1
     discrete, continuous = _catalogue_symmetries(short)
@@ -199,9 +208,9 @@ def _get_object_cached(short: str, root: str | None) -> ObjectModel:
             continuous = [dict(s) for s in entry.get("symmetries_continuous", [])]
         elif discrete or continuous:
             warnings.warn(
-                f"{stl}: no models_info.json next to it; using the catalogue symmetries of "
-                f"{robi}, which assume the procedural model's frame (symmetry axis = z "
-                f"through the bounding-box centre)", stacklevel=3)
+                f"{stl}: no models_info.json entry for obj_id {obj_id}; using the catalogue "
+                f"symmetries of {robi}, which assume the procedural model's frame (symmetry "
+                f"axis = z through the bounding-box centre)", stacklevel=3)
         return ObjectModel(short, robi, obj_id, mesh, discrete, continuous, source=str(stl))
     mesh = build_procedural_mesh(short)
     return ObjectModel(short, robi, obj_id, mesh, discrete, continuous, source="procedural")
