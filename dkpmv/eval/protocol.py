@@ -51,7 +51,7 @@ __all__ = [
 
 VISIBILITY_THRESHOLD = 0.75
 AGGREGATIONS = ("max", "mean", "min", "any_view", "all_views")
-"""``max``: best view; ``mean``: mean over the chosen views (missing = 0); ``min``: worst
+"""``max``: best view; ``mean``: mean over the chosen views that give a score; ``min``: worst
 view. ``any_view`` / ``all_views`` are readable aliases of ``max`` / ``min`` (with a strict
 threshold, "visible enough in some view" is exactly "max > threshold")."""
 DEFAULT_AGGREGATION = "max"
@@ -60,15 +60,17 @@ DEFAULT_AGGREGATION = "max"
 def visibility_matrix(
     view_visibilities: Sequence[Mapping[int, float]], instance_ids: Sequence[int]
 ) -> np.ndarray:
-    """(G, V) visibility scores of ``instance_ids`` in each view; missing entries are 0.
+    """(G, V) visibility scores of ``instance_ids`` in each view; NaN where a view gives none.
 
-    ``view_visibilities[v]`` maps instance id -> visibility in view v (``RobiView.visibility``).
+    ``view_visibilities[v]`` maps instance id -> visibility in view v (``RobiView.visibility``);
+    this equals stacking ``RobiScene.visibility(i)`` over the instances.
     """
     ids = list(instance_ids)
-    vis = np.zeros((len(ids), len(view_visibilities)))
+    vis = np.full((len(ids), len(view_visibilities)), np.nan)
     for v, vv in enumerate(view_visibilities):
         for g, i in enumerate(ids):
-            vis[g, v] = float(vv.get(i, 0.0))
+            if i in vv:
+                vis[g, v] = float(vv[i])
     return vis
 
 
@@ -76,30 +78,35 @@ def valid_gt_mask(
     visibility: np.ndarray,
     threshold: float = VISIBILITY_THRESHOLD,
     aggregation: str = DEFAULT_AGGREGATION,
+    unknown_valid: bool = True,
 ) -> np.ndarray:
     """Bool (G,): instances whose aggregated visibility over the chosen views > ``threshold``.
 
     Args:
-        visibility: (G, V) scores in [0, 1] of G instances in the V chosen views; NaN is
-            treated as 0 (not visible).
+        visibility: (G, V) scores in [0, 1] of G instances in the V chosen views; NaN =
+            unknown (the view's file gives no score), skipped by the aggregation.
         threshold: strict lower bound (0.75 in ROBI and the paper).
         aggregation: one of :data:`AGGREGATIONS`.
+        unknown_valid: what an instance with no known score in any chosen view is (plain
+            JSON views carry no visibility): valid (default; nothing to exclude it on) or not.
     """
     vis = np.asarray(visibility, dtype=np.float64)
     if vis.ndim != 2:
         raise ValueError(f"visibility: expected shape (G, V), got {vis.shape}")
-    if vis.shape[1] == 0:
-        return np.zeros(vis.shape[0], dtype=bool)
-    vis = np.nan_to_num(vis, nan=0.0)
-    if aggregation in ("max", "any_view"):
-        agg = vis.max(axis=1)
-    elif aggregation == "mean":
-        agg = vis.mean(axis=1)
-    elif aggregation in ("min", "all_views"):
-        agg = vis.min(axis=1)
-    else:
+    if aggregation not in AGGREGATIONS:
         raise ValueError(f"aggregation: expected one of {AGGREGATIONS}, got {aggregation!r}")
-    return agg > threshold
+    known = np.isfinite(vis)
+    any_known = known.any(axis=1)
+    filled_lo = np.where(known, vis, -np.inf)
+    filled_hi = np.where(known, vis, np.inf)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        if aggregation in ("max", "any_view"):
+            agg = filled_lo.max(axis=1, initial=-np.inf)
+        elif aggregation == "mean":
+            agg = np.where(known, vis, 0.0).sum(axis=1) / known.sum(axis=1)
+        else:
+            agg = filled_hi.min(axis=1, initial=np.inf)
+    return np.where(any_known, agg > threshold, unknown_valid)
 
 
 @dataclass(frozen=True)

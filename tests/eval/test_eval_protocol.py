@@ -27,26 +27,25 @@ def test_visibility_rule_aggregations():
             [0.9, 0.1, 0.2],  # one view sees it well
             [0.8, 0.8, 0.8],  # all views
             [0.75, 0.75, 0.75],  # exactly the threshold: invalid (strict)
-            [np.nan, 0.76, 0.0],  # NaN = not visible
+            [np.nan, 0.76, 0.0],  # NaN = unknown, skipped
+            [np.nan, 0.9, np.nan],
+            [np.nan, np.nan, np.nan],  # no score at all: unknown_valid decides
         ]
     )
-    np.testing.assert_array_equal(valid_gt_mask(vis), [True, True, False, True])
+    np.testing.assert_array_equal(valid_gt_mask(vis), [1, 1, 0, 1, 1, 1])
     np.testing.assert_array_equal(valid_gt_mask(vis, aggregation="any_view"), valid_gt_mask(vis))
-    np.testing.assert_array_equal(
-        valid_gt_mask(vis, aggregation="mean"), [False, True, False, False]
-    )
-    np.testing.assert_array_equal(
-        valid_gt_mask(vis, aggregation="min"), [False, True, False, False]
-    )
+    np.testing.assert_array_equal(valid_gt_mask(vis, aggregation="mean"), [0, 1, 0, 0, 1, 1])
+    np.testing.assert_array_equal(valid_gt_mask(vis, aggregation="min"), [0, 1, 0, 0, 1, 1])
+    np.testing.assert_array_equal(valid_gt_mask(vis, unknown_valid=False), [1, 1, 0, 1, 1, 0])
     with pytest.raises(ValueError, match="aggregation"):
         valid_gt_mask(vis, aggregation="median")
     with pytest.raises(ValueError, match="visibility"):
         valid_gt_mask(vis[0])
 
 
-def test_visibility_matrix_missing_is_zero():
+def test_visibility_matrix_missing_is_unknown():
     m = visibility_matrix([{1: 0.9, 2: 0.3}, {2: 0.8}], [1, 2, 3])
-    np.testing.assert_array_equal(m, [[0.9, 0.0], [0.3, 0.8], [0.0, 0.0]])
+    np.testing.assert_array_equal(m, [[0.9, np.nan], [0.3, 0.8], [np.nan, np.nan]])
 
 
 def test_greedy_match_score_order_and_one_to_one():

@@ -1,0 +1,97 @@
+"""The detector interface: per-view 2D boxes with class and score.
+
+A detector maps the V images of a scene to V lists of :class:`Detection`. Boxes are xyxy
+image pixels with continuous extents (pixel centres at integers, so a full image spans
+[-0.5, W - 0.5] x [-0.5, H - 0.5]; see :mod:`dkpmv.data.boxes`). Class ids are the BOP
+object ids minus one (``OBJECT_NAMES`` order: tube_fitting = 0 ... dsub_connector = 6), the
+class order :mod:`dkpmv.detection.yolo_export` writes.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Protocol, runtime_checkable
+
+import numpy as np
+
+__all__ = ["Detection", "DetectionContext", "Detector", "detections_to_arrays"]
+
+
+@dataclass(frozen=True)
+class Detection:
+    """One detected instance in one view.
+
+    Fields:
+        box_xyxy: (4,) float64 (x1, y1, x2, y2), image pixels.
+        class_id: object class (BOP obj_id - 1).
+        score: confidence in [0, 1].
+        gt_instance_id: ground-truth instance id when known (simulated detectors; lets the
+            evaluation score the multi-view matching), None for false positives and for
+            real detectors.
+    """
+
+    box_xyxy: np.ndarray
+    class_id: int
+    score: float
+    gt_instance_id: int | None = None
+
+    def __post_init__(self) -> None:
+        box = np.asarray(self.box_xyxy, dtype=np.float64).reshape(-1)
+        if box.shape != (4,) or not np.all(np.isfinite(box)):
+            raise ValueError(f"Detection.box_xyxy: expected 4 finite floats, got {box}")
+        if box[2] <= box[0] or box[3] <= box[1]:
+            raise ValueError(f"Detection.box_xyxy: expected x2 > x1 and y2 > y1, got {box}")
+        object.__setattr__(self, "box_xyxy", box)
+
+
+@dataclass
+class DetectionContext:
+    """What a scene offers a detector besides its images (ground truth only for simulation).
+
+    Fields:
+        class_id: the object class searched for (BOP obj_id - 1); detectors return only it.
+        K: (V, 3, 3) intrinsics; T_cam_world: (V, 4, 4) world -> camera.
+        T_world_obj: (G, 4, 4) ground-truth poses, mm (None on unlabelled data).
+        instance_ids: (G,) ids of those instances (``Object_<id>``).
+        masks: per view an (H, W) int instance-mask or None.
+        mask_ids: (G,) value of each instance in the masks (defaults to ``instance_ids``;
+            synthetic frames store a separate ``mask_id``).
+        visibility: (G, V) visibility fractions, NaN = unknown.
+        model_vertices: (P, 3) mesh vertices (object frame, mm) for projected boxes.
+        seed: per-scene seed, combined with the detector's own, for simulated noise.
+    """
+
+    class_id: int = 0
+    K: np.ndarray | None = None
+    T_cam_world: np.ndarray | None = None
+    T_world_obj: np.ndarray | None = None
+    instance_ids: np.ndarray | None = None
+    masks: Sequence[np.ndarray | None] | None = None
+    mask_ids: np.ndarray | None = None
+    visibility: np.ndarray | None = None
+    model_vertices: np.ndarray | None = None
+    seed: int = 0
+    extra: dict = field(default_factory=dict)
+
+
+@runtime_checkable
+class Detector(Protocol):
+    """Anything with ``detect(images, context) -> per-view lists of Detection``."""
+
+    def detect(
+        self, images: Sequence[np.ndarray], context: DetectionContext | None = None
+    ) -> list[list[Detection]]: ...
+
+
+def detections_to_arrays(
+    detections: Sequence[Detection],
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Boxes (M, 4), scores (M,) and class ids (M,) of one view's detections."""
+    if not detections:
+        return np.zeros((0, 4)), np.zeros(0), np.zeros(0, dtype=np.int64)
+    return (
+        np.stack([d.box_xyxy for d in detections]),
+        np.array([d.score for d in detections], dtype=np.float64),
+        np.array([d.class_id for d in detections], dtype=np.int64),
+    )
