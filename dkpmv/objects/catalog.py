@@ -24,7 +24,13 @@ import trimesh
 
 from dkpmv.geometry.transforms import make_transform
 from dkpmv.objects.cad import build_procedural_mesh
-from dkpmv.objects.symmetry import discrete_from_bop, enumerate_symmetries, rotation_symmetries
+from dkpmv.objects.symmetry import (
+    CanonicalPose,
+    canonical_pose,
+    discrete_from_bop,
+    enumerate_symmetries,
+    rotation_symmetries,
+)
 
 __all__ = ["OBJECT_NAMES", "ObjectModel", "get_object", "resolve_name", "mesh_diameter"]
 
@@ -83,8 +89,11 @@ def mesh_diameter(vertices: np.ndarray) -> float:
         hull = trimesh.convex.convex_hull(vertices).vertices
     except Exception:  # degenerate point sets: fall back to all vertices
         hull = vertices
-    d = hull[:, None, :] - hull[None, :, :]
-    return float(np.sqrt((d**2).sum(-1).max()))
+    best = 0.0
+    for s in range(0, len(hull), 1024):  # chunked: O(1024·H) memory
+        d_sq = ((hull[s:s + 1024, None, :] - hull[None, :, :]) ** 2).sum(-1)
+        best = max(best, float(d_sq.max()))
+    return float(np.sqrt(best))
 
 
 @dataclass(eq=False)
@@ -133,6 +142,13 @@ class ObjectModel:
         discretised into ``n_continuous`` steps (BOP convention)."""
         return enumerate_symmetries(self.symmetries_discrete, self.symmetries_continuous,
                                     n_continuous=n_continuous)
+
+    def canonical_pose(self, T_cam_obj: np.ndarray) -> CanonicalPose:
+        """SAT canonical pose of (4, 4) or (B, 4, 4) poses under this object's symmetries:
+        exact (closed form) for one continuous axis, else over the discrete group (or the
+        continuous axes discretised finely, see :func:`canonical_pose`)."""
+        G = enumerate_symmetries(self.symmetries_discrete)
+        return canonical_pose(T_cam_obj, G, continuous=self.symmetries_continuous or None)
 
     def keypoints(self, n: int = 256, seed: int = 0) -> np.ndarray:
         """(n, 3) float64 FPS keypoints on the mesh surface, mm, object frame.

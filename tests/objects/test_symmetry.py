@@ -123,3 +123,18 @@ def test_canonical_pose_single_and_shape_errors():
         canonical_pose(T, np.eye(4))
     with pytest.raises(ValueError, match="continuous"):
         canonical_pose(T, G, continuous=[{"axis": [0, 0, 0]}])
+
+
+def test_object_canonical_pose_uses_its_group():
+    from dkpmv.objects import get_object
+
+    rng = np.random.default_rng(5)
+    T = _random_poses(rng, 10)
+    for name in ("gear", "zigzag"):
+        obj = get_object(name)
+        G = obj.symmetry_transforms()
+        k = rng.integers(0, len(G), 10)
+        a, b = obj.canonical_pose(T), obj.canonical_pose(T @ G[k])
+        np.testing.assert_allclose(a.T_canon, b.T_canon, atol=1e-9)
+        if name == "zigzag":  # no symmetry: the pose is kept
+            np.testing.assert_allclose(a.T_canon, T)
