@@ -175,24 +175,40 @@ def symmetric_add_error(
     T_gt: np.ndarray,
     model_points: np.ndarray,
     symmetries: np.ndarray | None = None,
+    max_error: float | None = None,
 ) -> np.ndarray:
     """ADD (*,), mm, minimised over the symmetry-equivalent ground truths ``T_gt @ S``.
 
     Computed in blocks so that (poses x symmetries x points) never exceeds a few million
     elements, whatever the number of discretised continuous symmetries.
+
+    Args:
+        max_error: optional bound (mm) for fast screening: by the triangle inequality ADD is
+            at least the distance between the transformed model centroids, so pairs whose
+            centroid distance (min over S) is already >= ``max_error`` get that lower bound
+            instead of the exact value. Results below ``max_error`` are always exact, which
+            is all a thresholded criterion needs (the (E, G) matrices of the evaluation).
     """
     P = _check_points(model_points)
     S = check_symmetries(symmetries)
     T_est, T_gt = _broadcast_poses(T_est, T_gt)
     shape = T_est.shape[:-2]
-    y = _relative_points(T_est, T_gt, P).reshape(-1, P.shape[0], 3)  # (B, P, 3)
-    z = np.einsum("mij,pj->mpi", S[:, :3, :3], P) + S[:, None, :3, 3]  # (M, P, 3) = S x
-    out = np.empty(y.shape[0])
-    step = max(1, _CHUNK_ELEMENTS // (S.shape[0] * P.shape[0]))
-    for start in range(0, y.shape[0], step):
-        blk = y[start : start + step]  # (b, P, 3)
-        d = np.linalg.norm(blk[:, None] - z[None], axis=-1).mean(axis=-1)  # (b, M)
-        out[start : start + step] = d.min(axis=1)
+    T_rel = (invert_transform(T_gt) @ T_est).reshape(-1, 4, 4)  # (B, 4, 4)
+    c = P.mean(axis=0)
+    yc = T_rel[:, :3, :3] @ c + T_rel[:, :3, 3]  # (B, 3) centroid of the estimate
+    zc = S[:, :3, :3] @ c + S[:, :3, 3]  # (M, 3)
+    lower = np.linalg.norm(yc[:, None] - zc[None], axis=-1).min(axis=1)
+    out = lower.copy()
+    todo = np.arange(len(lower)) if max_error is None else np.flatnonzero(lower < max_error)
+    if todo.size:
+        R, t = T_rel[todo, :3, :3], T_rel[todo, :3, 3]
+        y = np.einsum("bij,pj->bpi", R, P) + t[:, None]  # (b, P, 3)
+        z = np.einsum("mij,pj->mpi", S[:, :3, :3], P) + S[:, None, :3, 3]  # (M, P, 3) = S x
+        step = max(1, _CHUNK_ELEMENTS // (S.shape[0] * P.shape[0]))
+        for start in range(0, len(todo), step):
+            blk = y[start : start + step]  # (b, P, 3)
+            d = np.linalg.norm(blk[:, None] - z[None], axis=-1).mean(axis=-1)  # (b, M)
+            out[todo[start : start + step]] = d.min(axis=1)
     return out.reshape(shape)
 
 

@@ -187,19 +187,28 @@ class EvalObject:
         cls,
         obj,
         max_points: int = 2000,
+        min_points: int = 1000,
         n_continuous: int = 360,
         add_mode: str = "min_sym",
         seed: int = 0,
     ) -> EvalObject:
-        """Build from a ``dkpmv.objects.ObjectModel`` (mesh vertices, diameter, symmetries).
+        """Build from a ``dkpmv.objects.ObjectModel`` (mesh points, diameter, symmetries).
 
-        ADD uses the mesh vertices as BOP does; meshes with more than ``max_points`` vertices
-        are subsampled with a fixed seed so that repeated evaluations agree.
+        ADD uses the mesh vertices as BOP does (dense scanned/CAD meshes such as ROBI's);
+        meshes with more than ``max_points`` vertices are subsampled, and coarse meshes with
+        fewer than ``min_points`` vertices (procedural CAD: vertices only at corners, which
+        would weight ADD towards them) get ``min_points`` area-uniform surface samples
+        instead. Both use ``seed`` so repeated evaluations agree.
         """
         verts = np.asarray(obj.mesh.vertices, dtype=np.float64)
         if len(verts) > max_points:
             idx = np.random.default_rng(seed).choice(len(verts), max_points, replace=False)
             verts = verts[np.sort(idx)]
+        elif len(verts) < min_points:
+            import trimesh  # lazily: only needed for ObjectModel meshes
+
+            verts, _ = trimesh.sample.sample_surface(obj.mesh, min_points, seed=seed)
+            verts = np.asarray(verts, dtype=np.float64)
         return cls(
             name=obj.name,
             points=verts,
@@ -220,7 +229,8 @@ def criterion_errors(
     thr = criterion.add_fraction * obj.diameter
     if obj.symmetric and obj.add_mode == "adds":
         return adds_error(T_est, T_gt, obj.points) / thr
-    return symmetric_add_error(T_est, T_gt, obj.points, obj.symmetries) / thr
+    # Exact below the threshold, a lower bound above it: enough to decide and to rank.
+    return symmetric_add_error(T_est, T_gt, obj.points, obj.symmetries, max_error=thr) / thr
 
 
 @dataclass(frozen=True)

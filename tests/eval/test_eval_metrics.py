@@ -134,3 +134,17 @@ def test_property_adds_le_add_and_symmetric_le_plain(seed):
     assert np.all(adds_error(T_est, T_gt, P) <= add + 1e-9)
     assert np.all(symmetric_add_error(T_est, T_gt, P, S) <= add + 1e-9)
     assert np.all(rotation_error_deg(T_est, T_gt, S) <= rotation_error_deg(T_est, T_gt) + 1e-9)
+
+
+def test_symmetric_add_screening_is_exact_below_the_bound():
+    rng = np.random.default_rng(5)
+    P = rng.normal(size=(150, 3)) * 10.0
+    S = z_symmetries(36)
+    T_gt = make_transform(random_rotation(rng, 30), rng.normal(size=(30, 3)) * 5)
+    T_est = T_gt @ make_transform(np.repeat(np.eye(3)[None], 30, 0), rng.normal(size=(30, 3)) * 4)
+    exact = symmetric_add_error(T_est[:, None], T_gt[None], P, S)
+    fast = symmetric_add_error(T_est[:, None], T_gt[None], P, S, max_error=6.0)
+    below = exact < 6.0
+    assert below.any() and (~below).any()
+    np.testing.assert_allclose(fast[below], exact[below])
+    assert np.all(fast[~below] >= 6.0) and np.all(fast <= exact + 1e-9)

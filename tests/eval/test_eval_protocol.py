@@ -144,3 +144,19 @@ def test_accumulator_and_table_writers(tmp_path):
 def test_result_table_all_nan_column():
     t = ResultTable("t", ["a"], {"x": {"a": float("nan")}})
     assert math.isnan(t.all_row()["a"])
+
+
+def test_eval_object_from_catalogue_models():
+    from dkpmv.objects import get_object
+
+    for name in ("zigzag", "gear"):
+        obj = get_object(name)
+        eo = EvalObject.from_object_model(obj, n_continuous=36)
+        assert 1000 <= len(eo.points) <= 2000
+        assert eo.diameter == pytest.approx(obj.diameter)
+        assert eo.symmetric == obj.symmetric
+        again = EvalObject.from_object_model(obj, n_continuous=36)
+        np.testing.assert_array_equal(eo.points, again.points)  # seeded
+        # Points lie on the model: within its bounding box.
+        lo, hi = obj.mesh.bounds
+        assert np.all(eo.points >= lo - 1e-6) and np.all(eo.points <= hi + 1e-6)
