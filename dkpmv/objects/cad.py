@@ -63,6 +63,25 @@ def _difference(a: trimesh.Trimesh, *b: trimesh.Trimesh) -> trimesh.Trimesh:
     return trimesh.boolean.difference([a, *b], engine="manifold")
 
 
+def _intersection(a: trimesh.Trimesh, b: trimesh.Trimesh) -> trimesh.Trimesh:
+    return trimesh.boolean.intersection([a, b], engine="manifold")
+
+
+def _chamfered_hex(af: float, z0: float, z1: float, sections: int, top: bool = True,
+                   bottom: bool = True, angle_deg: float = 30.0) -> trimesh.Trimesh:
+    """Hexagonal prism (``af`` across flats, vertex at angle 0) from z0 to z1 with the
+    usual 30° conical chamfer of nut/bolt-head corners at the chosen ends."""
+    rc = af / np.sqrt(3.0)  # corner radius
+    prism = _extrude(Polygon(_ngon(rc, 6)), z0, z1)
+    r_out, r_in = rc + 0.2, 0.95 * af / 2.0
+    dz = (r_out - r_in) * np.tan(np.radians(angle_deg))
+    lo = [(0.0, z0), (r_in, z0), (r_out, z0 + dz)] if bottom else [(0.0, z0 - 0.1),
+                                                                   (r_out, z0 - 0.1)]
+    hi = [(r_out, z1 - dz), (r_in, z1), (0.0, z1)] if top else [(r_out, z1 + 0.1),
+                                                               (0.0, z1 + 0.1)]
+    return _intersection(prism, _revolve(np.array(lo + hi), sections))
+
+
 def _finish(mesh: trimesh.Trimesh) -> trimesh.Trimesh:
     """Centre at the bounding-box centre (the object frame origin). The manifold output
     is kept as is: re-merging its near-coincident vertices can break watertightness."""
@@ -114,7 +133,7 @@ def gear(teeth: int = 14, module: float = 2.5, width: float = 8.0, bore: float =
 
 def chrome_screw(d: float = 8.0, length: float = 30.0, head_af: float = 13.0,
                  head_h: float = 5.3, pitch: float = 1.25) -> trimesh.Trimesh:
-    """Hex-head screw M8x30: a hexagonal head (13 mm across flats) with a washer face,
+    """Hex-head screw M8x30: a chamfered hexagonal head (13 mm across flats), a washer face
     and a shank whose thread is approximated by rotationally symmetric V rings.
     Symmetry: 6-fold about z (the head is hexagonal; one-sided, so no flip)."""
     sections = 48  # multiple of 6
@@ -127,7 +146,7 @@ def chrome_screw(d: float = 8.0, length: float = 30.0, head_af: float = 13.0,
                       sections)
     tip = _revolve(np.array([(0.0, length - 0.7), (r_min, length - 0.7), (r_min - 0.6, length),
                              (0.0, length)]), sections)
-    head = _extrude(Polygon(_ngon(head_af / np.sqrt(3.0), 6)), -head_h, 0.0)
+    head = _chamfered_hex(head_af, -head_h, 0.0, sections, top=False, bottom=True)
     washer = _revolve(np.array([(0.0, -0.6), (head_af / 2.0 - 0.3, -0.6),
                                 (head_af / 2.0 - 0.3, 0.0), (0.0, 0.0)]), sections)
     mesh = _union(head, washer, shank, thread, tip)
@@ -154,10 +173,10 @@ def eye_bolt(ring_d: float = 30.0, wire: float = 7.0, d: float = 8.0, length: fl
 
 def tube_fitting(hex_af: float = 14.0, hex_len: float = 10.0, tube_d: float = 10.0,
                  tube_len: float = 11.0, bore: float = 6.0, pitch: float = 1.0) -> trimesh.Trimesh:
-    """Straight tube fitting: hexagonal body (14 mm across flats) with equal threaded
+    """Straight tube fitting: chamfered hexagonal body (14 mm across flats), equal threaded
     spigots on both ends and a through bore. Symmetry: D6 (60° about z, flips about x)."""
     sections = 48
-    hex_body = _extrude(Polygon(_ngon(hex_af / np.sqrt(3.0), 6)), -hex_len / 2.0, hex_len / 2.0)
+    hex_body = _chamfered_hex(hex_af, -hex_len / 2.0, hex_len / 2.0, sections)
     r_min = tube_d / 2.0 - 0.6 * pitch
     top = _revolve(_rings_profile(tube_d / 2.0, r_min, hex_len / 2.0 - 0.1,
                                   hex_len / 2.0 + tube_len, pitch), sections)
