@@ -48,6 +48,7 @@ __all__ = [
     "MASK_STRIDE",
     "augment_crop",
     "canonicalize_pose",
+    "sat_group",
     "keypoint_labels",
     "KeypointLabels",
     "jitter_window",
@@ -163,24 +164,34 @@ class CropConfig:
 # --------------------------------------------------------------------------- pieces
 
 
+def sat_group(symmetries_discrete: Sequence[np.ndarray], symmetries_continuous: Sequence[dict],
+              n_continuous: int = 360) -> tuple[np.ndarray, list[dict]]:
+    """The arguments ``(symmetries, continuous)`` of ``canonical_pose`` for BOP symmetries.
+
+    One continuous axis is solved exactly by ``canonical_pose``'s closed form over the
+    discrete elements (identity included); several are discretised (``n_continuous``
+    steps each) and the enumerated group is searched.
+    """
+    from dkpmv.objects.symmetry import enumerate_symmetries
+
+    discrete = [np.asarray(S, dtype=np.float64) for S in symmetries_discrete]
+    if len(symmetries_continuous) == 1:
+        return enumerate_symmetries(discrete, [], n_continuous=1), list(symmetries_continuous)
+    return enumerate_symmetries(discrete, list(symmetries_continuous),
+                                n_continuous=n_continuous), []
+
+
 def canonicalize_pose(T_cam_obj: np.ndarray, symmetries_discrete: Sequence[np.ndarray],
                       symmetries_continuous: Sequence[dict], n_continuous: int = 360
                       ) -> np.ndarray:
-    """SAT-canonical pose (4, 4) or (B, 4, 4) for an object's BOP symmetries.
+    """SAT-canonical pose (4, 4) or (B, 4, 4) of ``T_cam_obj`` for an object's BOP
+    symmetries (see :func:`sat_group`); the pose itself when it has none."""
+    from dkpmv.objects.symmetry import canonical_pose
 
-    One continuous axis is solved exactly (``canonical_pose``'s closed form over the
-    discrete elements); otherwise the enumerated group is searched.
-    """
-    from dkpmv.objects.symmetry import canonical_pose, enumerate_symmetries
-
-    if not symmetries_discrete and not symmetries_continuous:
+    if not len(symmetries_discrete) and not len(symmetries_continuous):
         return np.asarray(T_cam_obj, dtype=np.float64)
-    if len(symmetries_continuous) == 1:
-        G = enumerate_symmetries(list(symmetries_discrete), [], n_continuous=1)
-        return canonical_pose(T_cam_obj, G, continuous=list(symmetries_continuous)).T_canon
-    G = enumerate_symmetries(list(symmetries_discrete), list(symmetries_continuous),
-                             n_continuous=n_continuous)
-    return canonical_pose(T_cam_obj, G).T_canon
+    G, continuous = sat_group(symmetries_discrete, symmetries_continuous, n_continuous)
+    return canonical_pose(T_cam_obj, G, continuous=continuous or None).T_canon
 
 
 @dataclass(frozen=True)
@@ -373,9 +384,9 @@ class KeypointCropDataset(torch.utils.data.Dataset):
         self.keypoints_3d = np.asarray(obj.keypoints(config.num_keypoints), dtype=np.float64)
         self.vertices = np.asarray(obj.mesh.vertices, dtype=np.float64)
         self.faces = np.asarray(obj.mesh.faces, dtype=np.int64)
-        self.symmetries_discrete = [np.asarray(S, dtype=np.float64)
-                                    for S in obj.symmetries_discrete]
-        self.symmetries_continuous = list(obj.symmetries_continuous)
+        self.symmetric = bool(obj.symmetries_discrete or obj.symmetries_continuous)
+        self._sat = (sat_group(obj.symmetries_discrete, obj.symmetries_continuous,
+                               config.n_continuous) if self.symmetric else None)
         self.frames = load_frames(source, config.sensor)
         self.items: list[tuple[int, int]] = [
             (f, k)
@@ -397,6 +408,15 @@ class KeypointCropDataset(torch.utils.data.Dataset):
         f, k = self.items[index]
         obj_dir, frame = self.frames[f]
         return obj_dir, frame.stem, frame.instances[k].key
+
+    def canonical(self, T_cam_obj: np.ndarray) -> np.ndarray:
+        """SAT-canonical pose of (4, 4) or (B, 4, 4) poses of this object."""
+        if self._sat is None:
+            return np.asarray(T_cam_obj, dtype=np.float64)
+        from dkpmv.objects.symmetry import canonical_pose
+
+        G, continuous = self._sat
+        return canonical_pose(T_cam_obj, G, continuous=continuous or None).T_canon
 
     def item_rng(self, index: int) -> np.random.Generator:
         """The generator of item ``index`` in the current epoch."""
@@ -426,8 +446,7 @@ class KeypointCropDataset(torch.utils.data.Dataset):
             raise RobiFormatError(f"{frame.mask_path}: mask shape {ids.shape} differs from "
                                   f"image shape {image.shape[:2]} of {frame.image_path}")
         T_raw = frame.T_cam_world @ inst.T_world_obj
-        T = (canonicalize_pose(T_raw, self.symmetries_discrete, self.symmetries_continuous,
-                               cfg.n_continuous) if cfg.sat else T_raw)
+        T = self.canonical(T_raw) if cfg.sat else T_raw
         inst_mask = ids == inst.mask_id
         box = self._box(frame, inst, inst_mask, T_raw, (image.shape[1], image.shape[0]))
         S = cfg.crop_size
