@@ -182,3 +182,15 @@ def test_object_config_errors():
         object_config(OmegaConf.merge(node, {"obj_id": 3}))
     with pytest.raises(ValueError, match="symmetric"):
         object_config(OmegaConf.merge(node, {"symmetric": False})).load()
+
+
+def test_write_models_info_script(tmp_path):
+    import subprocess
+    import sys
+
+    script = Path(__file__).resolve().parents[2] / "scripts" / "write_models_info.py"
+    out = tmp_path / "models"
+    subprocess.run([sys.executable, str(script), f"out_dir={out}", "objects=[gear,zigzag]",
+                    f"hydra.run.dir={tmp_path / 'hydra'}"], check=True, capture_output=True)
+    assert sorted(p.name for p in out.glob("*.stl")) == ["Gear.stl", "Zigzag.stl"]
+    assert sorted(read_models_info(out / "models_info.json")) == [4, 5]
