@@ -53,6 +53,7 @@ __all__ = [
     "KeypointLabels",
     "jitter_window",
     "rasterize_silhouette",
+    "simplify_for_raster",
     "scene_key",
     "split_frames",
     "load_frames",
@@ -113,6 +114,8 @@ class CropConfig:
         min_visibility: instances with a smaller visible fraction are skipped.
         n_continuous: steps per continuous symmetry axis when more than one axis exists
             (one axis is solved in closed form by ``canonical_pose``).
+        max_raster_faces: meshes with more triangles are simplified (vertex clustering)
+            for the full-silhouette label, see :func:`simplify_for_raster`.
         sensor: intrinsics for frames whose JSON has no ``cam_K``.
         seed: base seed of the per-item generators.
     """
@@ -127,6 +130,7 @@ class CropConfig:
     augmentation: AugmentConfig = field(default_factory=AugmentConfig)
     min_visibility: float = 0.2
     n_continuous: int = 360
+    max_raster_faces: int = 8000
     sensor: str = "ensenso"
     seed: int = 0
 
@@ -261,6 +265,37 @@ def rasterize_silhouette(vertices: np.ndarray, faces: np.ndarray, K: np.ndarray,
     return out
 
 
+def simplify_for_raster(vertices: np.ndarray, faces: np.ndarray, max_faces: int = 8000
+                        ) -> tuple[np.ndarray, np.ndarray]:
+    """A mesh with at most ``max_faces`` triangles for silhouette rasterisation.
+
+    Vertex clustering on a grid of ``extent / cells`` (cells = 512, 256, ... until few
+    enough faces remain): vertices of a cell merge to their mean, degenerate and duplicate
+    triangles go. The silhouette moves by at most about one cell; winding is not kept
+    (the silhouette does not need it). Meshes already small enough are returned as is.
+    """
+    vertices = np.asarray(vertices, dtype=np.float64)
+    faces = np.asarray(faces, dtype=np.int64)
+    if len(faces) <= max_faces:
+        return vertices, faces
+    lo = vertices.min(axis=0)
+    extent = float(np.ptp(vertices, axis=0).max())
+    cells = 512
+    while True:
+        q = np.floor((vertices - lo) / (extent / cells)).astype(np.int64)
+        _, inv, counts = np.unique(q, axis=0, return_inverse=True, return_counts=True)
+        inv = inv.reshape(-1)
+        v = np.zeros((len(counts), 3))
+        np.add.at(v, inv, vertices)
+        v /= counts[:, None]
+        f = inv[faces]
+        keep = (f[:, 0] != f[:, 1]) & (f[:, 1] != f[:, 2]) & (f[:, 0] != f[:, 2])
+        f = np.unique(np.sort(f[keep], axis=1), axis=0)
+        if len(f) <= max_faces or cells <= 16:
+            return v, f
+        cells //= 2
+
+
 def _downsample_mask(mask: np.ndarray, stride: int) -> np.ndarray:
     """(S, S) coverage in [0, 1] -> (S/stride, S/stride) float32 {0, 1}: area mean >= 0.5."""
     S = mask.shape[0]
@@ -383,7 +418,9 @@ class KeypointCropDataset(torch.utils.data.Dataset):
         self.object_name = obj.name
         self.keypoints_3d = np.asarray(obj.keypoints(config.num_keypoints), dtype=np.float64)
         self.vertices = np.asarray(obj.mesh.vertices, dtype=np.float64)
-        self.faces = np.asarray(obj.mesh.faces, dtype=np.int64)
+        # the full-silhouette label fills triangles one by one: bound their number
+        self.raster_vertices, self.raster_faces = simplify_for_raster(
+            self.vertices, obj.mesh.faces, config.max_raster_faces)
         self.symmetric = bool(obj.symmetries_discrete or obj.symmetries_continuous)
         self._sat = (sat_group(obj.symmetries_discrete, obj.symmetries_continuous,
                                config.n_continuous) if self.symmetric else None)
@@ -460,7 +497,8 @@ class KeypointCropDataset(torch.utils.data.Dataset):
             crop = augment_crop(crop, rng, cfg.augmentation)
         labels = keypoint_labels(self.keypoints_3d, frame.K, T, window, cfg.levels)
         visible = extract_crop(inst_mask.astype(np.float32), window)
-        full = rasterize_silhouette(self.vertices, self.faces, frame.K, T_raw, window)
+        full = rasterize_silhouette(self.raster_vertices, self.raster_faces, frame.K, T_raw,
+                                    window)
 
         def t(a, dtype=torch.float32):
             return torch.as_tensor(np.asarray(a), dtype=dtype)

@@ -269,3 +269,24 @@ def test_dataloader_workers_give_the_same_items(rendered_gear, gear):
         for j in range(2):
             for k, v in direct[2 * b + j].items():
                 assert torch.equal(batch[k][j], v), k
+
+
+def test_simplified_mesh_keeps_the_silhouette(gear, rng):
+    import trimesh
+
+    from dkpmv.data.crops import rasterize_silhouette, simplify_for_raster
+    from dkpmv.geometry.camera import make_intrinsics
+    from dkpmv.geometry.transforms import make_transform, random_rotation
+
+    v, f = trimesh.remesh.subdivide(gear.mesh.vertices, gear.mesh.faces)
+    v2, f2 = simplify_for_raster(v, f, max_faces=2000)
+    assert len(f2) <= 2000 < len(f)
+    small = simplify_for_raster(gear.mesh.vertices, gear.mesh.faces, max_faces=10**6)
+    np.testing.assert_array_equal(small[1], gear.mesh.faces)  # small meshes stay as they are
+    K = make_intrinsics(1000.0, 1000.0, 63.5, 63.5)
+    window = CropWindow(63.5, 63.5, 128.0, 128)
+    for R in random_rotation(rng, 3):
+        T = make_transform(R, np.array([0.0, 0.0, 400.0]))
+        a = rasterize_silhouette(v, f, K, T, window) > 0
+        b = rasterize_silhouette(v2, f2, K, T, window) > 0
+        assert a.sum() > 500 and (a & b).sum() / (a | b).sum() > 0.9
