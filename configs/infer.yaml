@@ -1,0 +1,27 @@
+# Estimate the poses in one multi-view scene and write poses JSON, BOP CSV and overlays:
+#   python scripts/infer.py scene=data/synthetic/Gear/Scene_0 checkpoint=outputs/train/gear/<run>
+# The object comes from the checkpoint. Plain keys, read by dkpmv.infer.infer_scene.
+defaults:
+  - sensor: ensenso
+  - detector: gt
+  - matching: default
+  - _self_
+
+scene: null          # <root>/<Obj>/Scene_<k> in the ROBI test layout
+checkpoint: null     # best.pt, or a training run folder
+views: null          # null = every view of the scene; else a seeded subset of this size
+view_seed: 0
+solver: dkpmv        # any of dkpmv.pose.SOLVER_NAMES
+models_root: null
+device: auto
+pipeline:
+  min_track_views: 2
+  use_confidence_weights: true
+  min_confidence: 0.0
+  score: inlier_fraction
+
+hydra:
+  run:
+    dir: outputs/infer/${now:%Y-%m-%d_%H-%M-%S}
+  job:
+    chdir: false

@@ -1,0 +1,584 @@
+"""ROBI-protocol evaluation of the multi-view pipeline: what ``scripts/eval_robi.py`` runs.
+
+For every object (or one), every scene of the test set (real ROBI at ``data.robi_root``
+when it exists, else the embedded synthetic test set, rendered on first use), the chosen
+V views (``views``, seeded rule of :meth:`dkpmv.data.robi.RobiScene.select_views`):
+
+1. detector -> keypoint network -> multi-view matching, once per scene;
+2. every configured solver on the same tracks (ours, ours w/o NO, Min3P +/- NO, PnP fusion);
+3. the protocol of :mod:`dkpmv.eval.protocol`: valid GT (visibility > 0.75), greedy
+   matching by score, recall of ADD / (5 mm, 10°) / (2 mm, 3°) with the symmetric minimum.
+
+Outputs under the run dir: ``results_<solver>.{md,json,csv}`` (objects x metrics + ALL,
+the paper's Table I/II shape), ``solvers.{md,json,csv}`` (ALL row of each solver, Table V
+shape), ``scenes.json`` (per-scene records: chosen views, poses, timings per stage,
+matching precision/recall) and a TensorBoard summary. Scenes run in worker processes and
+can be sharded (``shard``/``num_shards``) across machines.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import multiprocessing as mp
+import os
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from dkpmv.eval.protocol import (
+    DEFAULT_CRITERIA,
+    EvalObject,
+    RecallAccumulator,
+    SceneResult,
+    evaluate_scene,
+    valid_gt_mask,
+    visibility_matrix,
+)
+from dkpmv.eval.tables import ResultTable, atomic_write_text, table_from_accumulator
+
+log = logging.getLogger(__name__)
+
+__all__ = [
+    "EvalJob",
+    "SceneRecord",
+    "EvalReport",
+    "find_checkpoint",
+    "resolve_test_root",
+    "detection_context",
+    "evaluate_scene_job",
+    "evaluate",
+]
+
+
+# --------------------------------------------------------------------------- settings
+@dataclass(frozen=True)
+class EvalJob:
+    """One (object, scene) unit of work; picklable so worker processes can run it.
+
+    Fields:
+        object_name: short object name. scene_dir: the ROBI-layout scene folder.
+        sensor: sensor name. views: V views evaluated. view_seed: seed of the view rule.
+        checkpoint: keypoint-network checkpoint. solvers: solver names (dkpmv.pose).
+        detector, matching, pipeline: plain dicts of the Hydra configs (instantiated in
+            the worker). protocol: {visibility_threshold, visibility_aggregation, add_mode}.
+        models_root: real meshes (None = procedural). device: "auto" | "cpu" | "cuda".
+    """
+
+    object_name: str
+    scene_dir: str
+    sensor: str
+    views: int
+    view_seed: int
+    checkpoint: str
+    solvers: tuple[str, ...]
+    detector: dict
+    matching: dict
+    pipeline: dict
+    protocol: dict
+    models_root: str | None = None
+    device: str = "auto"
+
+
+@dataclass
+class SceneRecord:
+    """What one scene contributed.
+
+    Fields:
+        object_name, scene_dir, view_stems: which scene and views.
+        results: solver -> :class:`SceneResult` (per-criterion correct counts, matches).
+        poses: solver -> (E, 4, 4) estimated T_world_obj; scores: solver -> (E,).
+        timings_ms: {"detection", "keypoints", "matching"} plus "solver/<name>", ms.
+        matching: matching precision/recall against the detector's ground-truth ids
+            (None when the detector gives none).
+        n_detections: per view.
+    """
+
+    object_name: str
+    scene_dir: str
+    view_stems: list[str]
+    results: dict[str, SceneResult]
+    poses: dict[str, np.ndarray]
+    scores: dict[str, np.ndarray]
+    timings_ms: dict[str, float]
+    matching: dict[str, float] | None
+    n_detections: list[int]
+
+    def to_json(self) -> dict:
+        return {
+            "object": self.object_name,
+            "scene": self.scene_dir,
+            "views": self.view_stems,
+            "n_detections": self.n_detections,
+            "timings_ms": self.timings_ms,
+            "matching": self.matching,
+            "solvers": {
+                s: {
+                    "n_gt": r.n_gt,
+                    "n_valid": r.n_valid,
+                    "n_estimates": r.n_estimates,
+                    "correct": r.correct,
+                    "T_world_obj": self.poses[s].tolist(),
+                    "scores": self.scores[s].tolist(),
+                }
+                for s, r in self.results.items()
+            },
+        }
+
+
+@dataclass
+class EvalReport:
+    """All tables of a run and where they were written.
+
+    Fields:
+        tables: solver -> objects x metrics :class:`ResultTable` (recall %).
+        solver_table: solvers x metrics (ALL row of each), the Table V shape.
+        records: per-scene :class:`SceneRecord`.
+        out_dir: where the files are. data_source: "robi" or "synthetic".
+    """
+
+    tables: dict[str, ResultTable]
+    solver_table: ResultTable
+    records: list[SceneRecord] = field(default_factory=list)
+    out_dir: Path | None = None
+    data_source: str = ""
+
+
+# ------------------------------------------------------------------- resolving inputs
+def find_checkpoint(object_name: str, checkpoint: str | None, search_root: str | None
+                    ) -> Path | None:
+    """The keypoint-network checkpoint for ``object_name``.
+
+    ``checkpoint`` is used as given (a file, or a folder holding ``best.pt``/``last.pt``);
+    otherwise the newest ``<search_root>/<object>/*/best.pt`` (the layout
+    ``scripts/train.py`` writes) is taken. Returns None when there is none.
+    """
+    if checkpoint:
+        p = Path(checkpoint)
+        if p.is_dir():
+            for name in ("best.pt", "last.pt"):
+                if (p / name).is_file():
+                    return p / name
+            raise FileNotFoundError(f"checkpoint: no best.pt or last.pt in folder {p}")
+        if not p.is_file():
+            raise FileNotFoundError(f"checkpoint: no such file {p}")
+        return p
+    if not search_root:
+        return None
+    root = Path(search_root) / object_name
+    found = sorted(root.glob("*/best.pt"), key=lambda q: q.stat().st_mtime)
+    return found[-1] if found else None
+
+
+def resolve_test_root(robi_root: str | None, synthetic_root: str) -> tuple[Path, str]:
+    """(root, "robi") when a real ROBI copy is configured and present, else the synthetic."""
+    if robi_root and Path(robi_root).is_dir():
+        return Path(robi_root), "robi"
+    if robi_root:
+        log.warning("data.robi_root=%s does not exist: using the synthetic test set at %s",
+                    robi_root, synthetic_root)
+    return Path(synthetic_root), "synthetic"
+
+
+def detection_context(scene, obj, seed: int):
+    """A :class:`DetectionContext` of a :class:`RobiScene` (GT for simulated detectors)."""
+    from dkpmv.detection.base import DetectionContext
+
+    ids = np.array([inst.instance_id for inst in scene.instances], dtype=np.int64)
+    masks = [v.load_mask() for v in scene.views]
+    return DetectionContext(
+        class_id=obj.obj_id - 1,
+        K=scene.K,
+        T_cam_world=scene.T_cam_world,
+        T_world_obj=scene.T_world_obj,
+        instance_ids=ids,
+        masks=masks if any(m is not None for m in masks) else None,
+        visibility=visibility_matrix([v.visibility for v in scene.views], ids),
+        model_vertices=np.asarray(obj.mesh.vertices, dtype=np.float64),
+        seed=seed,
+    )
+
+
+# ------------------------------------------------------------------ per-scene worker
+_ESTIMATORS: dict[tuple, Any] = {}
+
+
+def build_estimator(job: EvalJob):
+    """The pipeline for a job's object and checkpoint (cached per process)."""
+    key = (job.object_name, job.checkpoint, json.dumps([job.detector, job.matching,
+                                                        job.pipeline], sort_keys=True))
+    if key in _ESTIMATORS:
+        return _ESTIMATORS[key]
+    from hydra.utils import instantiate
+
+    from dkpmv.models import KeypointPredictor
+    from dkpmv.objects import get_object
+    from dkpmv.pipeline import MultiViewPoseEstimator, PipelineConfig
+    from dkpmv.pose import make_solver
+
+    obj = get_object(job.object_name, models_root=job.models_root)
+    device = None if job.device == "auto" else job.device
+    predictor = KeypointPredictor.from_checkpoint(job.checkpoint, device=device)
+    if predictor.object_name != obj.name:
+        raise ValueError(
+            f"checkpoint {job.checkpoint}: trained for object {predictor.object_name!r}, "
+            f"evaluated on {obj.name!r}"
+        )
+    estimator = MultiViewPoseEstimator(
+        detector=instantiate(job.detector),
+        keypoints=predictor,
+        matcher=instantiate(job.matching),
+        model_points=predictor.keypoints_3d,
+        solver=make_solver(job.solvers[0]),
+        class_id=obj.obj_id - 1,
+        config=PipelineConfig(**job.pipeline),
+    )
+    solvers = {name: make_solver(name) for name in job.solvers}
+    eval_obj = EvalObject.from_object_model(obj, add_mode=job.protocol["add_mode"])
+    _ESTIMATORS[key] = (obj, estimator, solvers, eval_obj)
+    return _ESTIMATORS[key]
+
+
+def _gt_ids_of_detections(detections) -> list[np.ndarray] | None:
+    ids = [np.array([-1 if d.gt_instance_id is None else d.gt_instance_id for d in dets],
+                    dtype=np.int64) for dets in detections]
+    if all(len(i) == 0 or np.all(i < 0) for i in ids):
+        return None
+    return ids
+
+
+def evaluate_scene_job(job: EvalJob) -> SceneRecord:
+    """Run the pipeline and every solver on one scene and score them."""
+    from dkpmv.data.robi import read_robi_scene
+    from dkpmv.matching.multiview import matching_precision_recall
+
+    obj, estimator, solvers, eval_obj = build_estimator(job)
+    scene = read_robi_scene(Path(job.scene_dir), job.sensor)
+    if job.views < len(scene.views):
+        scene = scene.select_views(job.views, job.view_seed)
+    elif job.views > len(scene.views):
+        raise ValueError(
+            f"views={job.views}: scene {job.scene_dir} has only {len(scene.views)} "
+            f"{job.sensor} views"
+        )
+    images = [v.load_image() for v in scene.views]
+    context = detection_context(scene, obj, seed=scene.scene_number)
+    obs = estimator.observe(images, scene.K, scene.T_cam_world, context)
+    valid = valid_gt_mask(context.visibility, job.protocol["visibility_threshold"],
+                          job.protocol["visibility_aggregation"])
+    results, poses, scores = {}, {}, {}
+    timings = dict(obs.timings_ms)
+    for name, solver in solvers.items():
+        est = estimator.solve(obs, solver)
+        poses[name] = est.poses
+        scores[name] = est.scores
+        timings[f"solver/{name}"] = est.timings_ms["solver"]
+        results[name] = evaluate_scene(est.poses, est.scores, scene.T_world_obj, valid,
+                                       eval_obj, DEFAULT_CRITERIA)
+    gt_ids = _gt_ids_of_detections(obs.detections)
+    matching = None
+    if gt_ids is not None:
+        m = matching_precision_recall(obs.matches, gt_ids)
+        matching = {"precision": float(m.precision), "recall": float(m.recall)}
+    return SceneRecord(
+        object_name=obj.name,
+        scene_dir=str(job.scene_dir),
+        view_stems=scene.view_stems,
+        results=results,
+        poses=poses,
+        scores=scores,
+        timings_ms=timings,
+        matching=matching,
+        n_detections=[len(d) for d in obs.detections],
+    )
+
+
+def _worker_init(threads: int) -> None:
+    import torch
+
+    torch.set_num_threads(threads)
+    os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
+
+
+def run_jobs(jobs: Sequence[EvalJob], workers: int, progress: bool = True) -> list[SceneRecord]:
+    """Evaluate ``jobs`` in ``workers`` processes (1 = in this process), in job order."""
+    from tqdm.auto import tqdm
+
+    bar = tqdm(total=len(jobs), desc="scenes", unit="scene", disable=not progress)
+    records: list[SceneRecord] = []
+    if workers <= 1 or len(jobs) <= 1:
+        for job in jobs:
+            records.append(evaluate_scene_job(job))
+            bar.update()
+    else:
+        threads = max(1, (os.cpu_count() or 1) // workers)
+        ctx = mp.get_context("spawn")
+        with ctx.Pool(workers, initializer=_worker_init, initargs=(threads,)) as pool:
+            for rec in pool.imap(evaluate_scene_job, jobs):
+                records.append(rec)
+                bar.update()
+    bar.close()
+    return records
+
+
+# ---------------------------------------------------------------------- aggregation
+def _mean(values) -> float:
+    values = [v for v in values if v is not None and np.isfinite(v)]
+    return float(np.mean(values)) if values else float("nan")
+
+
+def build_tables(records: Sequence[SceneRecord], solvers: Sequence[str], objects: Sequence[str],
+                 meta: dict) -> tuple[dict[str, ResultTable], ResultTable]:
+    """Per-solver objects x metrics tables and the solvers x metrics comparison."""
+    tables: dict[str, ResultTable] = {}
+    comparison_rows: dict[str, dict[str, float]] = {}
+    for s in solvers:
+        acc = RecallAccumulator(DEFAULT_CRITERIA)
+        for r in records:
+            acc.add(r.object_name, r.results[s])
+        extra: dict[str, dict[str, float]] = {}
+        for o in objects:
+            rs = [r for r in records if r.object_name == o]
+            extra[o] = {
+                "match_p": 100.0 * _mean(r.matching["precision"] for r in rs if r.matching),
+                "match_r": 100.0 * _mean(r.matching["recall"] for r in rs if r.matching),
+                "s_net": _mean((r.timings_ms["detection"] + r.timings_ms["keypoints"]) / 1e3
+                               for r in rs),
+                "s_match": _mean(r.timings_ms["matching"] / 1e3 for r in rs),
+                "s_solver": _mean(r.timings_ms[f"solver/{s}"] / 1e3 for r in rs),
+            }
+        table = table_from_accumulator(
+            acc, title=f"{meta['title']} — solver {s}", objects=objects, extra=extra,
+            extra_labels={"match_p": "match P", "match_r": "match R",
+                          "s_net": "s/scene det+kp", "s_match": "s/scene match",
+                          "s_solver": "s/scene solver"},
+            meta={**meta, "solver": s},
+        )
+        tables[s] = table
+        comparison_rows[s] = table.all_row()
+    first = next(iter(tables.values()))
+    solver_table = ResultTable(
+        title=f"{meta['title']} — solvers on the same keypoints (ALL row)",
+        columns=list(first.columns), rows=comparison_rows, labels=dict(first.labels),
+        meta=dict(meta),
+    )
+    return tables, solver_table
+
+
+def write_tensorboard(out_dir: Path, tables: dict[str, ResultTable], solver_table: ResultTable
+                      ) -> None:
+    """A TensorBoard summary: the markdown tables as text, ALL-row recalls as scalars."""
+    from torch.utils.tensorboard import SummaryWriter
+
+    writer = SummaryWriter(str(out_dir / "tb"))
+    try:
+        writer.add_text("solvers", solver_table.to_markdown())
+        for s, t in tables.items():
+            writer.add_text(f"results/{s}", t.to_markdown())
+            for col, value in t.all_row().items():
+                if np.isfinite(value):
+                    writer.add_scalar(f"{s}/{col}", value, 0)
+    finally:
+        writer.close()
+
+
+# -------------------------------------------------------------------------- the run
+def _objects_to_evaluate(object_node) -> list[str]:
+    """Short names: every object when ``object_node`` is None, else the one it names."""
+    from dkpmv.objects import OBJECT_NAMES, get_object
+
+    if object_node is None:
+        return list(OBJECT_NAMES)
+    name = object_node if isinstance(object_node, str) else object_node.name
+    return [get_object(name).name]
+
+
+def _render_test_set(obj_name: str, root: Path, cfg) -> None:
+    from dkpmv.data.synthetic.config import EngineConfig
+    from dkpmv.data.synthetic.engine import DatasetConfig, render_dataset
+
+    d = cfg.data
+    log.warning("No %s test scenes under %s: rendering the embedded synthetic test set "
+                "(%d scenes x %d views, scale %.2f) first.", obj_name, root,
+                d.test_scenes, d.test_views, d.render_scale)
+    engine = EngineConfig(sensor=cfg.sensor.name, views=int(d.test_views))
+    engine.render.scale = float(d.render_scale)
+    render_dataset(DatasetConfig(
+        object=obj_name, split="test", num_scenes=int(d.test_scenes),
+        base_seed=int(d.test_seed), output_root=str(root), workers=int(cfg.workers),
+        models_root=d.models_root, engine=engine,
+    ))
+
+
+def evaluate(cfg, out_dir: str | os.PathLike) -> EvalReport:
+    """Evaluate as configured by ``configs/eval_robi.yaml``; write tables into ``out_dir``."""
+    from omegaconf import OmegaConf
+
+    from dkpmv.data.robi import list_robi_scenes
+    from dkpmv.objects import get_object
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    root, source = resolve_test_root(cfg.data.robi_root, cfg.data.synthetic_root)
+    solvers = tuple(cfg.solvers)
+    if not solvers:
+        raise ValueError("solvers: expected at least one solver name")
+    as_dict = lambda node: OmegaConf.to_container(node, resolve=True)  # noqa: E731
+    jobs: list[EvalJob] = []
+    objects: list[str] = []
+    skipped: dict[str, str] = {}
+    for name in _objects_to_evaluate(cfg.object):
+        obj = get_object(name, models_root=cfg.data.models_root)
+        ckpt = find_checkpoint(obj.name, cfg.checkpoint if cfg.object is not None else None,
+                               cfg.checkpoints_dir)
+        if ckpt is None:
+            skipped[obj.name] = f"no checkpoint under {cfg.checkpoints_dir}/{obj.name}/*/best.pt"
+            continue
+        scenes = list_robi_scenes(root, obj.robi_name, cfg.sensor.name) if root.is_dir() else []
+        if not scenes and source == "synthetic" and cfg.data.render_if_missing:
+            _render_test_set(obj.name, root, cfg)
+            scenes = list_robi_scenes(root, obj.robi_name, cfg.sensor.name)
+        if not scenes:
+            skipped[obj.name] = f"no {cfg.sensor.name} test scenes under {root}"
+            continue
+        objects.append(obj.name)
+        for k, scene_dir in enumerate(scenes):
+            if k % int(cfg.num_shards) != int(cfg.shard):
+                continue
+            jobs.append(EvalJob(
+                object_name=obj.name, scene_dir=str(scene_dir), sensor=cfg.sensor.name,
+                views=int(cfg.views), view_seed=int(cfg.view_seed), checkpoint=str(ckpt),
+                solvers=solvers, detector=as_dict(cfg.detector), matching=as_dict(cfg.matching),
+                pipeline=as_dict(cfg.pipeline), protocol=as_dict(cfg.protocol),
+                models_root=cfg.data.models_root, device=str(cfg.device),
+            ))
+    for name, why in skipped.items():
+        log.warning("skipping %s: %s", name, why)
+    if not jobs:
+        raise RuntimeError(
+            "nothing to evaluate: " + "; ".join(f"{k}: {v}" for k, v in skipped.items())
+        )
+    t0 = time.perf_counter()
+    records = run_jobs(jobs, workers=int(cfg.workers))
+    detector_name = str(cfg.detector.get("name", cfg.detector.get("_target_", "?")))
+    meta = {
+        "title": f"ROBI protocol, {source} test set, {cfg.sensor.name}, {cfg.views} views, "
+                 f"detector={detector_name}",
+        "data_source": source,
+        "root": str(root),
+        "sensor": cfg.sensor.name,
+        "views": int(cfg.views),
+        "view_seed": int(cfg.view_seed),
+        "detector": detector_name,
+        "checkpoints": {j.object_name: j.checkpoint for j in jobs},
+        "shard": [int(cfg.shard), int(cfg.num_shards)],
+        "skipped": skipped,
+        "seconds": time.perf_counter() - t0,
+        "protocol": as_dict(cfg.protocol),
+    }
+    tables, solver_table = build_tables(records, solvers, objects, meta)
+    for s, t in tables.items():
+        t.write(out, stem=f"results_{s}")
+    solver_table.write(out, stem="solvers")
+    atomic_write_text(out / "scenes.json",
+                      json.dumps([r.to_json() for r in records], indent=1))
+    atomic_write_text(out / "config.json", json.dumps(as_dict(cfg), indent=1))
+    write_tensorboard(out, tables, solver_table)
+    return EvalReport(tables=tables, solver_table=solver_table, records=records,
+                      out_dir=out, data_source=source)
+
+
+def summarize(report: EvalReport) -> str:
+    """The markdown printed at the end of a run."""
+    first = next(iter(report.tables.values()))
+    parts = [first.to_markdown(), "", report.solver_table.to_markdown(), "",
+             f"Tables, per-scene records and TensorBoard summary in {report.out_dir}"]
+    return "\n".join(parts)
+
+
+
+# ---------------------------------------------------------------------------- schema
+@dataclass
+class EvalDataConfig:
+    """Where the test scenes are.
+
+    Attributes:
+        robi_root: a real ROBI copy (``<root>/<Obj>/Scene_<k>/``); used when it exists.
+        synthetic_root: the embedded synthetic test set (same layout), rendered on first
+            use when ``render_if_missing``.
+        models_root: real ROBI ``<Obj>.stl`` meshes (None = procedural CAD models).
+        test_scenes, test_views, test_seed, render_scale: the synthetic test set rendered
+            on first use (scenes x views; scene ``i`` has seed ``test_seed + i``).
+    """
+
+    robi_root: str | None = None
+    synthetic_root: str = "data/synthetic"
+    models_root: str | None = None
+    render_if_missing: bool = True
+    test_scenes: int = 4
+    test_views: int = 8
+    test_seed: int = 100000
+    render_scale: float = 0.5
+
+
+@dataclass
+class EvalProtocolConfig:
+    """The ROBI protocol (DESIGN.md §1 step 6): see :mod:`dkpmv.eval.protocol`."""
+
+    visibility_threshold: float = 0.75
+    visibility_aggregation: str = "max"
+    add_mode: str = "min_sym"
+
+
+@dataclass
+class EvalPipelineConfig:
+    """Fields of :class:`dkpmv.pipeline.PipelineConfig`."""
+
+    min_track_views: int = 2
+    use_confidence_weights: bool = True
+    min_confidence: float = 0.0
+    score: str = "inlier_fraction"
+
+
+@dataclass
+class EvalConfig:
+    """Schema of configs/eval_robi.yaml (sensor/detector/matching are their groups' nodes).
+
+    Attributes:
+        object: None (every object) or the ``configs/object`` node of one object.
+        views: views per scene (4 or 8 in the paper); view_seed: seed of the view rule.
+        solvers: solver names (``dkpmv.pose.SOLVER_NAMES``); the first is the main table.
+        checkpoint: a checkpoint (file or run folder) for a single object; otherwise the
+            newest ``<checkpoints_dir>/<object>/*/best.pt``.
+        workers: worker processes over scenes; shard/num_shards: this run's share.
+        device: "auto" (cuda when present) | "cpu" | "cuda".
+    """
+
+    sensor: Any = None
+    detector: Any = None
+    matching: Any = None
+    object: Any = None
+    views: int = 4
+    view_seed: int = 0
+    solvers: list[str] = field(default_factory=lambda: [
+        "dkpmv", "dkpmv_no_refine", "min3p", "min3p_refine", "pnp_fusion_refine"])
+    checkpoint: str | None = None
+    checkpoints_dir: str = "outputs/train"
+    workers: int = 2
+    shard: int = 0
+    num_shards: int = 1
+    device: str = "auto"
+    data: EvalDataConfig = field(default_factory=EvalDataConfig)
+    protocol: EvalProtocolConfig = field(default_factory=EvalProtocolConfig)
+    pipeline: EvalPipelineConfig = field(default_factory=EvalPipelineConfig)
+
+
+def register_configs() -> None:
+    """Register :class:`EvalConfig` as ``eval_schema`` so typos fail at composition."""
+    from hydra.core.config_store import ConfigStore
+
+    ConfigStore.instance().store(name="eval_schema", node=EvalConfig)

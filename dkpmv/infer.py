@@ -1,0 +1,136 @@
+"""Run the pipeline on one multi-view scene and write what a user looks at.
+
+What ``scripts/infer.py scene=<path> checkpoint=<path>`` calls. Writes into ``out_dir``:
+- ``poses.json``: per object T_world_obj (mm), score, supporting views, solver timings;
+- ``poses_bop.csv``: BOP format ``scene_id,im_id,obj_id,score,R,t,time`` (one row per
+  object and view, R row-major and t in mm in that view's camera frame, time = seconds of
+  the whole scene);
+- ``overlay_<stem>.png``: model contours at the estimated poses (green: within
+  (5 mm, 10°) of a ground truth, red: not; cyan when the scene has no ground truth);
+- ``tracks.png``: every detection's keypoints coloured by its multi-view track.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from dkpmv.eval.protocol import DEFAULT_CRITERIA, EvalObject, criterion_errors
+from dkpmv.eval.tables import atomic_write_text
+
+__all__ = ["InferResult", "pose_status", "bop_rows", "infer_scene"]
+
+
+@dataclass
+class InferResult:
+    """What :func:`infer_scene` wrote and found (``estimate``: a SceneEstimate)."""
+
+    out_dir: Path
+    estimate: object
+    files: list[Path]
+    status: list[str]
+
+
+def pose_status(T_est: np.ndarray, T_gt: np.ndarray | None, eval_obj: EvalObject) -> list[str]:
+    """Per estimate (E, 4, 4): "correct" when within (5 mm, 10°) of some GT (symmetric
+    minimum), "wrong" otherwise, "unknown" when there is no ground truth."""
+    if T_gt is None or len(T_gt) == 0:
+        return ["unknown"] * len(T_est)
+    if len(T_est) == 0:
+        return []
+    crit = next(c for c in DEFAULT_CRITERIA if c.name == "rt_5_10")
+    err = criterion_errors(T_est[:, None], T_gt[None], eval_obj, crit)  # (E, G)
+    return ["correct" if e < 1.0 else "wrong" for e in err.min(axis=1)]
+
+
+def bop_rows(scene_id: int, obj_id: int, T_cam_world: np.ndarray, T_world_obj: np.ndarray,
+             scores: np.ndarray, seconds: float) -> list[str]:
+    """BOP CSV rows (no header) for E world poses seen from V cameras (V, 4, 4)."""
+    rows = []
+    for e, T in enumerate(np.asarray(T_world_obj).reshape(-1, 4, 4)):
+        for v, T_cw in enumerate(T_cam_world):
+            T_co = T_cw @ T
+            R = " ".join(f"{x:.8f}" for x in T_co[:3, :3].reshape(-1))
+            t = " ".join(f"{x:.6f}" for x in T_co[:3, 3])
+            rows.append(f"{scene_id},{v},{obj_id},{scores[e]:.6f},{R},{t},{seconds:.4f}")
+    return rows
+
+
+def infer_scene(cfg, out_dir: str | Path) -> InferResult:
+    """Estimate every object of ``cfg.scene`` (ROBI test layout) with ``cfg.checkpoint``."""
+    from hydra.utils import instantiate
+    from omegaconf import OmegaConf
+
+    from dkpmv.data.robi import read_robi_scene
+    from dkpmv.evaluate import detection_context, find_checkpoint
+    from dkpmv.models import KeypointPredictor
+    from dkpmv.objects import get_object
+    from dkpmv.pipeline import MultiViewPoseEstimator, PipelineConfig
+    from dkpmv.pose import make_solver
+    from dkpmv.visualize import draw_pose_contours, draw_tracks, write_png
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    if not cfg.scene:
+        raise ValueError("scene: expected a ROBI-layout scene folder (<root>/<Obj>/Scene_<k>)")
+    ckpt = find_checkpoint("", cfg.checkpoint, None)
+    if ckpt is None:
+        raise ValueError("checkpoint: expected a trained KeypointNet checkpoint (best.pt)")
+    predictor = KeypointPredictor.from_checkpoint(ckpt, device=None if cfg.device == "auto"
+                                                  else cfg.device)
+    obj = get_object(predictor.object_name, models_root=cfg.models_root)
+    scene = read_robi_scene(Path(cfg.scene), cfg.sensor.name)
+    if cfg.views and int(cfg.views) < len(scene.views):
+        scene = scene.select_views(int(cfg.views), int(cfg.view_seed))
+    pipeline_cfg = OmegaConf.to_container(cfg.pipeline, resolve=True)
+    estimator = MultiViewPoseEstimator(
+        detector=instantiate(cfg.detector), keypoints=predictor,
+        matcher=instantiate(cfg.matching), model_points=predictor.keypoints_3d,
+        solver=make_solver(cfg.solver), class_id=obj.obj_id - 1,
+        config=PipelineConfig(**pipeline_cfg),
+    )
+    images = [v.load_image() for v in scene.views]
+    has_gt = len(scene.instances) > 0
+    context = detection_context(scene, obj, seed=scene.scene_number)
+    t0 = time.perf_counter()
+    obs = estimator.observe(images, scene.K, scene.T_cam_world, context)
+    est = estimator.solve(obs)
+    seconds = time.perf_counter() - t0
+
+    eval_obj = EvalObject.from_object_model(obj)
+    status = pose_status(est.poses, scene.T_world_obj if has_gt else None, eval_obj)
+    files: list[Path] = []
+    poses_json = {
+        "scene": str(scene.scene_dir), "object": obj.name, "obj_id": obj.obj_id,
+        "sensor": cfg.sensor.name, "views": scene.view_stems, "checkpoint": str(ckpt),
+        "solver": str(cfg.solver), "seconds": seconds, "timings_ms": est.timings_ms,
+        "objects": [
+            {"T_world_obj": o.T_world_obj.tolist(), "score": o.score,
+             "support": {scene.view_stems[v]: i for v, i in o.support.items()},
+             "reprojection_rmse_px": o.estimate.reprojection_rmse_px,
+             "solver_timings_ms": o.estimate.timings_ms, "status": st}
+            for o, st in zip(est.objects, status)
+        ],
+    }
+    files.append(atomic_write_text(out / "poses.json", json.dumps(poses_json, indent=1)))
+    header = "scene_id,im_id,obj_id,score,R,t,time"
+    rows = bop_rows(scene.scene_number, obj.obj_id, scene.T_cam_world, est.poses, est.scores,
+                    seconds)
+    files.append(atomic_write_text(out / "poses_bop.csv", "\n".join([header, *rows]) + "\n"))
+    verts = np.asarray(obj.mesh.vertices)
+    faces = np.asarray(obj.mesh.faces)
+    for v, view in enumerate(scene.views):
+        overlay = draw_pose_contours(images[v], verts, faces, view.K, view.T_cam_world,
+                                     est.poses, status)
+        path = out / f"overlay_{view.stem}.png"
+        write_png(path, overlay)
+        files.append(path)
+    tracks = draw_tracks(images, [k.keypoints for k in obs.keypoints],
+                         [k.visible for k in obs.keypoints], obs.matches.assignment)
+    write_png(out / "tracks.png", tracks)
+    files.append(out / "tracks.png")
+    return InferResult(out_dir=out, estimate=est, files=files, status=status)

@@ -1,0 +1,324 @@
+"""Views -> detections -> keypoints -> tracks -> poses: the DKPMV multi-view pipeline.
+
+:class:`MultiViewPoseEstimator` wires a detector (``dkpmv.detection``), a keypoint source
+(``dkpmv.models.KeypointPredictor``), the multi-view matcher (``dkpmv.matching``) and one
+or more pose solvers (``dkpmv.pose``) for one object type. The expensive part (detection,
+network, matching) runs once per scene in :meth:`~MultiViewPoseEstimator.observe`; every
+solver then runs on the same tracks and keypoints in :meth:`~MultiViewPoseEstimator.solve`,
+so baselines are compared on identical inputs.
+
+Frames and units: world mm, ``T_cam_world`` (V, 4, 4) world -> camera, ``K`` (V, 3, 3),
+image pixels with integer pixel centres.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Protocol
+
+import numpy as np
+
+from dkpmv.detection.base import Detection, DetectionContext, Detector, detections_to_arrays
+from dkpmv.geometry.camera import check_intrinsics
+from dkpmv.geometry.transforms import check_transforms
+from dkpmv.matching.multiview import MatchResult, MultiViewMatcher
+from dkpmv.pose import MultiViewKeypoints, PoseEstimate, Solver
+
+__all__ = [
+    "KeypointSource",
+    "PipelineConfig",
+    "ViewKeypoints",
+    "SceneObservations",
+    "ObjectPose",
+    "SceneEstimate",
+    "MultiViewPoseEstimator",
+]
+
+
+class KeypointSource(Protocol):
+    """Anything that predicts the N model keypoints in boxes of an image.
+
+    ``predict(image, boxes (M, 4) xyxy)`` returns an object with ``keypoints`` (M, N, 2)
+    image px, ``visible`` (M, N) bool and ``confidence`` (M, N) in [0, 1]
+    (:class:`dkpmv.models.KeypointPrediction`).
+    """
+
+    def predict(self, image: np.ndarray, boxes: np.ndarray): ...
+
+
+@dataclass(frozen=True)
+class PipelineConfig:
+    """Options of :class:`MultiViewPoseEstimator`.
+
+    Fields:
+        min_track_views: tracks seen in fewer views are not solved (a pose needs >= 2).
+        use_confidence_weights: pass the network's per-keypoint confidence to the solver as
+            weights (the paper's future work); off = every visible keypoint weighs 1.
+        min_confidence: keypoints with lower confidence are treated as not visible.
+        score: how an estimate is scored for ranking: ``inlier_fraction`` (inlier (point,
+            view) observations / visible ones, times the fraction of keypoints with >= 2
+            inlier views) or ``inlier_count`` (inlier observations / N).
+    """
+
+    min_track_views: int = 2
+    use_confidence_weights: bool = True
+    min_confidence: float = 0.0
+    score: str = "inlier_fraction"
+
+    def __post_init__(self) -> None:
+        if self.min_track_views < 2:
+            raise ValueError(f"min_track_views: expected >= 2, got {self.min_track_views}")
+        if not 0.0 <= self.min_confidence <= 1.0:
+            raise ValueError(
+                f"min_confidence: expected a value in [0, 1], got {self.min_confidence}"
+            )
+        if self.score not in ("inlier_fraction", "inlier_count"):
+            raise ValueError(
+                f"score: expected 'inlier_fraction' or 'inlier_count', got {self.score!r}"
+            )
+
+
+@dataclass
+class ViewKeypoints:
+    """Keypoints of the I detections of one view.
+
+    Fields: keypoints (I, N, 2) image px; visible (I, N) bool; confidence (I, N).
+    """
+
+    keypoints: np.ndarray
+    visible: np.ndarray
+    confidence: np.ndarray
+
+
+@dataclass
+class SceneObservations:
+    """Everything a solver needs from one scene, computed once.
+
+    Fields:
+        K: (V, 3, 3); T_cam_world: (V, 4, 4).
+        detections: per view, its detections.
+        keypoints: per view, :class:`ViewKeypoints` of those detections.
+        matches: the multi-view tracks.
+        timings_ms: {"detection", "keypoints", "matching"} for the scene, ms.
+    """
+
+    K: np.ndarray
+    T_cam_world: np.ndarray
+    detections: list[list[Detection]]
+    keypoints: list[ViewKeypoints]
+    matches: MatchResult
+    timings_ms: dict[str, float] = field(default_factory=dict)
+
+    @property
+    def num_views(self) -> int:
+        return len(self.detections)
+
+
+@dataclass
+class ObjectPose:
+    """One estimated object.
+
+    Fields:
+        T_world_obj: (4, 4) object -> world, mm.
+        score: ranking score in [0, 1] (see :class:`PipelineConfig`).
+        support: view index -> detection index of the track's members.
+        estimate: the solver's full result (inliers, timings, reconstruction).
+    """
+
+    T_world_obj: np.ndarray
+    score: float
+    support: dict[int, int]
+    estimate: PoseEstimate
+
+
+@dataclass
+class SceneEstimate:
+    """All objects found in a scene by one solver, with per-stage timings (ms)."""
+
+    objects: list[ObjectPose]
+    timings_ms: dict[str, float]
+    failures: list[str] = field(default_factory=list)
+
+    @property
+    def poses(self) -> np.ndarray:
+        """(E, 4, 4) estimated T_world_obj."""
+        if not self.objects:
+            return np.zeros((0, 4, 4))
+        return np.stack([o.T_world_obj for o in self.objects])
+
+    @property
+    def scores(self) -> np.ndarray:
+        """(E,) scores."""
+        return np.array([o.score for o in self.objects], dtype=np.float64)
+
+
+class MultiViewPoseEstimator:
+    """Detector + keypoint network + matcher + solver for one object type.
+
+    Args:
+        detector: per-view boxes (``dkpmv.detection``).
+        keypoints: the keypoint source (``KeypointPredictor``).
+        matcher: multi-view instance matcher.
+        model_points: (N, 3) the object's N model keypoints, mm, object frame, in the order
+            the keypoint source predicts them.
+        solver: default solver of :meth:`estimate`.
+        class_id: the object class the detector is asked for (BOP obj_id - 1).
+        config: :class:`PipelineConfig`.
+    """
+
+    def __init__(
+        self,
+        detector: Detector,
+        keypoints: KeypointSource,
+        matcher: MultiViewMatcher,
+        model_points: np.ndarray,
+        solver: Solver,
+        class_id: int = 0,
+        config: PipelineConfig | None = None,
+    ) -> None:
+        P = np.asarray(model_points, dtype=np.float64)
+        if P.ndim != 2 or P.shape[1] != 3 or not np.all(np.isfinite(P)):
+            raise ValueError(f"model_points: expected finite (N, 3) mm, got shape {P.shape}")
+        self.detector = detector
+        self.keypoint_source = keypoints
+        self.matcher = matcher
+        self.model_points = P
+        self.solver = solver
+        self.class_id = int(class_id)
+        self.config = config or PipelineConfig()
+
+    # -- the expensive, solver-independent part ------------------------------------------
+    def observe(
+        self,
+        images: Sequence[np.ndarray],
+        K: np.ndarray,
+        T_cam_world: np.ndarray,
+        context: DetectionContext | None = None,
+    ) -> SceneObservations:
+        """Detect, predict keypoints and match instances across the V views.
+
+        Args:
+            images: V images, (H, W) grayscale or (H, W, 3) RGB uint8.
+            K: (V, 3, 3) intrinsics; T_cam_world: (V, 4, 4) world -> camera.
+            context: what the detector may use besides the images (simulated detectors
+                read ground truth from it); its cameras are filled in when missing.
+        """
+        K = check_intrinsics(K)
+        T_cam_world = check_transforms(T_cam_world, "T_cam_world")
+        V = len(images)
+        if K.shape != (V, 3, 3) or T_cam_world.shape != (V, 4, 4):
+            raise ValueError(
+                f"K, T_cam_world: expected ({V}, 3, 3) and ({V}, 4, 4) for {V} images, "
+                f"got {K.shape} and {T_cam_world.shape}"
+            )
+        if context is None:
+            context = DetectionContext(class_id=self.class_id)
+        if context.K is None:
+            context.K = K
+        if context.T_cam_world is None:
+            context.T_cam_world = T_cam_world
+
+        t0 = time.perf_counter()
+        detections = self.detector.detect(list(images), context)
+        t1 = time.perf_counter()
+        N = self.model_points.shape[0]
+        per_view: list[ViewKeypoints] = []
+        for image, dets in zip(images, detections):
+            boxes, _, _ = detections_to_arrays(dets)
+            if len(boxes) == 0:
+                per_view.append(ViewKeypoints(np.zeros((0, N, 2)), np.zeros((0, N), bool),
+                                              np.zeros((0, N))))
+                continue
+            pred = self.keypoint_source.predict(image, boxes)
+            kp = np.asarray(pred.keypoints, dtype=np.float64)
+            if kp.shape != (len(boxes), N, 2):
+                raise ValueError(
+                    f"keypoint source returned keypoints of shape {kp.shape}, expected "
+                    f"({len(boxes)}, {N}, 2): its keypoints must be the model_points'"
+                )
+            conf = np.asarray(pred.confidence, dtype=np.float64)
+            visible = np.asarray(pred.visible, dtype=bool) & (conf >= self.config.min_confidence)
+            per_view.append(ViewKeypoints(kp, visible, conf))
+        t2 = time.perf_counter()
+        matches = self.matcher.match(
+            [vk.keypoints for vk in per_view], [vk.visible for vk in per_view], K, T_cam_world
+        )
+        t3 = time.perf_counter()
+        return SceneObservations(
+            K=K,
+            T_cam_world=T_cam_world,
+            detections=detections,
+            keypoints=per_view,
+            matches=matches,
+            timings_ms={
+                "detection": 1e3 * (t1 - t0),
+                "keypoints": 1e3 * (t2 - t1),
+                "matching": 1e3 * (t3 - t2),
+            },
+        )
+
+    # -- the solver part ---------------------------------------------------------------
+    def track_keypoints(self, obs: SceneObservations, members: Mapping[int, int]
+                        ) -> MultiViewKeypoints:
+        """The solver input of one track: (V, N) arrays, views outside the track invisible."""
+        V = obs.num_views
+        N = self.model_points.shape[0]
+        kp = np.zeros((V, N, 2))
+        vis = np.zeros((V, N), dtype=bool)
+        w = np.zeros((V, N))
+        for v, i in members.items():
+            vk = obs.keypoints[v]
+            kp[v] = vk.keypoints[i]
+            vis[v] = vk.visible[i]
+            w[v] = vk.confidence[i]
+        weights = np.clip(w, 0.0, 1.0) if self.config.use_confidence_weights else None
+        return MultiViewKeypoints(keypoints=kp, visible=vis, K=obs.K,
+                                  T_cam_world=obs.T_cam_world, weights=weights)
+
+    def _score(self, est: PoseEstimate, track_obs: MultiViewKeypoints) -> float:
+        n_visible = int(track_obs.visible.sum())
+        if not est.success or n_visible == 0:
+            return 0.0
+        n_inlier = int(est.inliers.sum())
+        if self.config.score == "inlier_count":
+            return n_inlier / float(self.model_points.shape[0] * obs_views(track_obs))
+        covered = float(np.mean(est.inliers.sum(axis=0) >= 2))
+        return (n_inlier / n_visible) * covered
+
+    def solve(self, obs: SceneObservations, solver: Solver | None = None) -> SceneEstimate:
+        """Run ``solver`` (default: the pipeline's) on every track of ``obs``."""
+        solver = solver or self.solver
+        objects: list[ObjectPose] = []
+        failures: list[str] = []
+        t0 = time.perf_counter()
+        for track in obs.matches.tracks:
+            if len(track.members) < self.config.min_track_views:
+                continue
+            track_obs = self.track_keypoints(obs, track.members)
+            est = solver.estimate(track_obs, self.model_points)
+            if not est.success:
+                failures.append(est.message)
+                continue
+            objects.append(ObjectPose(T_world_obj=est.T_world_obj,
+                                      score=self._score(est, track_obs),
+                                      support=dict(track.members), estimate=est))
+        timings = dict(obs.timings_ms)
+        timings["solver"] = 1e3 * (time.perf_counter() - t0)
+        return SceneEstimate(objects=objects, timings_ms=timings, failures=failures)
+
+    def estimate(
+        self,
+        images: Sequence[np.ndarray],
+        K: np.ndarray,
+        T_cam_world: np.ndarray,
+        context: DetectionContext | None = None,
+    ) -> SceneEstimate:
+        """All objects of this type in the scene: :meth:`observe` then :meth:`solve`."""
+        return self.solve(self.observe(images, K, T_cam_world, context))
+
+
+def obs_views(track_obs: MultiViewKeypoints) -> int:
+    """Number of views in which a track has at least one visible keypoint."""
+    return int(np.count_nonzero(track_obs.visible.any(axis=1)))
