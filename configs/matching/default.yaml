@@ -4,10 +4,12 @@
 _target_: dkpmv.matching.multiview.MultiViewMatcher
 config:
   _target_: dkpmv.matching.multiview.MatchingConfig
-  sampson_threshold_px: 6.0        # seed pair: mean Sampson distance below this (px)
-  reprojection_threshold_px: 10.0  # other views: mean reprojection error below this (px)
+  sampson_threshold_px: 6.0        # seed pair: median Sampson distance below this (px)
+  reprojection_threshold_px: 10.0  # other views: median reprojection error below this (px)
   min_common_keypoints: 6          # keypoints needed for a distance to be defined
-  statistic: mean                  # mean (the paper) | median (robust to keypoint outliers)
+  statistic: median                # median | mean (the paper; fails with ~10% outlier
+                                   # keypoints) | quantile (for heavy outlier rates)
+  quantile: 0.25                   # used by statistic=quantile
   assignment: hungarian            # hungarian | greedy, in the non-seed views
   seed_all_pairs: true             # seed tracks from further view pairs for leftovers
   retriangulate: true              # (plain scoring only) re-triangulate after every view

@@ -6,8 +6,9 @@ Algorithm (:func:`match_instances`):
    The first pair is the closest-baseline pair of the design; later pairs only seed tracks
    for instances still unmatched (objects missed in the first pair's views, or seen in
    only some views), when ``MatchingConfig.seed_all_pairs`` is on.
-2. For a pair (u, v) the distance between instance i in u and j in v is the mean (or
-   median) Sampson distance, under F_vu from the known cameras, over the keypoints visible
+2. For a pair (u, v) the distance between instance i in u and j in v is the median (the
+   paper says mean: ``statistic="mean"``; the median survives outlier keypoints) Sampson
+   distance, under F_vu from the known cameras, over the keypoints visible
    in both; all (i, j) at once as one array op. Mutual nearest pairs below
    ``sampson_threshold_px`` (with at least ``min_common_keypoints``) seed tracks.
 3. Each seed's co-visible keypoints are triangulated (DLT in normalised camera coordinates).
@@ -60,13 +61,17 @@ class MatchingConfig:
     """Parameters of :func:`match_instances` (configs/matching/default.yaml).
 
     Fields:
-        sampson_threshold_px: largest mean Sampson distance (px) for a seed pair.
-        reprojection_threshold_px: largest mean reprojection error (px) for an instance of
-            another view to join a track.
+        sampson_threshold_px: largest Sampson distance (px, per ``statistic``) of a seed pair.
+        reprojection_threshold_px: largest reprojection error (px, per ``statistic``) for
+            an instance of another view to join a track.
         min_common_keypoints: keypoints that must be visible in both instances (pair) or
             triangulated and visible (other views) for a distance to be defined.
-        statistic: ``"mean"`` (the design) or ``"median"`` (robust to keypoint outliers) over
-            the keypoints of a distance.
+        statistic: how a distance reduces its keypoints' errors: ``"mean"`` (the paper's
+            wording; breaks down with ~10% outlier keypoints), ``"median"`` (default), or
+            ``"quantile"`` (the ``quantile``-th: survives ~30% outlier keypoints per view,
+            since a keypoint is clean in a distance only if it is clean in every view
+            involved, but lets more false detections through than the median).
+        quantile: the quantile used by ``statistic="quantile"``, in (0, 1).
         assignment: ``"hungarian"`` (optimal one-to-one) or ``"greedy"`` (cheapest first) in
             the non-seed views.
         seed_all_pairs: also seed tracks from further view pairs, by baseline, for instances
@@ -87,7 +92,8 @@ class MatchingConfig:
     sampson_threshold_px: float = 6.0
     reprojection_threshold_px: float = 10.0
     min_common_keypoints: int = 6
-    statistic: str = "mean"
+    statistic: str = "median"
+    quantile: float = 0.25
     assignment: str = "hungarian"
     seed_all_pairs: bool = True
     retriangulate: bool = True
@@ -100,10 +106,18 @@ class MatchingConfig:
             raise ValueError("MatchingConfig: thresholds must be > 0 px")
         if self.min_common_keypoints < 1:
             raise ValueError("MatchingConfig.min_common_keypoints: expected >= 1")
-        if self.statistic not in ("mean", "median"):
+        if self.statistic not in ("mean", "median", "quantile"):
             raise ValueError(
-                f"MatchingConfig.statistic: expected 'mean' or 'median', got {self.statistic!r}"
+                "MatchingConfig.statistic: expected 'mean', 'median' or 'quantile', "
+                f"got {self.statistic!r}"
             )
+        if not 0.0 < self.quantile < 1.0:
+            raise ValueError(f"MatchingConfig.quantile: expected in (0, 1), got {self.quantile}")
+
+    @property
+    def reduction(self) -> str | float:
+        """``statistic`` as the distance functions take it ("mean", "median" or a quantile)."""
+        return self.quantile if self.statistic == "quantile" else self.statistic
         if self.assignment not in ("hungarian", "greedy"):
             raise ValueError(
                 "MatchingConfig.assignment: expected 'hungarian' or 'greedy', "
@@ -157,17 +171,23 @@ class MatchResult:
         return [(v, int(i)) for v, a in enumerate(self.assignment) for i in np.flatnonzero(a < 0)]
 
 
-def _reduce(err: np.ndarray, mask: np.ndarray, statistic: str, min_count: int) -> np.ndarray:
-    """Mean/median of ``err`` over the last axis where ``mask``; inf when too few entries."""
+def _reduce(
+    err: np.ndarray, mask: np.ndarray, statistic: str | float, min_count: int
+) -> np.ndarray:
+    """Reduce ``err`` over the last axis where ``mask``; inf when too few entries.
+
+    ``statistic``: ``"mean"``, ``"median"`` or a quantile in (0, 1).
+    """
     mask = mask & np.isfinite(err)
     count = mask.sum(axis=-1)
     if statistic == "mean":
         with np.errstate(invalid="ignore", divide="ignore"):
             out = np.where(mask, err, 0.0).sum(axis=-1) / count
     else:
+        q = 0.5 if statistic == "median" else float(statistic)
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", RuntimeWarning)
-            out = np.nanmedian(np.where(mask, err, np.nan), axis=-1)
+            out = np.nanquantile(np.where(mask, err, np.nan), q, axis=-1)
     return np.where(count >= min_count, out, np.inf)
 
 
@@ -178,7 +198,7 @@ def pair_sampson_distances(
     vis_v: np.ndarray,
     F_vu: np.ndarray,
     min_common: int = 1,
-    statistic: str = "mean",
+    statistic: str | float = "mean",
 ) -> np.ndarray:
     """(A, B) mean (or median) Sampson distance (px) between all instance pairs of two views.
 
@@ -245,7 +265,7 @@ def reprojection_costs(
     K_w: np.ndarray,
     T_w: np.ndarray,
     min_common: int = 1,
-    statistic: str = "mean",
+    statistic: str | float = "mean",
 ) -> np.ndarray:
     """(T, F) mean (or median) reprojection error (px) of T tracks' points in F instances.
 
@@ -330,7 +350,7 @@ def candidate_reprojection_costs(
     K_w: np.ndarray,
     T_w: np.ndarray,
     min_common: int = 1,
-    statistic: str = "mean",
+    statistic: str | float = "mean",
     Q_candidates: np.ndarray | None = None,
 ) -> np.ndarray:
     """(T, F) reprojection error (px) in view w of each track's points re-triangulated with
@@ -482,7 +502,7 @@ def match_instances(
             viss[v][free_v],
             F_vu,
             cfg.min_common_keypoints,
-            cfg.statistic,
+            cfg.reduction,
         )
         seeds = mutual_nearest_pairs(D, cfg.sampson_threshold_px)
         if seeds.size == 0:
@@ -517,7 +537,7 @@ def match_instances(
                     K[w],
                     T_cw[w],
                     cfg.min_common_keypoints,
-                    cfg.statistic,
+                    cfg.reduction,
                     Q_candidates=Qv[w][free_w],
                 )
             else:
@@ -528,7 +548,7 @@ def match_instances(
                     K[w],
                     T_cw[w],
                     cfg.min_common_keypoints,
-                    cfg.statistic,
+                    cfg.reduction,
                 )
             joined = _assign(C, cfg.reprojection_threshold_px, cfg.assignment)
             for r, c in joined:

@@ -249,3 +249,29 @@ def test_hydra_config_instantiates_matcher_and_rejects_typos():
     cfg.config.sampson_treshold_px = 3.0
     with pytest.raises(Exception, match="sampson_treshold_px"):
         instantiate(cfg)
+
+
+def _add_outliers(rng, kps, frac, magnitude_px=60.0):
+    for v in range(len(kps)):
+        bad = rng.random(kps[v].shape[:2]) < frac
+        kps[v] = kps[v] + bad[..., None] * rng.normal(size=kps[v].shape) * magnitude_px
+
+
+@pytest.mark.parametrize(
+    ("frac", "cfg", "min_score"),
+    [
+        (0.1, MatchingConfig(), 0.97),
+        (0.3, MatchingConfig(statistic="quantile", quantile=0.25), 0.9),
+    ],
+)
+def test_robust_statistics_survive_outlier_keypoints(frac, cfg, min_score):
+    for seed in range(2):
+        rng = np.random.default_rng(77 + seed)
+        kps, vis, K, T, gts = simulate_scene(
+            rng, n_views=6, n_instances=10, n_keypoints=128, noise_px=1.5
+        )
+        _add_outliers(rng, kps, frac)
+        s = matching_precision_recall(match_instances(kps, vis, K, T, cfg), gts)
+        assert s.precision >= min_score and s.recall >= min_score, (seed, s)
+        if cfg.statistic == "median":
+            assert s.false_unmatched == 1.0
