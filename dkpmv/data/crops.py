@@ -198,7 +198,7 @@ def canonicalize_pose(T_cam_obj: np.ndarray, symmetries_discrete: Sequence[np.nd
     return canonical_pose(T_cam_obj, G, continuous=continuous or None).T_canon
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class KeypointLabels:
     """Keypoint labels of one crop.
 

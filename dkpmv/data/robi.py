@@ -161,7 +161,7 @@ def _as_intrinsics(value, path: Path, key: str = "cam_K") -> np.ndarray:
     return K
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class ViewRecord:
     """Contents of one test-layout view JSON.
 
@@ -281,7 +281,7 @@ def load_mask_file(path: Path) -> np.ndarray:
 # --------------------------------------------------------------------------- test layout
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class RobiInstance:
     """A ground-truth instance: id ``i`` of ``Object_i`` and its pose T_world_obj (4, 4) mm."""
 
@@ -289,7 +289,7 @@ class RobiInstance:
     T_world_obj: np.ndarray
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class RobiView:
     """One view of a test scene.
 
@@ -346,7 +346,7 @@ def select_view_indices(num_views: int, n: int, seed: int, scene_number: int = 0
     return np.sort(rng.choice(num_views, size=n, replace=False))
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class RobiScene:
     """A multi-view test scene of one object type and one sensor.
 
@@ -482,7 +482,7 @@ def list_robi_scenes(root: Path, object_name: str, sensor: str | SensorSpec) -> 
 # --------------------------------------------------------------------------- synthetic
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class SyntheticInstance:
     """One instance of a synthetic frame.
 
@@ -501,7 +501,7 @@ class SyntheticInstance:
     T_world_obj: np.ndarray
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class SyntheticFrame:
     """One synthetic training frame.
 
