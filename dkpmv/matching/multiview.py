@@ -29,7 +29,6 @@ Only NumPy/SciPy are used; the fundamental matrix and Sampson distance come from
 from __future__ import annotations
 
 import time
-import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
@@ -184,11 +183,18 @@ def _reduce(
         with np.errstate(invalid="ignore", divide="ignore"):
             out = np.where(mask, err, 0.0).sum(axis=-1) / count
     else:
+        # Linear-interpolated quantile of the masked entries (as np.nanquantile, but a plain
+        # sort with masked entries pushed to the end is several times faster).
         q = 0.5 if statistic == "median" else float(statistic)
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", RuntimeWarning)
-            out = np.nanquantile(np.where(mask, err, np.nan), q, axis=-1)
-    return np.where(count >= min_count, out, np.inf)
+        e = np.sort(np.where(mask, err, np.inf), axis=-1)
+        pos = q * np.maximum(count - 1, 0)
+        lo = np.floor(pos).astype(np.int64)
+        hi = np.minimum(lo + 1, np.maximum(count - 1, 0))
+        v_lo = np.take_along_axis(e, lo[..., None], axis=-1)[..., 0]
+        v_hi = np.take_along_axis(e, hi[..., None], axis=-1)[..., 0]
+        with np.errstate(invalid="ignore"):
+            out = v_lo + (v_hi - v_lo) * (pos - lo)
+    return np.where(count >= max(min_count, 1), out, np.inf)
 
 
 def pair_sampson_distances(

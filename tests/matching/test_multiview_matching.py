@@ -275,3 +275,27 @@ def test_robust_statistics_survive_outlier_keypoints(frac, cfg, min_score):
         assert s.precision >= min_score and s.recall >= min_score, (seed, s)
         if cfg.statistic == "median":
             assert s.false_unmatched == 1.0
+
+
+def test_masked_reductions_match_numpy():
+    import warnings
+
+    from dkpmv.matching.multiview import _reduce
+
+    rng = np.random.default_rng(0)
+    err = rng.random((6, 4, 20))
+    mask = rng.random((6, 4, 20)) < 0.6
+    mask[0, 0] = False
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        masked = np.where(mask, err, np.nan)
+        for stat, ref in [
+            ("mean", np.nanmean(masked, -1)),
+            ("median", np.nanmedian(masked, -1)),
+            (0.25, np.nanquantile(masked, 0.25, axis=-1)),
+        ]:
+            got = _reduce(err, mask, stat, 1)
+            assert got[0, 0] == np.inf
+            np.testing.assert_allclose(got[mask.any(-1)], ref[mask.any(-1)])
+    few = _reduce(err, mask, "median", 13)
+    assert np.all(np.isinf(few[mask.sum(-1) < 13]))
