@@ -5,8 +5,10 @@ config:
   _target_: dkpmv.pose.SolverConfig
   tau1_px: 8.0
   pair_score: msac
+  pair_score_own_views: false
   max_view_pairs: 28
   stage1_score_points: 64
+  stage1_complete_views: 2
   stage1_refits: 1
   tau2_mm: 4.0
   stage2_batch: 64

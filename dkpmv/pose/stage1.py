@@ -76,9 +76,18 @@ def _pair_errors(K, T, kp, usable, pairs, shared):
     return err
 
 
-def _pair_scores(K, T, kp, usable, pairs, shared, tau, kind):
-    """Score (P,) of every view pair: the paper's inliers / (1 + summed error), or MSAC."""
-    err = _pair_errors(K, T, kp, usable, pairs, shared)
+def _pair_scores(err, pairs, tau, kind, own_views):
+    """Score (P,) of every view pair from its errors (P, V, N) (modified in place).
+
+    The paper's inliers / (1 + summed inlier error), or MSAC. Unless ``own_views``, the
+    pair's own two views are left out (with >= 3 views): a two-view triangulation
+    reprojects almost exactly into its own views whatever its depth error, so only the
+    other views test it.
+    """
+    if not own_views and err.shape[1] >= 3:
+        rows = np.arange(len(pairs))
+        err[rows, pairs[:, 0]] = np.inf
+        err[rows, pairs[:, 1]] = np.inf
     inl = err < tau
     if kind == "paper":
         return inl.sum(axis=(1, 2)) / (1.0 + np.where(inl, err, 0.0).sum(axis=(1, 2)))
@@ -122,12 +131,22 @@ def reconstruct_points(
         sub = np.sort(rng.choice(cand, size=config.stage1_score_points, replace=False))
     else:
         sub = cand
-    score = _pair_scores(K, T, kp[:, sub], usable[:, sub], pairs, shared[:, sub], tau,
-                         config.pair_score)
+    err_sub = _pair_errors(K, T, kp[:, sub], usable[:, sub], pairs, shared[:, sub])
+    score = _pair_scores(err_sub.copy(), pairs, tau, config.pair_score,
+                         config.pair_score_own_views)
     best = int(np.argmax(score))  # first maximum: deterministic
     a, b = pairs[:, 0], pairs[:, 1]
     err = _pair_errors(K, T, kp, usable, pairs[best : best + 1], shared[best : best + 1])[0]
     mask = err < tau
+    if config.stage1_complete_views:
+        # Points the winning pair could not reconstruct: take each one's own best pair,
+        # if at least stage1_complete_views views (the pair and others) confirm it.
+        inl_sub = err_sub < tau  # (P, V, S)
+        per_point = np.where(inl_sub, 1.0 - (err_sub / tau) ** 2, 0.0).sum(axis=1)  # (P, S)
+        p_best = np.argmax(per_point, axis=0)
+        m_best = inl_sub[p_best, :, np.arange(len(sub))].T  # (V, S)
+        fill = (mask[:, sub].sum(axis=0) < 2) & (m_best.sum(axis=0) >= config.stage1_complete_views)
+        mask[:, sub[fill]] = m_best[:, fill]
 
     weights = obs.weight_array()
     res = triangulate_multiview(K, T, kp, mask=mask, weights=weights)

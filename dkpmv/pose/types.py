@@ -103,9 +103,14 @@ class SolverConfig:
         tau1_px: stage-1 (point, view) inlier threshold on the reprojection error, px.
         pair_score: stage-1 view-pair score: "paper" (inliers / (1 + summed inlier
             error), the paper's) or "msac" (sum over observations of max(0, 1 - e²/tau1²)).
+        pair_score_own_views: also score a pair on its own two views (the paper's rule);
+            by default, with >= 3 views, only the other views judge a pair's points.
         max_view_pairs: pairs evaluated when V > 8 (sampled); with V <= 8 every pair is.
         stage1_score_points: points (seen in >= 2 views, drawn at random) on which the
             pairs are scored; the winning pair's inlier mask uses every point.
+        stage1_complete_views: a point the winning pair cannot reconstruct is taken from
+            its own best pair when that many views (0: off) agree; stage 2 rejects the
+            bad ones.
         stage1_refits: re-gating/re-triangulation rounds after the first multi-view DLT.
         tau2_mm: stage-2 inlier threshold on the 3D alignment residual, mm.
         stage2_batch: 3-point hypotheses drawn and scored per batch.
@@ -127,9 +132,11 @@ class SolverConfig:
 
     tau1_px: float = 8.0
     pair_score: str = "msac"
+    pair_score_own_views: bool = False
     max_view_pairs: int = 28
     stage1_score_points: int = 64
     stage1_refits: int = 1
+    stage1_complete_views: int = 2
     tau2_mm: float = 4.0
     stage2_batch: int = 64
     stage2_max_hypotheses: int = 512
@@ -157,7 +164,8 @@ class SolverConfig:
                      "stage2_max_hypotheses", "max_nfev", "refine_rounds"):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"SolverConfig.{name}: expected >= 1, got {getattr(self, name)}")
-        for name in ("stage1_refits", "stage2_refits", "refine_coarse_observations"):
+        for name in ("stage1_refits", "stage2_refits", "refine_coarse_observations",
+                     "stage1_complete_views"):
             if int(getattr(self, name)) < 0:
                 raise ValueError(f"SolverConfig.{name}: expected >= 0, got {getattr(self, name)}")
         if self.refine_tau_px is not None and not float(self.refine_tau_px) > 0:
