@@ -4,6 +4,7 @@
 defaults:
   - bench_solver_schema
   - /solver@solvers.dkpmv: dkpmv
+  - /solver@solvers.dkpmv_fast: dkpmv_fast
   - /solver@solvers.dkpmv_no_refine: dkpmv_no_refine
   - /solver@solvers.min3p: min3p
   - /solver@solvers.min3p_refine: min3p_refine

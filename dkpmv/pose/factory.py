@@ -11,7 +11,13 @@ from dkpmv.pose.types import SolverConfig
 __all__ = ["SOLVER_NAMES", "make_solver"]
 
 SOLVER_NAMES = (
-    "dkpmv", "dkpmv_no_refine", "min3p", "min3p_refine", "pnp_fusion", "pnp_fusion_refine",
+    "dkpmv",
+    "dkpmv_fast",
+    "dkpmv_no_refine",
+    "min3p",
+    "min3p_refine",
+    "pnp_fusion",
+    "pnp_fusion_refine",
 )
 
 
@@ -25,6 +31,8 @@ def make_solver(
             raise ValueError(f"solver: expected one of {SOLVER_NAMES}, got {spec!r}")
         if spec == "dkpmv":
             return DKPMVSolver(SolverConfig())
+        if spec == "dkpmv_fast":
+            return DKPMVSolver(SolverConfig(refine_rounds=1))
         if spec == "dkpmv_no_refine":
             return DKPMVSolver(SolverConfig(refine=False))
         if spec.startswith("min3p"):

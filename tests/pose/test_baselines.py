@@ -81,7 +81,11 @@ def test_hydra_solver_configs_instantiate(name, case):
         cfg = compose(config_name=name)
     solver = instantiate(cfg)
     assert isinstance(solver, Solver)
-    expected_refine = name == "dkpmv" or (name.endswith("_refine") and "no_refine" not in name)
+    expected_refine = name in ("dkpmv", "dkpmv_fast") or (
+        name.endswith("_refine") and "no_refine" not in name
+    )
     assert solver.config.refine == expected_refine
     if name == "dkpmv":
         assert solver.config == SolverConfig()  # the YAML mirrors the dataclass defaults
+    if name in ("dkpmv_fast", "dkpmv_no_refine"):
+        assert solver.config == make_solver(name).config  # YAML and factory agree
