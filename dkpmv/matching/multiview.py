@@ -82,6 +82,10 @@ class MatchingConfig:
             (:func:`candidate_reprojection_costs`); off = the plain reprojection error of the
             track's current points (:func:`reprojection_costs`). On is robust to the large
             depth uncertainty of a short-baseline seed pair; with many members both agree.
+        worst_view: (candidate scoring) a keypoint's error is the worst over the candidate's
+            view and the track's member views after re-triangulation with the candidate, not
+            the candidate's view alone; rejects more wrong candidates with clean keypoints,
+            but is hurt by outlier keypoints (an outlier in any member view counts), so off.
         max_keypoints: distances use an evenly spread fixed subset of at most this many
             keypoints (None = all); the tracks' ``points_3d`` always use all keypoints.
         min_baseline_mm: view pairs closer than this are skipped (degenerate epipolar
@@ -98,6 +102,7 @@ class MatchingConfig:
     retriangulate: bool = True
     candidate_triangulation: bool = True
     max_keypoints: int | None = 64
+    worst_view: bool = False
     min_baseline_mm: float = 1.0
 
     def __post_init__(self) -> None:
@@ -358,6 +363,7 @@ def candidate_reprojection_costs(
     min_common: int = 1,
     statistic: str | float = "mean",
     Q_candidates: np.ndarray | None = None,
+    members: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None,
 ) -> np.ndarray:
     """(T, F) reprojection error (px) in view w of each track's points re-triangulated with
     each candidate instance of w added, all (track, candidate, keypoint) at once.
@@ -374,6 +380,10 @@ def candidate_reprojection_costs(
         kp_w: (F, N, 2) candidate keypoints in view w; vis_w: (F, N).
         K_w: (3, 3); T_w: (4, 4) world -> camera of view w.
         Q_candidates: optional precomputed (F, N, 4, 4) normal matrices of the candidates.
+        members: optional ``(kp (T, W, N, 2), vis (T, W, N), K (W, 3, 3), T_cw (W, 4, 4))`` of
+            the tracks' members in W views; then each keypoint's error is the worst over the
+            candidate's view and the member views that see it, so a candidate that drags the
+            re-triangulated points away from the members is rejected too.
     """
     if Q_candidates is None:
         Q_candidates = _normal_matrices(kp_w, vis_w, K_w, T_w)
@@ -391,6 +401,19 @@ def candidate_reprojection_costs(
         u = K_w[0, 0] * xc[..., 0] / z + K_w[0, 1] * xc[..., 1] / z + K_w[0, 2]
         v = K_w[1, 1] * xc[..., 1] / z + K_w[1, 2]
         err = np.hypot(u - kp_w[None, ..., 0], v - kp_w[None, ..., 1])
+        if members is not None:
+            kp_m, vis_m, K_m, T_m = members
+            for k in range(kp_m.shape[1]):
+                xm = X @ T_m[k, :3, :3].T + T_m[k, :3, 3]
+                um = (
+                    K_m[k, 0, 0] * xm[..., 0] / xm[..., 2]
+                    + K_m[k, 0, 1] * xm[..., 1] / xm[..., 2]
+                    + K_m[k, 0, 2]
+                )
+                vm = K_m[k, 1, 1] * xm[..., 1] / xm[..., 2] + K_m[k, 1, 2]
+                em = np.hypot(um - kp_m[:, None, k, :, 0], vm - kp_m[:, None, k, :, 1])
+                em = np.where(vis_m[:, None, k], em, 0.0)
+                err = np.maximum(err, np.where(np.isfinite(em), em, np.inf))
     ok &= z > 0
     return _reduce(err, ok, statistic, min_common)
 
@@ -545,6 +568,9 @@ def match_instances(
                     cfg.min_common_keypoints,
                     cfg.reduction,
                     Q_candidates=Qv[w][free_w],
+                    members=_member_arrays(tracks, new, kps, viss, K, T_cw, N)
+                    if cfg.worst_view
+                    else None,
                 )
             else:
                 C = reprojection_costs(
@@ -570,6 +596,21 @@ def match_instances(
         for k, track in enumerate(tracks):
             track.points_3d = pts[k]
     return MatchResult(tracks, assignment, {"total": (time.perf_counter() - t0) * 1e3})
+
+
+def _member_arrays(tracks, ids, kps, viss, K, T_cw, N):
+    """Keypoints (T, W, N, 2), visibility (T, W, N), K (W, 3, 3), T_cam_world (W, 4, 4) of the
+    given tracks' members over the W views any of them uses."""
+    views = sorted({w for t in ids for w in tracks[t].members})
+    kp = np.zeros((len(ids), len(views), N, 2))
+    vis = np.zeros((len(ids), len(views), N), dtype=bool)
+    for a, t in enumerate(ids):
+        for b, w in enumerate(views):
+            inst = tracks[t].members.get(w)
+            if inst is not None:
+                kp[a, b] = kps[w][inst]
+                vis[a, b] = viss[w][inst]
+    return kp, vis, K[views], T_cw[views]
 
 
 def _triangulate(tracks, ids, kps, viss, K, T_cw, N) -> np.ndarray:
