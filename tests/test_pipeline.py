@@ -1,0 +1,233 @@
+"""MultiViewPoseEstimator on simulated multi-instance scenes (oracle keypoints + GT boxes),
+and end to end on a rendered scene with a random-init tiny network (wiring, not accuracy)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from integration_helpers import OracleKeypoints, make_scene, pose_error_transform
+
+from dkpmv.detection.base import DetectionContext
+from dkpmv.detection.gt import GtDetector, GtDetectorConfig
+from dkpmv.geometry.transforms import rotation_angle_deg
+from dkpmv.matching.multiview import MultiViewMatcher, matching_precision_recall
+from dkpmv.objects import get_object
+from dkpmv.pipeline import MultiViewPoseEstimator, PipelineConfig, SceneEstimate
+from dkpmv.pose import make_solver
+
+N_KP = 32
+
+
+@pytest.fixture(scope="module")
+def gear():
+    return get_object("gear")
+
+
+def _context(scene, obj) -> DetectionContext:
+    return DetectionContext(
+        class_id=obj.obj_id - 1, T_world_obj=scene.T_world_obj, instance_ids=scene.instance_ids,
+        visibility=scene.visibility, model_vertices=np.asarray(obj.mesh.vertices), seed=3)
+
+
+def _estimator(obj, oracle, detector_config=None, solver="dkpmv", **pipeline):
+    return MultiViewPoseEstimator(
+        detector=GtDetector(detector_config or GtDetectorConfig(source="projection")),
+        keypoints=oracle, matcher=MultiViewMatcher(), model_points=oracle.model_points,
+        solver=make_solver(solver), class_id=obj.obj_id - 1, config=PipelineConfig(**pipeline))
+
+
+def _nearest_gt_errors(T_est: np.ndarray, T_gt: np.ndarray) -> tuple[np.ndarray, np.ndarray,
+                                                                        np.ndarray]:
+    """Per estimate: index of the nearest GT (by translation), its rotation (deg) and
+    translation (mm) errors (plain, no symmetry: the oracle gives the exact GT keypoints)."""
+    d = np.linalg.norm(T_est[:, None, :3, 3] - T_gt[None, :, :3, 3], axis=-1)
+    g = d.argmin(axis=1)
+    rot = rotation_angle_deg(T_est[:, :3, :3], T_gt[g, :3, :3])
+    return g, rot, d[np.arange(len(g)), g]
+
+
+def test_recovers_every_instance_with_correct_tracks(gear):
+    scene = make_scene(5, 4, np.random.default_rng(0))
+    oracle = OracleKeypoints(gear.keypoints(N_KP), gear.mesh.vertices, {1: scene}, seed=1)
+    est = _estimator(gear, oracle)
+    obs = est.observe(scene.images(), scene.K, scene.T_cam_world, _context(scene, gear))
+
+    assert obs.num_views == 4
+    assert [len(d) for d in obs.detections] == [5, 5, 5, 5]
+    for vk, dets in zip(obs.keypoints, obs.detections):
+        assert vk.keypoints.shape == (len(dets), N_KP, 2)
+        assert vk.visible.shape == vk.confidence.shape == (len(dets), N_KP)
+        assert vk.visible.dtype == bool
+    assert set(obs.timings_ms) == {"detection", "keypoints", "matching"}
+    assert all(t >= 0 for t in obs.timings_ms.values())
+
+    # tracks: one per object, every member the same GT instance
+    gt_ids = [np.array([d.gt_instance_id for d in dets]) for dets in obs.detections]
+    scores = matching_precision_recall(obs.matches, gt_ids)
+    assert scores.precision == 1.0 and scores.recall == 1.0
+    assert len(obs.matches.tracks) == 5
+    for track in obs.matches.tracks:
+        assert len({int(gt_ids[v][i]) for v, i in track.members.items()}) == 1
+        assert len(track.members) == 4
+
+    res = est.solve(obs)
+    assert isinstance(res, SceneEstimate)
+    assert res.poses.shape == (5, 4, 4) and res.scores.shape == (5,)
+    assert np.all((res.scores > 0.5) & (res.scores <= 1.0))
+    assert set(res.timings_ms) == {"detection", "keypoints", "matching", "solver"}
+    assert res.failures == []
+    g, rot, trans = _nearest_gt_errors(res.poses, scene.T_world_obj)
+    assert sorted(g.tolist()) == list(range(5))  # every instance exactly once
+    assert np.all(rot < 1.0) and np.all(trans < 1.0)
+    for obj_pose in res.objects:
+        gid = {int(gt_ids[v][i]) for v, i in obj_pose.support.items()}
+        assert len(gid) == 1
+        assert obj_pose.estimate.success
+        assert obj_pose.estimate.inliers.shape == (4, N_KP)
+
+
+def test_solvers_share_the_observations(gear):
+    scene = make_scene(3, 4, np.random.default_rng(1))
+    oracle = OracleKeypoints(gear.keypoints(N_KP), gear.mesh.vertices, {1: scene}, seed=2)
+    est = _estimator(gear, oracle)
+    obs = est.observe(scene.images(), scene.K, scene.T_cam_world, _context(scene, gear))
+    calls = oracle.calls
+    for name in ("dkpmv_no_refine", "pnp_fusion"):
+        res = est.solve(obs, make_solver(name))
+        _, rot, trans = _nearest_gt_errors(res.poses, scene.T_world_obj)
+        assert len(res.objects) == 3
+        assert np.all(rot < 2.0) and np.all(trans < 2.0), name
+    assert oracle.calls == calls  # solving does not re-run the keypoint source
+
+
+def test_wrong_keypoints_give_wrong_poses(gear):
+    """A consistently wrong keypoint source yields poses off by exactly that error."""
+    scene = make_scene(3, 4, np.random.default_rng(2))
+    err = pose_error_transform(25.0, 20.0)
+    oracle = OracleKeypoints(gear.keypoints(N_KP), gear.mesh.vertices, {1: scene}, seed=3,
+                             noise_px=0.0, pose_error=err)
+    res = _estimator(gear, oracle).estimate(scene.images(), scene.K, scene.T_cam_world,
+                                            _context(scene, gear))
+    g, rot, _ = _nearest_gt_errors(res.poses, scene.T_world_obj @ err)
+    assert len(res.objects) == 3 and np.all(rot < 0.5)
+    np.testing.assert_allclose(res.poses, (scene.T_world_obj @ err)[g], atol=0.05)
+
+
+def test_missed_detections_and_false_positives(gear):
+    """Objects missed in some views still form tracks; false boxes stay unmatched."""
+    scene = make_scene(4, 5, np.random.default_rng(3))
+    oracle = OracleKeypoints(gear.keypoints(N_KP), gear.mesh.vertices, {1: scene}, seed=4)
+    det = GtDetectorConfig(source="projection", miss_rate=0.2, false_positive_rate=1.0, seed=5)
+    est = _estimator(gear, oracle, det)
+    obs = est.observe(scene.images(), scene.K, scene.T_cam_world, _context(scene, gear))
+    n_false = sum(d.gt_instance_id is None for dets in obs.detections for d in dets)
+    n_missed = 4 * 5 - sum(d.gt_instance_id is not None for dets in obs.detections for d in dets)
+    assert n_false > 0 and n_missed > 0  # the seed exercises both
+    gt_ids = [np.array([-1 if d.gt_instance_id is None else d.gt_instance_id for d in dets])
+              for dets in obs.detections]
+    scores = matching_precision_recall(obs.matches, gt_ids)
+    assert scores.precision == 1.0 and scores.false_unmatched == 1.0
+    res = est.solve(obs)
+    _, rot, trans = _nearest_gt_errors(res.poses, scene.T_world_obj)
+    assert len(res.objects) == 4
+    assert np.all(rot < 1.5) and np.all(trans < 1.5)
+
+
+def test_confidence_gates_keypoints(gear):
+    """min_confidence hides keypoints; with every keypoint hidden no track forms."""
+    scene = make_scene(2, 3, np.random.default_rng(4))
+
+    class Low(OracleKeypoints):
+        def predict(self, image, boxes):
+            p = super().predict(image, boxes)
+            p.confidence = np.full_like(p.confidence, 0.2)
+            return p
+
+    oracle = Low(gear.keypoints(N_KP), gear.mesh.vertices, {1: scene})
+    est = _estimator(gear, oracle, min_confidence=0.5)
+    res = est.estimate(scene.images(), scene.K, scene.T_cam_world, _context(scene, gear))
+    assert res.objects == [] and res.poses.shape == (0, 4, 4) and res.scores.shape == (0,)
+    est = _estimator(gear, oracle, min_confidence=0.1)
+    res = est.estimate(scene.images(), scene.K, scene.T_cam_world, _context(scene, gear))
+    assert len(res.objects) == 2
+
+
+def test_empty_views(gear):
+    scene = make_scene(2, 3, np.random.default_rng(5))
+    oracle = OracleKeypoints(gear.keypoints(N_KP), gear.mesh.vertices, {1: scene})
+    ctx = _context(scene, gear)
+    ctx.visibility = np.zeros_like(scene.visibility)  # GtDetector drops invisible instances
+    res = _estimator(gear, oracle).estimate(scene.images(), scene.K, scene.T_cam_world, ctx)
+    assert res.objects == [] and oracle.calls == 0
+    assert "solver" in res.timings_ms
+
+
+def test_bad_inputs_raise_naming_the_argument(gear):
+    scene = make_scene(2, 3, np.random.default_rng(6))
+    oracle = OracleKeypoints(gear.keypoints(N_KP), gear.mesh.vertices, {1: scene})
+    with pytest.raises(ValueError, match="model_points"):
+        MultiViewPoseEstimator(GtDetector(), oracle, MultiViewMatcher(), np.zeros((5, 2)),
+                               make_solver("dkpmv"))
+    with pytest.raises(ValueError, match="model_points"):
+        MultiViewPoseEstimator(GtDetector(), oracle, MultiViewMatcher(),
+                               np.full((5, 3), np.nan), make_solver("dkpmv"))
+    with pytest.raises(ValueError, match="min_track_views"):
+        PipelineConfig(min_track_views=1)
+    with pytest.raises(ValueError, match="min_confidence"):
+        PipelineConfig(min_confidence=1.5)
+    with pytest.raises(ValueError, match="score"):
+        PipelineConfig(score="best")
+    est = _estimator(gear, oracle)
+    ctx = _context(scene, gear)
+    images = scene.images()
+    with pytest.raises(ValueError, match="K"):
+        est.observe(images, scene.K[:2], scene.T_cam_world, ctx)
+    with pytest.raises(ValueError, match="T_cam_world"):
+        est.observe(images, scene.K, scene.T_cam_world[:, :3], ctx)
+    with pytest.raises(ValueError, match="K, T_cam_world"):
+        est.observe(images[:2], scene.K, scene.T_cam_world, ctx)
+    # a keypoint source whose N differs from model_points'
+    wrong = _estimator(gear, OracleKeypoints(gear.keypoints(N_KP // 2), gear.mesh.vertices,
+                                             {1: scene}))
+    wrong.model_points = gear.keypoints(N_KP)
+    with pytest.raises(ValueError, match="keypoint source"):
+        wrong.observe(images, scene.K, scene.T_cam_world, ctx)
+
+
+@pytest.mark.slow
+def test_end_to_end_rendered_scene_tiny_model(tmp_path):
+    """Render a small 4-view Gear pile with the synthetic engine, run a random-init tiny
+    network through the whole pipeline: checks wiring and shapes, not accuracy."""
+    from integration_helpers import write_tiny_checkpoint
+
+    from dkpmv.data.robi import list_robi_scenes, read_robi_scene
+    from dkpmv.data.synthetic.config import EngineConfig
+    from dkpmv.data.synthetic.engine import DatasetConfig, render_dataset
+    from dkpmv.evaluate import detection_context
+    from dkpmv.models import KeypointPredictor
+
+    engine = EngineConfig(sensor="ensenso", views=4)
+    engine.render.scale = 0.25
+    engine.scene.min_instances, engine.scene.max_instances = 3, 4
+    engine.scene.decomposition = "hull"
+    render_dataset(DatasetConfig(object="gear", split="test", num_scenes=1, base_seed=7,
+                                 output_root=str(tmp_path / "data"), workers=1, engine=engine),
+                   progress=False)
+    scene = read_robi_scene(list_robi_scenes(tmp_path / "data", "gear", "ensenso")[0], "ensenso")
+    obj = get_object("gear")
+    predictor = KeypointPredictor.from_checkpoint(
+        write_tiny_checkpoint(tmp_path / "ckpt" / "best.pt", "gear", 16), device="cpu")
+    est = MultiViewPoseEstimator(
+        GtDetector(), predictor, MultiViewMatcher(), predictor.keypoints_3d,
+        make_solver("dkpmv"), class_id=obj.obj_id - 1)
+    images = [v.load_image() for v in scene.views]
+    obs = est.observe(images, scene.K, scene.T_cam_world, detection_context(scene, obj, 0))
+    n_det = [len(d) for d in obs.detections]
+    assert sum(n_det) > 0  # mask boxes of the rendered instances
+    for vk, n in zip(obs.keypoints, n_det):
+        assert vk.keypoints.shape == (n, 16, 2) and np.all(np.isfinite(vk.keypoints))
+        assert np.all((vk.confidence >= 0) & (vk.confidence <= 1))
+    assert len(obs.matches.assignment) == 4
+    res = est.solve(obs)
+    assert res.poses.shape == (len(res.objects), 4, 4)
+    assert set(res.timings_ms) == {"detection", "keypoints", "matching", "solver"}
