@@ -438,7 +438,10 @@ def evaluate(cfg, out_dir: str | os.PathLike) -> EvalReport:
         if ckpt is None:
             skipped[obj.name] = f"no checkpoint under {cfg.checkpoints_dir}/{obj.name}/*/best.pt"
             continue
-        scenes = list_robi_scenes(root, obj.robi_name, cfg.sensor.name) if root.is_dir() else []
+        # A missing <root>/<Obj> folder means "no scenes" (rendered below when synthetic),
+        # not an error: with object=null other objects may still be evaluated.
+        has_dir = (root / obj.robi_name).is_dir()
+        scenes = list_robi_scenes(root, obj.robi_name, cfg.sensor.name) if has_dir else []
         if not scenes and source == "synthetic" and cfg.data.render_if_missing:
             _render_test_set(obj.name, root, cfg)
             scenes = list_robi_scenes(root, obj.robi_name, cfg.sensor.name)

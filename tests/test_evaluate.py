@@ -1,0 +1,195 @@
+"""ROBI-protocol evaluation (dkpmv.evaluate) on fixtures in the exact ROBI test layout.
+
+- With a random-init tiny checkpoint: the whole run (Hydra compose of configs/eval_robi.yaml,
+  reading the layout, network, matching, every solver, tables, TensorBoard) is well-formed.
+- With the oracle keypoint source patched in: a correct pipeline scores 100 %, a
+  consistently wrong one 0 %, and the visibility rule decides the denominator.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hydra import compose, initialize_config_dir
+from integration_helpers import (
+    OracleKeypoints,
+    make_scene,
+    pose_error_transform,
+    write_robi_scene,
+    write_tiny_checkpoint,
+)
+
+import dkpmv.evaluate as ev
+from dkpmv.models import KeypointPredictor
+from dkpmv.objects import get_object
+
+CONFIGS = Path(__file__).resolve().parents[1] / "configs"
+METRICS = ("add", "rt_5_10", "rt_2_3")
+N_KP = 32
+
+
+def compose_eval(overrides: list[str]):
+    ev.register_configs()
+    with initialize_config_dir(config_dir=str(CONFIGS), version_base="1.3"):
+        return compose("eval_robi", overrides=overrides)
+
+
+@pytest.fixture(scope="module")
+def robi_fixture(tmp_path_factory):
+    """Two Gear scenes x 5 Ensenso views in the ROBI layout; instance 3 of scene 1 is barely
+    visible (0.5 in every view: not a valid GT)."""
+    root = tmp_path_factory.mktemp("robi")
+    rng = np.random.default_rng(11)
+    scenes = {1: make_scene(4, 5, rng, scene_number=1, low_visibility=(2,)),
+              2: make_scene(3, 5, rng, scene_number=2)}
+    for s in scenes.values():
+        write_robi_scene(root, "Gear", s)
+    ckpt = write_tiny_checkpoint(root / "train" / "gear" / "run0" / "best.pt", "gear", 16)
+    return root, scenes, ckpt
+
+
+@pytest.fixture
+def fresh_cache(monkeypatch):
+    monkeypatch.setattr(ev, "_ESTIMATORS", {})
+
+
+def _use_oracle(monkeypatch, scenes, **kw) -> OracleKeypoints:
+    gear = get_object("gear")
+    oracle = OracleKeypoints(gear.keypoints(N_KP), gear.mesh.vertices, scenes, **kw)
+    monkeypatch.setattr(KeypointPredictor, "from_checkpoint",
+                        classmethod(lambda cls, path, device=None, batch_size=64: oracle))
+    return oracle
+
+
+def _base(root, ckpt, out_solvers="[dkpmv,pnp_fusion]") -> list[str]:
+    return ["object=gear", f"checkpoint={ckpt}", f"data.robi_root={root}", "workers=1",
+            f"solvers={out_solvers}", "views=4"]
+
+
+def _check_table_files(out: Path, stem: str, solvers=None) -> dict:
+    for ext in ("md", "json", "csv"):
+        assert (out / f"{stem}.{ext}").is_file(), f"{stem}.{ext}"
+    data = json.loads((out / f"{stem}.json").read_text())
+    rows = list(csv.reader((out / f"{stem}.csv").read_text().splitlines()))
+    assert rows[0][0] == "object" and rows[-1][0] == "ALL"
+    md = (out / f"{stem}.md").read_text()
+    assert "| **ALL** |" in md and "ADD" in md
+    if solvers is not None:
+        assert list(data["rows"]) == list(solvers)
+    return data
+
+
+def test_tiny_checkpoint_run_writes_well_formed_tables(robi_fixture, tmp_path, fresh_cache):
+    root, _, ckpt = robi_fixture
+    cfg = compose_eval(_base(root, ckpt))
+    report = ev.evaluate(cfg, tmp_path / "out")
+    out = tmp_path / "out"
+    assert report.data_source == "robi" and report.out_dir == out
+    assert set(report.tables) == {"dkpmv", "pnp_fusion"}
+    for s in ("dkpmv", "pnp_fusion"):
+        data = _check_table_files(out, f"results_{s}")
+        assert list(data["rows"]) == ["gear"]
+        assert data["meta"]["views"] == 4 and data["meta"]["detector"] == "gt"
+        assert data["meta"]["n_valid"] == {"gear": 6}  # 4 + 3 instances, one invalid
+        for m in METRICS:
+            v = data["rows"]["gear"][m]
+            assert v is not None and 0.0 <= v <= 100.0
+        assert data["rows"]["gear"]["match_p"] is not None
+    _check_table_files(out, "solvers", ["dkpmv", "pnp_fusion"])
+    scenes = json.loads((out / "scenes.json").read_text())
+    assert len(scenes) == 2
+    for rec in scenes:
+        assert len(rec["views"]) == 4 and len(rec["n_detections"]) == 4
+        assert {"detection", "keypoints", "matching", "solver/dkpmv",
+                "solver/pnp_fusion"} <= set(rec["timings_ms"])
+        assert set(rec["solvers"]) == {"dkpmv", "pnp_fusion"}
+    assert json.loads((out / "config.json").read_text())["views"] == 4
+    assert any((out / "tb").glob("events.out.tfevents.*"))
+    assert "ALL" in ev.summarize(report)
+
+
+def test_oracle_pipeline_scores_100_and_wrong_poses_0(robi_fixture, tmp_path, monkeypatch,
+                                                      fresh_cache):
+    root, scenes, ckpt = robi_fixture
+    _use_oracle(monkeypatch, scenes, noise_px=0.2, seed=0)
+    report = ev.evaluate(compose_eval(_base(root, ckpt)), tmp_path / "good")
+    for s in ("dkpmv", "pnp_fusion"):
+        row = report.tables[s].rows["gear"]
+        assert row["add"] == 100.0 and row["rt_5_10"] == 100.0, (s, row)
+        assert row["match_p"] == 100.0 and row["match_r"] == 100.0
+    assert report.tables["dkpmv"].rows["gear"]["rt_2_3"] == 100.0
+    # the invalid instance is estimated too, but is not in the denominator
+    rec = {Path(r.scene_dir).name: r for r in report.records}
+    assert rec["Scene_1"].results["dkpmv"].n_valid == 3
+    assert rec["Scene_1"].results["dkpmv"].n_estimates == 4
+    assert rec["Scene_2"].results["dkpmv"].n_valid == 3
+
+    monkeypatch.setattr(ev, "_ESTIMATORS", {})
+    _use_oracle(monkeypatch, scenes, noise_px=0.2, seed=0,
+                pose_error=pose_error_transform(25.0, 20.0))
+    bad = ev.evaluate(compose_eval(_base(root, ckpt)), tmp_path / "bad")
+    for s in ("dkpmv", "pnp_fusion"):
+        row = bad.tables[s].rows["gear"]
+        assert all(row[m] == 0.0 for m in METRICS), (s, row)
+        assert row["match_p"] == 100.0  # the tracks are right, only the poses are wrong
+
+
+def test_visibility_rule_is_configurable(robi_fixture, tmp_path, monkeypatch, fresh_cache):
+    root, scenes, ckpt = robi_fixture
+    _use_oracle(monkeypatch, scenes, noise_px=0.2)
+    cfg = compose_eval(_base(root, ckpt, "[dkpmv]") + ["protocol.visibility_threshold=0.4"])
+    report = ev.evaluate(cfg, tmp_path / "out")
+    assert report.tables["dkpmv"].meta["n_valid"] == {"gear": 7}
+    assert report.tables["dkpmv"].rows["gear"]["add"] == 100.0
+
+
+def test_every_object_with_a_checkpoint_and_shards(robi_fixture, tmp_path, monkeypatch,
+                                                   fresh_cache):
+    """object=null evaluates the objects that have <checkpoints_dir>/<obj>/*/best.pt; the
+    others are skipped (named in the meta). shard/num_shards split the scenes."""
+    root, scenes, _ = robi_fixture
+    _use_oracle(monkeypatch, scenes, noise_px=0.2)
+    common = [f"data.robi_root={root}", f"checkpoints_dir={root / 'train'}", "workers=1",
+              "solvers=[dkpmv]", "views=4"]
+    report = ev.evaluate(compose_eval(common), tmp_path / "all")
+    table = report.tables["dkpmv"]
+    assert list(table.rows) == ["gear"]
+    assert set(table.meta["skipped"]) == {"tube_fitting", "chrome_screw", "eye_bolt", "zigzag",
+                                          "din_connector", "dsub_connector"}
+    shards = [ev.evaluate(compose_eval(common + [f"shard={i}", "num_shards=2"]),
+                          tmp_path / f"shard{i}") for i in range(2)]
+    assert [len(r.records) for r in shards] == [1, 1]
+    assert {Path(r.records[0].scene_dir).name for r in shards} == {"Scene_1", "Scene_2"}
+
+
+def test_errors_name_the_problem(robi_fixture, tmp_path, fresh_cache):
+    root, _, ckpt = robi_fixture
+    with pytest.raises(FileNotFoundError, match="checkpoint"):
+        ev.evaluate(compose_eval(_base(root, tmp_path / "missing.pt")), tmp_path / "a")
+    with pytest.raises(ValueError, match="views=9"):
+        ev.evaluate(compose_eval(_base(root, ckpt) + ["views=9"]), tmp_path / "b")
+    with pytest.raises(RuntimeError, match="zigzag: no ensenso test scenes"):
+        ev.evaluate(compose_eval(_base(root, ckpt) + ["object=zigzag"]), tmp_path / "c")
+    zigzag = write_tiny_checkpoint(tmp_path / "zigzag.pt", "zigzag", 16)
+    with pytest.raises(ValueError, match="trained for object 'zigzag'"):
+        ev.evaluate(compose_eval(_base(root, zigzag)), tmp_path / "c")
+    with pytest.raises(RuntimeError, match="nothing to evaluate"):
+        ev.evaluate(compose_eval([f"data.robi_root={root}", "workers=1",
+                                  f"checkpoints_dir={tmp_path / 'none'}"]), tmp_path / "d")
+
+
+@pytest.mark.slow
+def test_multiprocess_workers_match_in_process(robi_fixture, tmp_path, fresh_cache):
+    """workers=2 (spawned processes) gives the same records as workers=1."""
+    root, _, ckpt = robi_fixture
+    one = ev.evaluate(compose_eval(_base(root, ckpt, "[dkpmv]")), tmp_path / "one")
+    two = ev.evaluate(compose_eval(_base(root, ckpt, "[dkpmv]") + ["workers=2"]),
+                      tmp_path / "two")
+    assert [r.scene_dir for r in one.records] == [r.scene_dir for r in two.records]
+    for a, b in zip(one.records, two.records):
+        assert a.view_stems == b.view_stems and a.n_detections == b.n_detections
+        np.testing.assert_allclose(a.poses["dkpmv"], b.poses["dkpmv"], atol=1e-6)
