@@ -1,17 +1,17 @@
 # Estimate the poses in one multi-view scene and write poses JSON, BOP CSV and overlays:
-#   python scripts/infer.py scene=data/synthetic/Gear/Scene_0 checkpoint=outputs/train/gear/<run>
+#   python scripts/infer.py scene=data/synthetic/Gear/Scene_1 checkpoint=outputs/train/gear/<run>
 # The object comes from the checkpoint. Plain keys, read by dkpmv.infer.infer_scene.
 defaults:
   - sensor: ensenso
   - detector: gt
   - matching: default
+  - solver: dkpmv      # any configs/solver/<name>.yaml: solver=pnp_fusion_refine, ...
   - _self_
 
 scene: null          # <root>/<Obj>/Scene_<k> in the ROBI test layout
 checkpoint: null     # best.pt, or a training run folder
 views: null          # null = every view of the scene; else a seeded subset of this size
 view_seed: 0
-solver: dkpmv        # any of dkpmv.pose.SOLVER_NAMES
 models_root: null
 device: auto
 pipeline:

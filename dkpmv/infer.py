@@ -3,8 +3,8 @@
 What ``scripts/infer.py scene=<path> checkpoint=<path>`` calls. Writes into ``out_dir``:
 - ``poses.json``: per object T_world_obj (mm), score, supporting views, solver timings;
 - ``poses_bop.csv``: BOP format ``scene_id,im_id,obj_id,score,R,t,time`` (one row per
-  object and view, R row-major and t in mm in that view's camera frame, time = seconds of
-  the whole scene);
+  object and view; im_id = k of the view stem ``view_<k>``; R row-major and t in mm in
+  that view's camera frame; time = seconds of the whole scene);
 - ``overlay_<stem>.png``: model contours at the estimated poses (green: within
   (5 mm, 10°) of a ground truth, red: not; cyan when the scene has no ground truth);
 - ``tracks.png``: every detection's keypoints coloured by its multi-view track.
@@ -13,7 +13,9 @@ What ``scripts/infer.py scene=<path> checkpoint=<path>`` calls. Writes into ``ou
 from __future__ import annotations
 
 import json
+import re
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -22,7 +24,7 @@ import numpy as np
 from dkpmv.eval.protocol import DEFAULT_CRITERIA, EvalObject, criterion_errors
 from dkpmv.eval.tables import atomic_write_text
 
-__all__ = ["InferResult", "pose_status", "bop_rows", "infer_scene"]
+__all__ = ["InferResult", "pose_status", "view_image_id", "bop_rows", "infer_scene"]
 
 
 @dataclass
@@ -47,16 +49,31 @@ def pose_status(T_est: np.ndarray, T_gt: np.ndarray | None, eval_obj: EvalObject
     return ["correct" if e < 1.0 else "wrong" for e in err.min(axis=1)]
 
 
+def view_image_id(stem: str, default: int) -> int:
+    """BOP ``im_id`` of a view: ``k`` of a ROBI stem ``view_<k>`` (else ``default``)."""
+    m = re.search(r"(\d+)$", stem)
+    return int(m.group(1)) if m else int(default)
+
+
 def bop_rows(scene_id: int, obj_id: int, T_cam_world: np.ndarray, T_world_obj: np.ndarray,
-             scores: np.ndarray, seconds: float) -> list[str]:
-    """BOP CSV rows (no header) for E world poses seen from V cameras (V, 4, 4)."""
+             scores: np.ndarray, seconds: float, im_ids: Sequence[int] | None = None
+             ) -> list[str]:
+    """BOP CSV rows (no header) for E world poses seen from V cameras (V, 4, 4).
+
+    ``im_ids``: (V,) image id of each camera (default 0..V-1); with a view subset pass the
+    views' own ids (:func:`view_image_id`) so rows name the images they belong to.
+    """
+    T_cam_world = np.asarray(T_cam_world, dtype=np.float64).reshape(-1, 4, 4)
+    ids = list(range(len(T_cam_world))) if im_ids is None else [int(i) for i in im_ids]
+    if len(ids) != len(T_cam_world):
+        raise ValueError(f"im_ids: expected {len(T_cam_world)} ids (one per view), got {len(ids)}")
     rows = []
     for e, T in enumerate(np.asarray(T_world_obj).reshape(-1, 4, 4)):
-        for v, T_cw in enumerate(T_cam_world):
+        for im_id, T_cw in zip(ids, T_cam_world):
             T_co = T_cw @ T
             R = " ".join(f"{x:.8f}" for x in T_co[:3, :3].reshape(-1))
             t = " ".join(f"{x:.6f}" for x in T_co[:3, 3])
-            rows.append(f"{scene_id},{v},{obj_id},{scores[e]:.6f},{R},{t},{seconds:.4f}")
+            rows.append(f"{scene_id},{im_id},{obj_id},{scores[e]:.6f},{R},{t},{seconds:.4f}")
     return rows
 
 
@@ -90,7 +107,7 @@ def infer_scene(cfg, out_dir: str | Path) -> InferResult:
     estimator = MultiViewPoseEstimator(
         detector=instantiate(cfg.detector), keypoints=predictor,
         matcher=instantiate(cfg.matching), model_points=predictor.keypoints_3d,
-        solver=make_solver(cfg.solver), class_id=obj.obj_id - 1,
+        solver=make_solver(instantiate(cfg.solver)), class_id=obj.obj_id - 1,
         config=PipelineConfig(**pipeline_cfg),
     )
     images = [v.load_image() for v in scene.views]
@@ -107,7 +124,8 @@ def infer_scene(cfg, out_dir: str | Path) -> InferResult:
     poses_json = {
         "scene": str(scene.scene_dir), "object": obj.name, "obj_id": obj.obj_id,
         "sensor": cfg.sensor.name, "views": scene.view_stems, "checkpoint": str(ckpt),
-        "solver": str(cfg.solver), "seconds": seconds, "timings_ms": est.timings_ms,
+        "solver": OmegaConf.to_container(cfg.solver, resolve=True), "seconds": seconds,
+        "timings_ms": est.timings_ms,
         "objects": [
             {"T_world_obj": o.T_world_obj.tolist(), "score": o.score,
              "support": {scene.view_stems[v]: i for v, i in o.support.items()},
@@ -119,7 +137,7 @@ def infer_scene(cfg, out_dir: str | Path) -> InferResult:
     files.append(atomic_write_text(out / "poses.json", json.dumps(poses_json, indent=1)))
     header = "scene_id,im_id,obj_id,score,R,t,time"
     rows = bop_rows(scene.scene_number, obj.obj_id, scene.T_cam_world, est.poses, est.scores,
-                    seconds)
+                    seconds, im_ids=[view_image_id(s, v) for v, s in enumerate(scene.view_stems)])
     files.append(atomic_write_text(out / "poses_bop.csv", "\n".join([header, *rows]) + "\n"))
     verts = np.asarray(obj.mesh.vertices)
     faces = np.asarray(obj.mesh.faces)
