@@ -22,7 +22,7 @@ def look_at(eye: np.ndarray, target: np.ndarray, up: np.ndarray) -> np.ndarray:
             raise ValueError(f"{name}: expected shape (3,), got {a.shape}")
     z = target - eye
     z /= np.linalg.norm(z)
-    x = np.cross(z, -up)
+    x = np.cross(z, up)
     nx = np.linalg.norm(x)
     if nx < 1e-9:
         raise ValueError("up: parallel to the viewing direction")

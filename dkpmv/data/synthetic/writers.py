@@ -193,6 +193,8 @@ class TestViewRecord:
     T_world_cam: np.ndarray
     visibility: dict[int, float]
 
+    __test__ = False  # not a pytest test class despite its name
+
 
 def scene_dir_name(index: int) -> str:
     """``Scene_<index + 1>``: scene indices are 0-based, ROBI scene folders 1-based."""
