@@ -18,7 +18,12 @@ from functools import lru_cache
 import numpy as np
 
 from dkpmv.geometry.camera import make_intrinsics
-from dkpmv.geometry.transforms import invert_transform, make_transform, random_rotation
+from dkpmv.geometry.transforms import (
+    invert_transform,
+    make_transform,
+    random_rotation,
+    rotation_from_axis_angle,
+)
 from dkpmv.pose.stage1 import reproject
 from dkpmv.pose.types import MultiViewKeypoints
 
@@ -177,8 +182,6 @@ def simulate_case(config: SimulationConfig, rng: np.random.Generator) -> Simulat
             axis = rng.normal(size=3)
             axis /= np.linalg.norm(axis)
             ang = np.radians(rng.normal(0, config.structured_rot_deg))
-            from dkpmv.geometry.transforms import rotation_from_axis_angle
-
             dR = rotation_from_axis_angle(axis * ang)
         dt_cam = rng.normal(0, 1, 3) * np.array([1.0, 1.0, 3.0]) * config.structured_trans_mm
         T_cam_obj = T_cw[v] @ T_world_obj
