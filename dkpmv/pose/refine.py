@@ -23,6 +23,7 @@ __all__ = [
     "so3_left_jacobian",
     "gate_observations",
     "refine_pose",
+    "gauss_newton_steps",
     "run_stage3",
 ]
 
@@ -184,16 +185,85 @@ def refine_pose(
     return RefineResult(T, observations, int(sol.nfev), True, str(sol.message))
 
 
+def _irls_weights(r: np.ndarray, loss: str, f: float) -> np.ndarray:
+    """IRLS weights rho'(z), z = (r / f)^2, of scipy's robust losses, per residual."""
+    z = (r / f) ** 2
+    if loss == "huber":
+        return np.where(z <= 1.0, 1.0, 1.0 / np.sqrt(np.maximum(z, 1.0)))
+    if loss == "soft_l1":
+        return 1.0 / np.sqrt(1.0 + z)
+    if loss == "cauchy":
+        return 1.0 / (1.0 + z)
+    return np.ones_like(z)
+
+
+def gauss_newton_steps(
+    obs: MultiViewKeypoints,
+    model_points: np.ndarray,
+    T_init: np.ndarray,
+    observations: np.ndarray,
+    config: SolverConfig,
+    steps: int,
+) -> np.ndarray:
+    """A few damped IRLS Gauss-Newton steps of the stage-3 cost (coarse round), (4, 4).
+
+    Uses the same residuals and analytic Jacobian as :func:`refine_pose`; a step that
+    does not lower the robust cost is rejected and the iteration stops.
+    """
+    observations = observations & obs.usable()
+    if observations.sum() < 3 or steps < 1:
+        return T_init
+    prob = _Problem(obs, model_points, observations, T_init[:3, :3])
+    f = config.f_scale_px
+
+    def cost(r):
+        z = (r / f) ** 2
+        if config.loss == "huber":
+            rho = np.where(z <= 1, z, 2 * np.sqrt(z) - 1)
+        elif config.loss == "soft_l1":
+            rho = 2 * (np.sqrt(1 + z) - 1)
+        elif config.loss == "cauchy":
+            rho = np.log1p(z)
+        else:
+            rho = z
+        return float(rho.sum())
+
+    x = np.concatenate([np.zeros(3), T_init[:3, 3]])
+    r = prob.residuals(x).copy()
+    c = cost(r)
+    for _ in range(steps):
+        J = prob.jacobian(x)
+        w = _irls_weights(r, config.loss, f)
+        JW = J * w[:, None]
+        H = JW.T @ J + 1e-9 * np.eye(6)
+        try:
+            dx = -np.linalg.solve(H, JW.T @ r)
+        except np.linalg.LinAlgError:
+            break
+        x_new = x + dx
+        r_new = prob.residuals(x_new).copy()
+        c_new = cost(r_new)
+        if not np.isfinite(c_new) or c_new >= c:
+            break
+        x, r, c = x_new, r_new, c_new
+    T = np.eye(4)
+    T[:3, :3] = so3_exp(x[:3]) @ T_init[:3, :3]
+    T[:3, 3] = x[3:]
+    return T
+
+
 def run_stage3(
     obs: MultiViewKeypoints, model_points: np.ndarray, T_init: np.ndarray, config: SolverConfig
 ) -> RefineResult:
     """Stage 3 as the solvers run it: ``config.refine_rounds`` rounds of :func:`refine_pose`.
 
     Round 1 gates the observations at ``refine_tau_px`` (default 2 tau1) around T_init
-    (with more than one round, on a random subset of at most
-    ``refine_coarse_observations`` of them); each later round re-gates at tau1 around the
-    previous round's pose, on all observations, so those the coarse pose could not yet
-    tell apart are decided by the better one.
+    (with more than one round: a coarse round on a random subset of at most
+    ``refine_coarse_observations`` of them, by ``refine_coarse_steps`` IRLS Gauss-Newton
+    steps, or by a loose ``least_squares`` when that is 0); each later round re-gates at
+    tau1 around the previous round's pose and runs ``least_squares`` on all observations
+    within it, so those the coarse pose could not yet tell apart are decided by the
+    better one.
     """
     tau = config.refine_tau_px if config.refine_tau_px is not None else 2 * config.tau1_px
     gate = gate_observations(obs, model_points, T_init, tau)
@@ -206,9 +276,15 @@ def run_stage3(
         sub = np.zeros(gate.size, dtype=bool)
         sub[np.flatnonzero(gate.reshape(-1))[keep]] = True
         gate = sub.reshape(gate.shape)
-    # A coarse first round (before a re-gate) needs no tight convergence.
-    first_tol = 1e-5 if config.refine_rounds > 1 else 1e-8
-    res = refine_pose(obs, model_points, T_init, config, observations=gate, tol=first_tol)
+    if config.refine_rounds > 1 and config.refine_coarse_steps > 0:
+        # The coarse round only prepares the re-gate: a few IRLS Gauss-Newton steps.
+        T1 = gauss_newton_steps(obs, model_points, T_init, gate, config,
+                                config.refine_coarse_steps)
+        res = RefineResult(T1, gate, config.refine_coarse_steps, True, "coarse IRLS")
+    else:
+        # A coarse first round (before a re-gate) needs no tight convergence.
+        first_tol = 1e-5 if config.refine_rounds > 1 else 1e-8
+        res = refine_pose(obs, model_points, T_init, config, observations=gate, tol=first_tol)
     for _ in range(config.refine_rounds - 1):
         if not res.success:
             break

@@ -124,6 +124,8 @@ class SolverConfig:
             around the previous round's pose.
         refine_coarse_observations: with several rounds, the first one uses a random
             subset of at most this many gated observations (0: all).
+        refine_coarse_steps: with several rounds, > 0 replaces the first round's
+            ``least_squares`` by this many IRLS Gauss-Newton steps (same cost, cheaper).
         loss: robust loss of stage 3: "linear", "huber", "soft_l1" or "cauchy".
         f_scale_px: robust loss scale, px.
         max_nfev: cap on residual evaluations in stage 3.
@@ -146,6 +148,7 @@ class SolverConfig:
     refine_tau_px: float | None = None
     refine_rounds: int = 2
     refine_coarse_observations: int = 256
+    refine_coarse_steps: int = 2
     loss: str = "huber"
     f_scale_px: float = 2.0
     max_nfev: int = 30
@@ -165,7 +168,7 @@ class SolverConfig:
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"SolverConfig.{name}: expected >= 1, got {getattr(self, name)}")
         for name in ("stage1_refits", "stage2_refits", "refine_coarse_observations",
-                     "stage1_complete_views"):
+                     "stage1_complete_views", "refine_coarse_steps"):
             if int(getattr(self, name)) < 0:
                 raise ValueError(f"SolverConfig.{name}: expected >= 0, got {getattr(self, name)}")
         if self.refine_tau_px is not None and not float(self.refine_tau_px) > 0:

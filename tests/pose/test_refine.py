@@ -66,3 +66,17 @@ def test_refinement_with_too_few_observations_returns_init():
                       observations=mask)
     assert not res.success and res.message
     np.testing.assert_array_equal(res.T_world_obj, case.T_world_obj)
+
+
+def test_gauss_newton_coarse_steps_descend():
+    from dkpmv.pose.refine import gauss_newton_steps
+
+    case = simulate_case(SimulationConfig(num_views=4, num_points=128, noise_px=0.0),
+                         np.random.default_rng(8))
+    T0 = case.T_world_obj.copy()
+    T0[:3, :3] = so3_exp(np.array([0.02, 0.0, -0.01])) @ T0[:3, :3]
+    T0[:3, 3] += [1.0, 0.5, -2.0]
+    T1 = gauss_newton_steps(case.obs, case.model_points, T0, case.true_inliers,
+                            SolverConfig(loss="huber"), steps=3)
+    assert np.linalg.norm(T1[:3, 3] - case.T_world_obj[:3, 3]) < 0.1 * np.linalg.norm(
+        T0[:3, 3] - case.T_world_obj[:3, 3])
