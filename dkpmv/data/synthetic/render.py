@@ -127,7 +127,12 @@ def _sample_appearance(config: RenderConfig, rng: np.random.Generator,
 
 
 class PileRenderer:
-    """Renders piles at a fixed image size (width, height) in pixels; reuse across scenes."""
+    """Renders piles at a fixed image size (width, height) in pixels; reuse across scenes.
+
+    Keep one alive per process and :meth:`close` it before making another: pyrender's EGL
+    platform terminates the shared EGL display when a renderer is deleted, which breaks
+    any other live renderer of the process.
+    """
 
     def __init__(self, width: int, height: int):
         if width < 1 or height < 1:
@@ -191,6 +196,8 @@ class PileRenderer:
         head = scene.add(pyrender.PointLight(intensity=app.headlight), pose=np.eye(4))
 
         # Bounding sphere per instance to skip solo renders of instances outside the view.
+        corners_obj = trimesh.bounds.corners(mesh.bounds)  # (8, 3) object-frame box
+        W, H = self.width, self.height
         center_obj = mesh.bounding_sphere.primitive.center
         radius = float(mesh.bounding_sphere.primitive.radius)
         centers_world = T_world_obj[:, :3, :3] @ center_obj + T_world_obj[:, :3, 3]
@@ -221,17 +228,29 @@ class PileRenderer:
             in_view = self._sphere_in_view(c_cam, radius, K)
             tol = np.float32(config.depth_tolerance)
             for i in np.flatnonzero(in_view):
+                # Solo passes render only the instance's projected box (a crop camera with
+                # the same rays): llvmpipe's cost is mostly per pixel, not per triangle.
+                crop = self._crop_box(corners_obj, T_cw @ T_world_obj[i], K)
+                if crop is None:
+                    continue
+                x0, y0, x1, y1 = crop
+                self._renderer.viewport_width = x1 - x0 + 1
+                self._renderer.viewport_height = y1 - y0 + 1
+                cam.cx, cam.cy = K[0, 2] + 0.5 - x0, K[1, 2] + 0.5 - y0
                 scene.set_pose(solo, T_world_obj[i])
                 d_i = self._renderer.render(scene, flags=pyrender.RenderFlags.DEPTH_ONLY)
                 ys, xs = np.nonzero(d_i)
                 if len(xs) == 0:
                     continue
+                dv = d_i[ys, xs]
+                ys, xs = ys + y0, xs + x0
                 sil[i] = len(xs)
                 full_boxes[i] = [xs.min() - 0.5, ys.min() - 0.5, xs.max() + 0.5, ys.max() + 0.5]
-                dv = d_i[ys, xs]
                 ok = (dv <= depth[ys, xs] * (1 + tol)) & (dv < best[ys, xs])
                 best[ys[ok], xs[ok]] = dv[ok]
                 mask[ys[ok], xs[ok]] = i + 1
+            self._renderer.viewport_width, self._renderer.viewport_height = W, H
+            cam.cx, cam.cy = K[0, 2] + 0.5, K[1, 2] + 0.5
             scene.remove_node(solo)
             for node, T in zip(obj_nodes, T_world_obj):
                 scene.add_node(node)
@@ -245,6 +264,23 @@ class PileRenderer:
                 silhouette_pixels=sil, visibility=np.clip(visibility, 0.0, 1.0),
                 boxes_visible=boxes_from_mask(mask, n), boxes_full=full_boxes))
         return outputs
+
+    def _crop_box(self, corners_obj: np.ndarray, T_cam_obj: np.ndarray,
+                  K: np.ndarray) -> tuple[int, int, int, int] | None:
+        """Inclusive pixel box (x0, y0, x1, y1) bounding the projection of the object's
+        bounding box (whole image if it reaches the near plane), None if off-image."""
+        x = corners_obj @ T_cam_obj[:3, :3].T + T_cam_obj[:3, 3]
+        if np.any(x[:, 2] <= 10.0):
+            return 0, 0, self.width - 1, self.height - 1
+        u = K[0, 0] * x[:, 0] / x[:, 2] + K[0, 1] * x[:, 1] / x[:, 2] + K[0, 2]
+        v = K[1, 1] * x[:, 1] / x[:, 2] + K[1, 2]
+        x0 = max(int(np.floor(u.min())) - 1, 0)
+        y0 = max(int(np.floor(v.min())) - 1, 0)
+        x1 = min(int(np.ceil(u.max())) + 1, self.width - 1)
+        y1 = min(int(np.ceil(v.max())) + 1, self.height - 1)
+        if x0 > x1 or y0 > y1:
+            return None
+        return x0, y0, x1, y1
 
     def _sphere_in_view(self, c_cam: np.ndarray, radius: float, K: np.ndarray) -> np.ndarray:
         """(N,) whether bounding spheres (camera frame, mm) may touch the image."""

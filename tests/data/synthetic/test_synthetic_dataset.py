@@ -14,6 +14,7 @@ import pytest
 from dkpmv.data.robi import list_robi_scenes, list_synthetic_frames, read_robi_scene
 from dkpmv.data.synthetic.config import EngineConfig, RenderConfig, SceneConfig
 from dkpmv.data.synthetic.engine import DatasetConfig, render_dataset
+from dkpmv.geometry.camera import project_world_points
 
 REPO = Path(__file__).resolve().parents[3]
 
@@ -92,9 +93,17 @@ def test_test_split_resumes_and_ignores_half_written_scenes(tmp_path):
     scenes = list_robi_scenes(tmp_path, "gear", "ensenso")
     assert [p.name for p in scenes] == ["Scene_1", "Scene_2", "Scene_3", "Scene_4"]
     assert not any(p.name.startswith(".") for p in obj_dir.iterdir())
+    inside = []
     for sd in scenes:
         scene = read_robi_scene(sd, "ensenso")
         assert len(scene.views) == 3 and 1 <= len(scene.instances) <= 4
+        # DESIGN.md §7: GT objects must project inside the image in most views.
+        centres = np.stack([i.T_world_obj[:3, 3] for i in scene.instances])
+        for v in scene.views:
+            H, W = v.load_image().shape[:2]
+            uv, z = project_world_points(centres, v.K[None], v.T_cam_world[None])
+            inside.append((z[0] > 0) & (uv[0, :, 0] >= -0.5) & (uv[0, :, 0] <= W - 0.5)
+                          & (uv[0, :, 1] >= -0.5) & (uv[0, :, 1] <= H - 0.5))
         for v in scene.views:
             assert set(v.visibility) == {i.instance_id for i in scene.instances}
             vis = np.array(list(v.visibility.values()))
@@ -103,6 +112,7 @@ def test_test_split_resumes_and_ignores_half_written_scenes(tmp_path):
             assert set(np.unique(m)) <= {0} | set(v.visibility)
             for iid, f in v.visibility.items():
                 assert (f > 0) == bool((m == iid).any())
+    assert np.concatenate(inside).mean() > 0.9
 
 
 def _load_script():
