@@ -1,0 +1,127 @@
+"""Predictor: crops made as in training, crop px -> image px, checkpoints (contract 5)."""
+
+from dataclasses import dataclass
+
+import numpy as np
+import pytest
+import torch
+from model_helpers import random_keypoints, small_config
+
+from dkpmv.geometry.crop import crop_window_from_box
+from dkpmv.models import (
+    KeypointNetOutput,
+    KeypointNetSAT,
+    KeypointPredictor,
+    model_checkpoint_entries,
+)
+
+
+@dataclass
+class _Crop:  # stand-in for the data helper's CropConfig dataclass
+    crop_size: int = 64
+    enlarge: float = 1.25
+
+
+def _model(seed: int = 0) -> KeypointNetSAT:
+    torch.manual_seed(seed)
+    cfg = small_config()
+    return KeypointNetSAT(cfg, random_keypoints(cfg.num_keypoints, seed))
+
+
+def _fake_forward(model: KeypointNetSAT):
+    """Every keypoint at the brightest pixel of the crop; ROI prob alternating 0.9 / 0.1."""
+    n = model.num_keypoints
+
+    def forward(images, teacher_codes=None):
+        b, _, s, _ = images.shape
+        flat = images[:, 0].reshape(b, -1).argmax(dim=1)
+        uv = torch.stack([flat % s, flat // s], dim=-1).float()  # (B, 2) (u, v)
+        roi = torch.tensor([2.197, -2.197]).repeat(n // 2)[None].expand(b, n)
+        return KeypointNetOutput(
+            roi_logits=roi, bit_logits=torch.zeros(b, n, 2, model.config.levels),
+            keypoints_crop=uv[:, None, :].expand(b, n, 2), confidence=torch.sigmoid(roi),
+            mask_logits=None, bits=torch.zeros(b, n, 2, model.config.levels), sample_points=[],
+        )
+
+    return forward
+
+
+@pytest.mark.parametrize("rgb", [False, True])
+def test_predict_maps_crop_pixels_back_to_image(monkeypatch, rgb):
+    model = _model()
+    monkeypatch.setattr(model, "forward", _fake_forward(model))
+    pred = KeypointPredictor(model, crop_size=64, enlarge=1.5, device="cpu", batch_size=2)
+    h, w = 240, 320
+    image = np.zeros((h, w, 3) if rgb else (h, w), np.uint8)
+    dots = np.array([[40, 50], [200, 120], [301, 30], [150, 200], [10, 225]])
+    boxes = []
+    for (u, v), side in zip(dots, [30, 60, 16, 90, 12]):
+        image[v, u] = 255
+        off = np.array([-0.3, 0.2]) * side  # dot not at the box centre
+        boxes.append([u + off[0] - side / 2, v + off[1] - side / 2,
+                      u + off[0] + side / 2, v + off[1] + side / 2])
+    boxes = np.array(boxes)
+    out = pred.predict(image, boxes)
+    m, n = len(boxes), model.num_keypoints
+    assert out.keypoints.shape == (m, n, 2) and out.visible.shape == (m, n)
+    assert out.roi_prob.shape == out.confidence.shape == (m, n)
+    # Reading back the brightest crop pixel lands within one image pixel of the dot.
+    err = np.abs(out.keypoints - dots[:, None, :].astype(float))
+    assert err.max() <= 1.0, err.max()
+    # Exactly the CropWindow map of the predicted crop pixels.
+    for i, box in enumerate(boxes):
+        win = crop_window_from_box(box, 64, 1.5)
+        np.testing.assert_allclose(out.keypoints[i], win.crop_to_image(out.keypoints_crop[i]))
+        np.testing.assert_allclose(out.windows[i], win.as_array())
+    np.testing.assert_array_equal(out.visible, out.roi_prob > 0.5)
+    assert out.visible[:, 0].all() and not out.visible[:, 1].any()
+
+
+def test_predict_crops_and_empty_input():
+    model = _model().eval()
+    pred = KeypointPredictor(model, 64, device="cpu")
+    rng = np.random.default_rng(0)
+    crops = rng.integers(0, 255, size=(3, 64, 64), dtype=np.uint8)
+    in_crop = pred.predict_crops(crops)
+    with torch.no_grad():
+        from dkpmv.data.image_ops import to_network_input
+        ref = model(torch.from_numpy(to_network_input(crops)))
+    np.testing.assert_allclose(in_crop.keypoints, ref.keypoints_crop.numpy())
+    np.testing.assert_allclose(in_crop.confidence, ref.confidence.numpy(), rtol=1e-6)
+    empty = pred.predict(np.zeros((50, 60), np.uint8), np.zeros((0, 4)))
+    assert empty.keypoints.shape == (0, model.num_keypoints, 2) and len(empty) == 0
+    with pytest.raises(ValueError, match="boxes"):
+        pred.predict(np.zeros((50, 60), np.uint8), np.zeros((4,)))
+    with pytest.raises(ValueError, match="crops"):
+        pred.predict_crops(np.zeros((2, 32, 32), np.uint8))
+    with pytest.raises(ValueError, match="crop_size"):
+        KeypointPredictor(model, 128)
+
+
+def test_checkpoint_round_trip(tmp_path):
+    model = _model(seed=3)
+    # Train-mode steps so BN statistics differ from their defaults.
+    model.train()
+    with torch.no_grad():
+        model(torch.randn(4, 3, 64, 64))
+    model.eval()
+    ckpt = model_checkpoint_entries(model, "gear", _Crop())
+    ckpt.update(step=7, optimizer={}, config={})
+    # A DDP-style prefix must load too.
+    ckpt["model"] = {f"module.{k}": v for k, v in ckpt["model"].items()}
+    path = tmp_path / "last.pt"
+    torch.save(ckpt, path)
+    loaded = KeypointPredictor.from_checkpoint(path, device="cpu")
+    assert loaded.object_name == "gear" and loaded.enlarge == 1.25
+    assert loaded.model.config == model.config
+    np.testing.assert_allclose(loaded.keypoints_3d, model.keypoints_3d.double().numpy())
+    image = np.random.default_rng(1).integers(0, 255, (120, 160), dtype=np.uint8)
+    boxes = np.array([[20.0, 30, 70, 90], [100, 10, 150, 50]])
+    direct = KeypointPredictor(model, 64, enlarge=1.25, device="cpu").predict(image, boxes)
+    again = loaded.predict(image, boxes)
+    np.testing.assert_allclose(again.keypoints, direct.keypoints)
+    np.testing.assert_allclose(again.confidence, direct.confidence, rtol=1e-6)
+    del ckpt["keypoints_3d"]
+    torch.save(ckpt, tmp_path / "bad.pt")
+    with pytest.raises(ValueError, match="keypoints_3d"):
+        KeypointPredictor.from_checkpoint(tmp_path / "bad.pt")
