@@ -464,6 +464,8 @@ def evaluate(cfg, out_dir: str | os.PathLike) -> EvalReport:
     if not jobs:
         raise RuntimeError(
             "nothing to evaluate: " + "; ".join(f"{k}: {v}" for k, v in skipped.items())
+            + " (train with `python scripts/train.py object=<name>`, or pass "
+            "object=<name> checkpoint=<run folder or .pt>)"
         )
     t0 = time.perf_counter()
     records = run_jobs(jobs, workers=int(cfg.workers))

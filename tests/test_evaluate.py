@@ -193,3 +193,29 @@ def test_multiprocess_workers_match_in_process(robi_fixture, tmp_path, fresh_cac
     for a, b in zip(one.records, two.records):
         assert a.view_stems == b.view_stems and a.n_detections == b.n_detections
         np.testing.assert_allclose(a.poses["dkpmv"], b.poses["dkpmv"], atol=1e-6)
+
+
+@pytest.mark.slow
+def test_eval_robi_script_every_object_and_multirun(robi_fixture, tmp_path):
+    """``scripts/eval_robi.py views=4 sensor=ensenso`` (object=null: every object with a
+    checkpoint) and the ``-m`` sweep of configs/eval_robi.yaml, as a user runs them."""
+    import subprocess
+    import sys
+
+    root, _, _ = robi_fixture
+    repo = CONFIGS.parent
+    common = [f"data.robi_root={root}", f"checkpoints_dir={root / 'train'}", "workers=1",
+              "solvers=[dkpmv]"]
+    run = subprocess.run(
+        [sys.executable, "scripts/eval_robi.py", "views=4", "sensor=ensenso", *common,
+         f"hydra.run.dir={tmp_path / 'single'}"], cwd=repo, capture_output=True, text=True)
+    assert run.returncode == 0, run.stderr[-3000:]
+    assert "| gear |" in run.stdout and "skipping zigzag" in run.stdout + run.stderr
+    assert (tmp_path / "single" / "results_dkpmv.json").is_file()
+    sweep = subprocess.run(
+        [sys.executable, "scripts/eval_robi.py", "-m", "views=3,4", "sensor=ensenso", *common,
+         f"hydra.sweep.dir={tmp_path / 'sweep'}"], cwd=repo, capture_output=True, text=True)
+    assert sweep.returncode == 0, sweep.stderr[-3000:]
+    for sub in ("ensenso_3views_0", "ensenso_4views_1"):
+        data = json.loads((tmp_path / "sweep" / sub / "solvers.json").read_text())
+        assert data["meta"]["views"] == int(sub.split("_")[1][0])
