@@ -11,6 +11,15 @@ defaults:
   - detector: gt
   - matching: default
   - object: null        # null = every object; object=gear picks configs/object/gear.yaml
+  # Every shipped solver config, by name; `solvers` below picks the ones to run.
+  # Change one: solver_configs.dkpmv.config.tau1_px=6; add one:
+  # +solver@solver_configs.dkpmv_fast=dkpmv_fast 'solvers=[dkpmv,dkpmv_fast]'
+  - /solver@solver_configs.dkpmv: dkpmv
+  - /solver@solver_configs.dkpmv_no_refine: dkpmv_no_refine
+  - /solver@solver_configs.min3p: min3p
+  - /solver@solver_configs.min3p_refine: min3p_refine
+  - /solver@solver_configs.pnp_fusion: pnp_fusion
+  - /solver@solver_configs.pnp_fusion_refine: pnp_fusion_refine
   - _self_
 
 views: 4

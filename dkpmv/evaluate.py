@@ -63,7 +63,10 @@ class EvalJob:
     Fields:
         object_name: short object name. scene_dir: the ROBI-layout scene folder.
         sensor: sensor name. views: V views evaluated. view_seed: seed of the view rule.
-        checkpoint: keypoint-network checkpoint. solvers: solver names (dkpmv.pose).
+        checkpoint: keypoint-network checkpoint. solvers: solver names (table rows).
+        solver_configs: solver name -> plain dict of its ``configs/solver`` node
+            (instantiated in the worker); a name without one uses
+            ``dkpmv.pose.make_solver(name)`` (the dataclass defaults).
         detector, matching, pipeline: plain dicts of the Hydra configs (instantiated in
             the worker). protocol: {visibility_threshold, visibility_aggregation, add_mode}.
         models_root: real meshes (None = procedural). device: "auto" | "cpu" | "cuda".
@@ -82,6 +85,7 @@ class EvalJob:
     protocol: dict
     models_root: str | None = None
     device: str = "auto"
+    solver_configs: dict = field(default_factory=dict)
 
 
 @dataclass
@@ -210,7 +214,8 @@ _ESTIMATORS: dict[tuple, Any] = {}
 def build_estimator(job: EvalJob):
     """The pipeline for a job's object and checkpoint (cached per process)."""
     key = (job.object_name, job.checkpoint, json.dumps([job.detector, job.matching,
-                                                        job.pipeline], sort_keys=True))
+                                                        job.pipeline, job.solver_configs],
+                                                       sort_keys=True))
     if key in _ESTIMATORS:
         return _ESTIMATORS[key]
     from hydra.utils import instantiate
@@ -228,16 +233,20 @@ def build_estimator(job: EvalJob):
             f"checkpoint {job.checkpoint}: trained for object {predictor.object_name!r}, "
             f"evaluated on {obj.name!r}"
         )
+    solvers = {
+        name: make_solver(instantiate(job.solver_configs[name]) if name in job.solver_configs
+                          else name)
+        for name in job.solvers
+    }
     estimator = MultiViewPoseEstimator(
         detector=instantiate(job.detector),
         keypoints=predictor,
         matcher=instantiate(job.matching),
         model_points=predictor.keypoints_3d,
-        solver=make_solver(job.solvers[0]),
+        solver=solvers[job.solvers[0]],
         class_id=obj.obj_id - 1,
         config=PipelineConfig(**job.pipeline),
     )
-    solvers = {name: make_solver(name) for name in job.solvers}
     eval_obj = EvalObject.from_object_model(obj, add_mode=job.protocol["add_mode"])
     _ESTIMATORS[key] = (obj, estimator, solvers, eval_obj)
     return _ESTIMATORS[key]
@@ -427,6 +436,13 @@ def evaluate(cfg, out_dir: str | os.PathLike) -> EvalReport:
     solvers = tuple(cfg.solvers)
     if not solvers:
         raise ValueError("solvers: expected at least one solver name")
+    available = dict(cfg.get("solver_configs") or {})
+    unknown = [s for s in solvers if s not in available]
+    if unknown:
+        raise ValueError(
+            f"solvers: {unknown} have no entry in solver_configs (configs/solver/<name>.yaml "
+            f"added as /solver@solver_configs.<name>); available: {sorted(available)}"
+        )
     as_dict = lambda node: OmegaConf.to_container(node, resolve=True)  # noqa: E731
     jobs: list[EvalJob] = []
     objects: list[str] = []
@@ -458,6 +474,7 @@ def evaluate(cfg, out_dir: str | os.PathLike) -> EvalReport:
                 solvers=solvers, detector=as_dict(cfg.detector), matching=as_dict(cfg.matching),
                 pipeline=as_dict(cfg.pipeline), protocol=as_dict(cfg.protocol),
                 models_root=cfg.data.models_root, device=str(cfg.device),
+                solver_configs={s: as_dict(available[s]) for s in solvers},
             ))
     for name, why in skipped.items():
         log.warning("skipping %s: %s", name, why)
@@ -556,7 +573,10 @@ class EvalConfig:
     Attributes:
         object: None (every object) or the ``configs/object`` node of one object.
         views: views per scene (4 or 8 in the paper); view_seed: seed of the view rule.
-        solvers: solver names (``dkpmv.pose.SOLVER_NAMES``); the first is the main table.
+        solvers: solver names (keys of ``solver_configs``); the first is the main table.
+        solver_configs: name -> ``configs/solver`` node (``_target_`` + config); the
+            defaults list adds every shipped solver, so ``solvers=[...]`` picks among them
+            and ``solver_configs.dkpmv.config.tau1_px=6`` changes one.
         checkpoint: a checkpoint (file or run folder) for a single object; otherwise the
             newest ``<checkpoints_dir>/<object>/*/best.pt``.
         workers: worker processes over scenes; shard/num_shards: this run's share.
@@ -571,6 +591,7 @@ class EvalConfig:
     view_seed: int = 0
     solvers: list[str] = field(default_factory=lambda: [
         "dkpmv", "dkpmv_no_refine", "min3p", "min3p_refine", "pnp_fusion_refine"])
+    solver_configs: dict[str, Any] = field(default_factory=dict)
     checkpoint: str | None = None
     checkpoints_dir: str = "outputs/train"
     workers: int = 2

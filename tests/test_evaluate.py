@@ -182,6 +182,22 @@ def test_errors_name_the_problem(robi_fixture, tmp_path, fresh_cache):
                                   f"checkpoints_dir={tmp_path / 'none'}"]), tmp_path / "d")
 
 
+def test_solvers_come_from_the_solver_configs(robi_fixture, tmp_path, monkeypatch, fresh_cache):
+    """``solvers`` picks configs/solver nodes; their overrides reach the solver objects."""
+    root, scenes, ckpt = robi_fixture
+    _use_oracle(monkeypatch, scenes, noise_px=0.2)
+    cfg = compose_eval(_base(root, ckpt, "[dkpmv,dkpmv_fast]")
+                       + ["solver_configs.dkpmv.config.tau1_px=6.5",
+                          "+solver@solver_configs.dkpmv_fast=dkpmv_fast"])
+    report = ev.evaluate(cfg, tmp_path / "out")
+    (_, _, solvers, _), = ev._ESTIMATORS.values()
+    assert solvers["dkpmv"].config.tau1_px == 6.5
+    assert list(report.solver_table.rows) == ["dkpmv", "dkpmv_fast"]
+    assert report.tables["dkpmv_fast"].rows["gear"]["add"] == 100.0
+    with pytest.raises(ValueError, match="solvers: \\['nope'\\]"):
+        ev.evaluate(compose_eval(_base(root, ckpt, "[dkpmv,nope]")), tmp_path / "bad")
+
+
 @pytest.mark.slow
 def test_multiprocess_workers_match_in_process(robi_fixture, tmp_path, fresh_cache):
     """workers=2 (spawned processes) gives the same records as workers=1."""
