@@ -9,12 +9,12 @@ config:
   max_view_pairs: 28
   stage1_score_points: 64
   stage1_complete_views: 2
-  stage1_refits: 1
+  stage1_refits: 0
   tau2_mm: 4.0
   stage2_batch: 64
   stage2_max_hypotheses: 512
   stage2_confidence: 0.999
-  stage2_refits: 2
+  stage2_refits: 1
   refine: true
   refine_tau_px: null
   refine_rounds: 2

@@ -137,13 +137,13 @@ class SolverConfig:
     pair_score_own_views: bool = False
     max_view_pairs: int = 28
     stage1_score_points: int = 64
-    stage1_refits: int = 1
+    stage1_refits: int = 0
     stage1_complete_views: int = 2
     tau2_mm: float = 4.0
     stage2_batch: int = 64
     stage2_max_hypotheses: int = 512
     stage2_confidence: float = 0.999
-    stage2_refits: int = 2
+    stage2_refits: int = 1
     refine: bool = True
     refine_tau_px: float | None = None
     refine_rounds: int = 2

@@ -223,3 +223,17 @@ def test_imports_without_torch():
         "assert 'torch' not in sys.modules\n"
     )
     subprocess.run([sys.executable, "-c", code], check=True)
+
+
+@pytest.mark.parametrize("s1, s2, complete", [(0, 0, 0), (2, 3, 2), (1, 1, 3)])
+def test_refit_and_completion_options(s1, s2, complete):
+    case = simulate_case(SimulationConfig(num_views=4, num_points=64, outlier_ratio=0.2),
+                         np.random.default_rng(6))
+    cfg = SolverConfig(stage1_refits=s1, stage2_refits=s2, stage1_complete_views=complete,
+                       refine_coarse_steps=0 if s1 else 2)
+    est = estimate_pose(case.obs, case.model_points, cfg)
+    rot, trans = _errors(est.T_world_obj, case.T_world_obj)
+    assert est.success and rot < 1 and trans < 1
+    ok = ~np.isnan(est.points_3d[:, 0])
+    X = case.model_points @ case.T_world_obj[:3, :3].T + case.T_world_obj[:3, 3]
+    assert np.median(np.linalg.norm(est.points_3d[ok] - X[ok], axis=1)) < 2.0
