@@ -156,3 +156,16 @@ def test_tiny_budget_run_trains_evaluates_and_resumes(tmp_path):
     again = run_ablation(compose_runner(overrides), progress=False)
     assert [r.metrics for r in again.rows] == [r.metrics for r in res.rows]
     assert {p: p.stat().st_mtime_ns for p in stamps} == stamps
+
+
+@pytest.mark.slow
+def test_ablation_script_dry_run(tmp_path):
+    import subprocess
+    import sys
+
+    proc = subprocess.run(
+        [sys.executable, "scripts/ablation.py", "ablation=sat", "dry_run=true",
+         "budget.max_steps=10", f"out_root={tmp_path}", f"hydra.run.dir={tmp_path / 'h'}"],
+        cwd=CONFIG_DIR.parent, capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert proc.stdout.count("train ->") == 6 and "sat=false data.num_keypoints=64" in proc.stdout

@@ -156,3 +156,24 @@ def test_bop_rows_are_camera_frame_poses():
                                atol=1e-5)
     with pytest.raises(ValueError, match="im_ids"):
         bop_rows(7, 4, T_cw, T_wo, np.array([0.9, 0.5]), 1.0, im_ids=[1])
+
+
+@pytest.mark.slow
+def test_infer_script(scene_fixture, tmp_path):
+    """``scripts/infer.py scene=... checkpoint=... solver=...`` as a user runs it."""
+    import subprocess
+    import sys
+
+    scene_dir, _, ckpt = scene_fixture
+    out = tmp_path / "run"
+    proc = subprocess.run(
+        [sys.executable, "scripts/infer.py", f"scene={scene_dir}", f"checkpoint={ckpt.parent}",
+         "views=4", "solver=pnp_fusion_refine", f"hydra.run.dir={out}"],
+        cwd=CONFIGS.parent, capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert "objects estimated" in proc.stdout
+    poses = json.loads((out / "poses.json").read_text())
+    assert poses["solver"]["_target_"] == "dkpmv.pose.PnPFusionSolver"
+    assert poses["solver"]["config"]["refine"] is True
+    assert len(list(out.glob("overlay_view_*.png"))) == 4
+    _parse_bop(out / "poses_bop.csv")
