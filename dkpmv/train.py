@@ -89,8 +89,9 @@ class TrainerConfig:
         log_every: steps between scalar logs (loss per level, LR, throughput).
         val_every: steps between validations (and best.pt updates); 0 = only at the end.
         ckpt_every: steps between last.pt writes; 0 = only at the end.
-        max_time_min: wall-clock budget of this invocation in minutes; training stops
-            (and checkpoints) when it is spent. None = no limit.
+        max_time_min: wall-clock budget of this invocation's training loop in minutes
+            (data rendering and setup not counted); training validates, checkpoints and
+            stops when it is spent. None = no limit.
         stop_at_step: end this invocation after this step, checkpointing, without changing
             the schedule (chunked training on preemptible machines; continue with
             ``resume=true``). None = run to max_steps.
@@ -926,7 +927,8 @@ def train(cfg: Any, *, run_dir: str | os.PathLike | None = None) -> TrainResult:
             model.load_state_dict(ckpt["model"])
             optimizer.load_state_dict(ckpt["optimizer"])
             scheduler.load_state_dict(ckpt["scheduler"])
-            scaler.load_state_dict(ckpt["scaler"])
+            if ckpt.get("scaler"):  # empty when written without fp16 loss scaling
+                scaler.load_state_dict(ckpt["scaler"])
             step, best = int(ckpt["step"]), ckpt.get("best_error_px")
             rngs = ckpt.get("rng") or []
             if d.rank < len(rngs) and len(rngs) == d.world_size:
@@ -1025,8 +1027,9 @@ def train(cfg: Any, *, run_dir: str | os.PathLike | None = None) -> TrainResult:
             crops_since_log += n_crops
             bar.update(1)
 
-            if d.is_main and (step % max(tcfg.log_every, 1) == 0 or step == stop_at):
+            if step % max(tcfg.log_every, 1) == 0 or step == stop_at:
                 last_loss = float(losses.total.detach())
+            if d.is_main and (step % max(tcfg.log_every, 1) == 0 or step == stop_at):
                 now = time.monotonic()
                 scalars = losses.as_dict("train/")
                 scalars.update({"train/lr": lr, "train/grad_norm": float(grad_norm),
@@ -1037,11 +1040,9 @@ def train(cfg: Any, *, run_dir: str | os.PathLike | None = None) -> TrainResult:
                 bar.set_postfix(loss=f"{last_loss:.4f}", lr=f"{lr:.2e}",
                                 crops_s=f"{scalars['train/crops_per_s']:.1f}")
                 t_log, crops_since_log = now, 0
-            else:
-                last_loss = float(losses.total.detach()) if step == stop_at else last_loss
 
             out_of_time = (tcfg.max_time_min is not None
-                           and time.monotonic() - t_start > 60.0 * tcfg.max_time_min)
+                           and time.monotonic() - t_loop > 60.0 * tcfg.max_time_min)
             out_of_time = _any_rank(out_of_time, d, device)
             final = step == stop_at or out_of_time
             if final or (tcfg.val_every and step % tcfg.val_every == 0):

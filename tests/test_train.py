@@ -280,9 +280,11 @@ def test_smoke_20_steps_writes_events_and_checkpoints(full_run, synth_root):
 
 
 def test_resume_is_exact(full_run, synth_root, tmp_path):
-    """Stopped at step 10 and resumed, the run ends bit-identical to the uninterrupted one."""
+    """Stopped at step 10 and resumed, the run ends bit-identical to the uninterrupted one
+    (the first half even loads its crops in a worker process: items depend only on
+    (seed, epoch, index))."""
     overrides = _run_overrides(synth_root, tmp_path)
-    first = train(_compose(overrides + ["trainer.stop_at_step=10"]))
+    first = train(_compose(overrides + ["trainer.stop_at_step=10", "trainer.num_workers=1"]))
     assert first.step == 10 and first.stopped_early
     second = train(_compose(overrides + ["resume=true"]))
     assert second.start_step == 10 and second.step == 20
