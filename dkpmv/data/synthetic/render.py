@@ -177,12 +177,14 @@ class PileRenderer:
         # Environment (bin, table): drawn in the full pass, hidden in the solo passes.
         env = []
         if bin_meshes:
-            env.append(pyrender.Mesh.from_trimesh(bin_meshes, material=app.bin_material))
+            env.append(pyrender.Mesh.from_trimesh(bin_meshes, material=app.bin_material,
+                                                  smooth=False))
             if config.table:
                 z0 = min(float(m.bounds[0, 2]) for m in bin_meshes)
                 table = trimesh.creation.box(extents=[3000.0, 3000.0, 1.0])
                 table.apply_translation([0.0, 0.0, z0 - 0.5])
-                env.append(pyrender.Mesh.from_trimesh(table, material=app.table_material))
+                env.append(pyrender.Mesh.from_trimesh(table, material=app.table_material,
+                                                      smooth=False))
         for m in env:
             scene.add(m)
         for pos, intensity, col in app.lights:
