@@ -194,6 +194,81 @@ def test_bad_inputs_raise_naming_the_argument(gear):
         wrong.observe(images, scene.K, scene.T_cam_world, ctx)
 
 
+class SatOracle(OracleKeypoints):
+    """What a perfectly trained ``sat=true`` network outputs: in each view, the keypoints of
+    that view's SAT-canonical pose ``T_cam_obj @ S*_v`` (S*_v chosen per view)."""
+
+    def __init__(self, obj, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        self.obj = obj
+
+    def canonical(self, T_cam_obj):
+        from dkpmv.data.crops import canonicalize_pose
+
+        return canonicalize_pose(T_cam_obj, self.obj.symmetries_discrete,
+                                 self.obj.symmetries_continuous)
+
+    def predict(self, image, boxes):
+        from integration_helpers import read_tag
+
+        from dkpmv.geometry.camera import project_points
+
+        p = super().predict(image, boxes)
+        s = self.scenes[read_tag(image)[0]]
+        v = read_tag(image)[1]
+        for m, g in enumerate(p.gt_index):
+            if g >= 0:
+                T = self.canonical(s.T_cam_world[v] @ s.T_world_obj[g])
+                uv, _ = project_points(s.K[v], self.model_points @ T[:3, :3].T + T[:3, 3])
+                p.keypoints[m] = uv + self.rng.normal(scale=self.noise_px, size=uv.shape)
+        return p
+
+
+def _sat_run(gear, seeds):
+    from dkpmv.eval.protocol import DEFAULT_CRITERIA, EvalObject, criterion_errors
+
+    crit = next(c for c in DEFAULT_CRITERIA if c.name == "rt_5_10")
+    eval_obj = EvalObject.from_object_model(gear)
+    n_ok = n_gt = n_disagree = 0
+    for seed in seeds:
+        scene = make_scene(5, 4, np.random.default_rng(seed))
+        oracle = SatOracle(gear, gear.keypoints(64), gear.mesh.vertices, {1: scene},
+                           noise_px=0.5, seed=seed)
+        for T_wo in scene.T_world_obj:
+            T = scene.T_cam_world @ T_wo
+            S = np.linalg.inv(T) @ oracle.canonical(T)  # (V, 4, 4) chosen symmetry per view
+            n_disagree += not np.allclose(S, S[0], atol=1e-6)
+        est = _estimator(gear, oracle)
+        obs = est.observe(scene.images(), scene.K, scene.T_cam_world, _context(scene, gear))
+        gt_ids = [np.array([d.gt_instance_id for d in dets]) for dets in obs.detections]
+        m = matching_precision_recall(obs.matches, gt_ids)
+        assert m.precision == 1.0 and m.recall == 1.0
+        res = est.solve(obs)
+        err = criterion_errors(res.poses[:, None], scene.T_world_obj[None], eval_obj, crit)
+        n_ok += int((err.min(axis=0) < 1).sum())
+        n_gt += len(scene.T_world_obj)
+    return n_ok / n_gt, n_disagree
+
+
+def test_sat_canonical_keypoints_across_views(gear):
+    """SAT labels are canonical per *view*: for most instances the views choose different
+    symmetry elements S*, so keypoint i is not the same physical point in every view. The
+    matching is unaffected and most poses are still found (the view-pair RANSAC picks views
+    that agree), but not all: with perfect SAT keypoints the (5 mm, 10°) recall of a 4-view
+    Gear is ~85 % here, vs 100 % with raw-pose keypoints (test above)."""
+    recall, n_disagree = _sat_run(gear, seeds=(0, 1))
+    assert n_disagree >= 5  # of 10 instances: the effect is real, not a corner case
+    assert recall >= 0.7
+
+
+@pytest.mark.xfail(strict=True, reason="known limitation: views disagreeing on the SAT "
+                   "symmetry element are not reconciled by the solver (see the test above); "
+                   "remove this mark when the fusion handles it")
+def test_sat_canonical_keypoints_full_recall(gear):
+    recall, _ = _sat_run(gear, seeds=(0, 1))
+    assert recall == 1.0
+
+
 @pytest.mark.slow
 def test_end_to_end_rendered_scene_tiny_model(tmp_path):
     """Render a small 4-view Gear pile with the synthetic engine, run a random-init tiny
