@@ -39,6 +39,7 @@ def load_model_config(name: str, gnn: str) -> KeypointNetConfig:
 def run(models: list[str], batch_sizes: list[int], gnn: str, threads: int,
         min_seconds: float, devices: list[str]) -> dict:
     torch.set_num_threads(threads)
+    load_before = os.getloadavg()[0]
     rows = []
     for name in models:
         config = load_model_config(name, gnn)
@@ -59,6 +60,8 @@ def run(models: list[str], batch_sizes: list[int], gnn: str, threads: int,
         "cpu": platform.processor() or platform.machine(),
         "cpu_count": os.cpu_count(),
         "threads": threads,
+        # Other work on the machine skews CPU figures: record the load around the run.
+        "loadavg_1min_before_after": [load_before, os.getloadavg()[0]],
         "results": rows,
     }
 

@@ -190,8 +190,9 @@ class KeypointNetSAT(nn.Module):
         """Bilinear features (B, N, C) at crop pixels uv (B, N, 2) and their [-1, 1] coords."""
         s = self.config.crop_size
         grid = (uv + 0.5) * (2.0 / s) - 1.0  # align_corners=False: crop extent [-0.5, S-0.5)
+        # float32 on both sides: a bfloat16 grid would be off by up to ~S/256 px.
         feats = F.grid_sample(
-            fmap, grid[:, :, None, :].to(fmap.dtype), mode="bilinear",
+            fmap.float(), grid[:, :, None, :].float(), mode="bilinear",
             padding_mode="border", align_corners=False,
         )  # (B, C, N, 1)
         return feats[..., 0].transpose(1, 2), grid
