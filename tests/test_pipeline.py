@@ -269,6 +269,45 @@ def test_sat_canonical_keypoints_full_recall(gear):
     assert recall == 1.0
 
 
+def test_training_labels_and_predictor_share_crop_geometry(tmp_path):
+    """A network that reproduced its training labels exactly would give the projected
+    keypoints in image pixels through the predictor: same crop window for the same box,
+    same crop -> image map (train/inference conventions agree)."""
+    import torch
+    from integration_helpers import tiny_model_config
+
+    from dkpmv.data.crops import CropConfig, KeypointCropDataset, load_frames
+    from dkpmv.data.synthetic.config import EngineConfig
+    from dkpmv.data.synthetic.engine import DatasetConfig, render_dataset
+    from dkpmv.geometry.camera import project_points
+    from dkpmv.models import KeypointNetSAT, KeypointPredictor
+    from dkpmv.models.predictor import crops_to_image
+
+    gear = get_object("gear")
+    engine = EngineConfig(sensor="ensenso", views=1)
+    engine.render.scale = 0.25
+    engine.scene.min_instances, engine.scene.max_instances = 3, 4
+    engine.scene.decomposition = "hull"
+    render_dataset(DatasetConfig(object="gear", split="train", num_scenes=1, workers=1,
+                                 output_root=str(tmp_path), engine=engine), progress=False)
+    ds = KeypointCropDataset(load_frames(tmp_path / "Gear_synthetic", "ensenso"), gear,
+                             CropConfig(crop_size=64, num_keypoints=16, levels=4, jitter=0.0,
+                                        augment=False, sat=False))
+    assert len(ds) >= 2
+    torch.manual_seed(0)
+    predictor = KeypointPredictor(KeypointNetSAT(tiny_model_config(16), gear.keypoints(16)),
+                                  crop_size=64, enlarge=ds.config.enlarge, device="cpu")
+    P = predictor.keypoints_3d
+    for k in range(len(ds)):
+        item = {key: v.numpy().astype(np.float64) for key, v in ds[k].items()}
+        window = predictor.windows_for_boxes(item["box"][None])[0]
+        np.testing.assert_allclose(window.as_array(), item["crop"], atol=1e-3)
+        T, K = item["T_cam_obj_raw"], item["K"]
+        uv, _ = project_points(K, P @ T[:3, :3].T + T[:3, 3])
+        img = crops_to_image(item["keypoints"][None], window.as_array()[None])[0]
+        np.testing.assert_allclose(img, uv, atol=1e-3)
+
+
 @pytest.mark.slow
 def test_end_to_end_rendered_scene_tiny_model(tmp_path):
     """Render a small 4-view Gear pile with the synthetic engine, run a random-init tiny
