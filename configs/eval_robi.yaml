@@ -29,6 +29,10 @@ view_seed: 0
 solvers: [dkpmv, dkpmv_no_refine, min3p, min3p_refine, pnp_fusion_refine]
 checkpoint: null
 checkpoints_dir: outputs/train
+# SAT networks label each view with its own symmetry representative; auto (symmetric object,
+# checkpoint trained with sat=true) refines every solver's pose with those per-view labels
+# (dkpmv.symmetric_fusion). false = the plain solvers.
+symmetric_fusion: auto        # auto | true | false
 workers: 2
 shard: 0
 num_shards: 1

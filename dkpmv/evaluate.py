@@ -70,6 +70,7 @@ class EvalJob:
         detector, matching, pipeline: plain dicts of the Hydra configs (instantiated in
             the worker). protocol: {visibility_threshold, visibility_aggregation, add_mode}.
         models_root: real meshes (None = procedural). device: "auto" | "cpu" | "cuda".
+        symmetric_fusion: "auto" | "true" | "false", see :mod:`dkpmv.symmetric_fusion`.
     """
 
     object_name: str
@@ -86,6 +87,7 @@ class EvalJob:
     models_root: str | None = None
     device: str = "auto"
     solver_configs: dict = field(default_factory=dict)
+    symmetric_fusion: str = "false"
 
 
 @dataclass
@@ -214,7 +216,8 @@ _ESTIMATORS: dict[tuple, Any] = {}
 def build_estimator(job: EvalJob):
     """The pipeline for a job's object and checkpoint (cached per process)."""
     key = (job.object_name, job.checkpoint, json.dumps([job.detector, job.matching,
-                                                        job.pipeline, job.solver_configs],
+                                                        job.pipeline, job.solver_configs,
+                                                        job.symmetric_fusion],
                                                        sort_keys=True))
     if key in _ESTIMATORS:
         return _ESTIMATORS[key]
@@ -238,6 +241,7 @@ def build_estimator(job: EvalJob):
                           else name)
         for name in job.solvers
     }
+    solvers = wrap_symmetric_fusion(solvers, obj, job.checkpoint, job.symmetric_fusion)
     estimator = MultiViewPoseEstimator(
         detector=instantiate(job.detector),
         keypoints=predictor,
@@ -250,6 +254,23 @@ def build_estimator(job: EvalJob):
     eval_obj = EvalObject.from_object_model(obj, add_mode=job.protocol["add_mode"])
     _ESTIMATORS[key] = (obj, estimator, solvers, eval_obj)
     return _ESTIMATORS[key]
+
+
+def wrap_symmetric_fusion(solvers: dict, obj, checkpoint: str, mode: str) -> dict:
+    """Wrap every solver in a :class:`~dkpmv.symmetric_fusion.SymmetricFusionSolver` when
+    :func:`~dkpmv.symmetric_fusion.fusion_enabled` says so for this object and checkpoint
+    (its ``crop_config`` tells whether it was trained with SAT labels)."""
+    from dkpmv.models import load_checkpoint
+    from dkpmv.symmetric_fusion import SymmetricFusionSolver, fusion_enabled, fusion_group
+
+    if str(mode).lower() == "false" or not obj.symmetric:
+        fusion_enabled(mode, obj.symmetric, False)  # validates the mode
+        return solvers
+    crop = dict(load_checkpoint(checkpoint)["crop_config"])
+    if not fusion_enabled(mode, obj.symmetric, bool(crop.get("sat", False))):
+        return solvers
+    G, continuous = fusion_group(obj, int(crop.get("n_continuous", 360)))
+    return {name: SymmetricFusionSolver(s, G, continuous) for name, s in solvers.items()}
 
 
 def _gt_ids_of_detections(detections) -> list[np.ndarray] | None:
@@ -475,6 +496,7 @@ def evaluate(cfg, out_dir: str | os.PathLike) -> EvalReport:
                 pipeline=as_dict(cfg.pipeline), protocol=as_dict(cfg.protocol),
                 models_root=cfg.data.models_root, device=str(cfg.device),
                 solver_configs={s: as_dict(available[s]) for s in solvers},
+                symmetric_fusion=str(cfg.get("symmetric_fusion", "false")).lower(),
             ))
     for name, why in skipped.items():
         log.warning("skipping %s: %s", name, why)
@@ -501,6 +523,7 @@ def evaluate(cfg, out_dir: str | os.PathLike) -> EvalReport:
         "skipped": skipped,
         "seconds": time.perf_counter() - t0,
         "protocol": as_dict(cfg.protocol),
+        "symmetric_fusion": str(cfg.get("symmetric_fusion", "false")).lower(),
     }
     tables, solver_table = build_tables(records, solvers, objects, meta)
     for s, t in tables.items():
@@ -581,6 +604,9 @@ class EvalConfig:
             newest ``<checkpoints_dir>/<object>/*/best.pt``.
         workers: worker processes over scenes; shard/num_shards: this run's share.
         device: "auto" (cuda when present) | "cpu" | "cuda".
+        symmetric_fusion: "auto" (symmetric object and a checkpoint trained with SAT
+            labels) | "true" | "false": refine every solver's poses with each view's own
+            SAT symmetry labels (:mod:`dkpmv.symmetric_fusion`).
     """
 
     sensor: Any = None
@@ -594,6 +620,7 @@ class EvalConfig:
     solver_configs: dict[str, Any] = field(default_factory=dict)
     checkpoint: str | None = None
     checkpoints_dir: str = "outputs/train"
+    symmetric_fusion: str = "auto"
     workers: int = 2
     shard: int = 0
     num_shards: int = 1

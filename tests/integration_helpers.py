@@ -191,6 +191,34 @@ class OracleKeypoints:
         return OraclePrediction(kp, np.ones((M, N), bool), np.ones((M, N)), g)
 
 
+class SatOracle(OracleKeypoints):
+    """What a perfectly trained ``sat=true`` network outputs: in each view, the keypoints of
+    that view's SAT-canonical pose ``T_cam_obj @ S*_v`` (S*_v chosen per view)."""
+
+    def __init__(self, obj, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        self.obj = obj
+
+    def canonical(self, T_cam_obj):
+        from dkpmv.data.crops import canonicalize_pose
+
+        return canonicalize_pose(T_cam_obj, self.obj.symmetries_discrete,
+                                 self.obj.symmetries_continuous)
+
+    def predict(self, image, boxes):
+        from dkpmv.geometry.camera import project_points
+
+        p = super().predict(image, boxes)
+        s = self.scenes[read_tag(image)[0]]
+        v = read_tag(image)[1]
+        for m, g in enumerate(p.gt_index):
+            if g >= 0:
+                T = self.canonical(s.T_cam_world[v] @ s.T_world_obj[g])
+                uv, _ = project_points(s.K[v], self.model_points @ T[:3, :3].T + T[:3, 3])
+                p.keypoints[m] = uv + self.rng.normal(scale=self.noise_px, size=uv.shape)
+        return p
+
+
 def pose_error_transform(angle_deg: float = 25.0, shift_mm: float = 20.0) -> np.ndarray:
     """(4, 4) object-frame error: a rotation about the object x axis and a shift."""
     R = rotation_from_axis_angle(np.array([np.deg2rad(angle_deg), 0.0, 0.0]))

@@ -198,6 +198,34 @@ def test_solvers_come_from_the_solver_configs(robi_fixture, tmp_path, monkeypatc
         ev.evaluate(compose_eval(_base(root, ckpt, "[dkpmv,nope]")), tmp_path / "bad")
 
 
+def test_symmetric_fusion_in_the_evaluation(robi_fixture, tmp_path, monkeypatch, fresh_cache):
+    """symmetric_fusion=true wraps every solver (never worse here on perfect SAT keypoints);
+    auto follows the checkpoint (this one has no SAT flag: off); the mode is in the meta."""
+    from integration_helpers import SatOracle
+
+    from dkpmv.symmetric_fusion import SymmetricFusionSolver
+
+    root, scenes, ckpt = robi_fixture
+    gear = get_object("gear")
+    oracle = SatOracle(gear, gear.keypoints(64), gear.mesh.vertices, scenes, noise_px=0.5)
+    monkeypatch.setattr(KeypointPredictor, "from_checkpoint",
+                        classmethod(lambda cls, path, device=None, batch_size=64: oracle))
+    res = {}
+    for mode in ("false", "true", "auto"):
+        monkeypatch.setattr(ev, "_ESTIMATORS", {})
+        cfg = compose_eval(_base(root, ckpt, "[dkpmv]") + [f"symmetric_fusion={mode}"])
+        report = ev.evaluate(cfg, tmp_path / mode)
+        (_, _, solvers, _), = ev._ESTIMATORS.values()
+        assert isinstance(solvers["dkpmv"], SymmetricFusionSolver) == (mode == "true")
+        assert report.tables["dkpmv"].meta["symmetric_fusion"] == mode
+        res[mode] = report.tables["dkpmv"].rows["gear"]
+    assert all(res["true"][m] >= res["false"][m] for m in METRICS)  # (gain: test_symmetric_fusion)
+    assert all(res["auto"][m] == res["false"][m] for m in METRICS)
+    with pytest.raises(ValueError, match="symmetric_fusion"):
+        ev.evaluate(compose_eval(_base(root, ckpt, "[dkpmv]") + ["symmetric_fusion=maybe"]),
+                    tmp_path / "bad")
+
+
 @pytest.mark.slow
 def test_multiprocess_workers_match_in_process(robi_fixture, tmp_path, fresh_cache):
     """workers=2 (spawned processes) gives the same records as workers=1."""

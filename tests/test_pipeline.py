@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from integration_helpers import OracleKeypoints, make_scene, pose_error_transform
+from integration_helpers import OracleKeypoints, SatOracle, make_scene, pose_error_transform
 
 from dkpmv.detection.base import DetectionContext
 from dkpmv.detection.gt import GtDetector, GtDetectorConfig
@@ -194,36 +194,6 @@ def test_bad_inputs_raise_naming_the_argument(gear):
         wrong.observe(images, scene.K, scene.T_cam_world, ctx)
 
 
-class SatOracle(OracleKeypoints):
-    """What a perfectly trained ``sat=true`` network outputs: in each view, the keypoints of
-    that view's SAT-canonical pose ``T_cam_obj @ S*_v`` (S*_v chosen per view)."""
-
-    def __init__(self, obj, *args, **kwargs):
-        super().__init__(*args, **kwargs)
-        self.obj = obj
-
-    def canonical(self, T_cam_obj):
-        from dkpmv.data.crops import canonicalize_pose
-
-        return canonicalize_pose(T_cam_obj, self.obj.symmetries_discrete,
-                                 self.obj.symmetries_continuous)
-
-    def predict(self, image, boxes):
-        from integration_helpers import read_tag
-
-        from dkpmv.geometry.camera import project_points
-
-        p = super().predict(image, boxes)
-        s = self.scenes[read_tag(image)[0]]
-        v = read_tag(image)[1]
-        for m, g in enumerate(p.gt_index):
-            if g >= 0:
-                T = self.canonical(s.T_cam_world[v] @ s.T_world_obj[g])
-                uv, _ = project_points(s.K[v], self.model_points @ T[:3, :3].T + T[:3, 3])
-                p.keypoints[m] = uv + self.rng.normal(scale=self.noise_px, size=uv.shape)
-        return p
-
-
 def _sat_run(gear, seeds):
     from dkpmv.eval.protocol import DEFAULT_CRITERIA, EvalObject, criterion_errors
 
@@ -255,15 +225,17 @@ def test_sat_canonical_keypoints_across_views(gear):
     symmetry elements S*, so keypoint i is not the same physical point in every view. The
     matching is unaffected and most poses are still found (the view-pair RANSAC picks views
     that agree), but not all: with perfect SAT keypoints the (5 mm, 10°) recall of a 4-view
-    Gear is ~85 % here, vs 100 % with raw-pose keypoints (test above)."""
+    Gear is ~85 % here, vs 100 % with raw-pose keypoints (test above). The evaluation wraps
+    the solvers in dkpmv.symmetric_fusion for SAT checkpoints (symmetric_fusion=auto)."""
     recall, n_disagree = _sat_run(gear, seeds=(0, 1))
     assert n_disagree >= 5  # of 10 instances: the effect is real, not a corner case
     assert recall >= 0.7
 
 
-@pytest.mark.xfail(strict=True, reason="known limitation: views disagreeing on the SAT "
-                   "symmetry element are not reconciled by the solver (see the test above); "
-                   "remove this mark when the fusion handles it")
+@pytest.mark.xfail(strict=True, reason="known limitation of the plain solvers: views "
+                   "disagreeing on the SAT symmetry element are not reconciled (see the test "
+                   "above; dkpmv.symmetric_fusion does it, tests/test_symmetric_fusion.py); "
+                   "remove this mark when the solver itself handles it")
 def test_sat_canonical_keypoints_full_recall(gear):
     recall, _ = _sat_run(gear, seeds=(0, 1))
     assert recall == 1.0
