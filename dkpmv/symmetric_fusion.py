@@ -114,8 +114,14 @@ class SymmetricFusionSolver:
     def __repr__(self) -> str:
         return f"SymmetricFusionSolver({self.base!r}, M={len(self.symmetries)})"
 
-    def estimate(self, obs: MultiViewKeypoints, model_points: np.ndarray) -> PoseEstimate:
-        est = self.base.estimate(obs, model_points)
+    def estimate(self, obs: MultiViewKeypoints, model_points: np.ndarray,
+                 symmetries: np.ndarray | None = None) -> PoseEstimate:
+        """The base solver's estimate (``symmetries`` forwarded to it when given), then the
+        per-view relabelled refinement."""
+        if symmetries is None:
+            est = self.base.estimate(obs, model_points)
+        else:
+            est = self.base.estimate(obs, model_points, symmetries=symmetries)
         if not est.success:
             return est
         t0 = time.perf_counter()
