@@ -7,6 +7,11 @@
   the best multi-view reprojection score wins (CosyPose-style pose-level fusion),
   optionally refined by our stage 3.
 
+With ``symmetries`` (per-view SAT-canonical keypoints, see
+:func:`~dkpmv.pose.estimate_pose`) both resolve each view's symmetry element at their pose
+exactly as DKPMV does (and the ``refine`` variants refine on the per-view model points);
+PnP fusion scores each candidate against every view under that view's best element.
+
 PoseLib and OpenCV are optional (extra ``baselines``) and imported on first use; a
 missing package raises :class:`BaselineUnavailable` with the install hint.
 """
@@ -21,8 +26,9 @@ import numpy as np
 
 from dkpmv.geometry.transforms import invert_transform, rotation_from_axis_angle
 from dkpmv.pose.refine import run_stage3
-from dkpmv.pose.solver import check_model_points, finalize_estimate
+from dkpmv.pose.solver import check_model_points, finalize_estimate, resolve_and_refine
 from dkpmv.pose.stage1 import reprojection_errors
+from dkpmv.pose.symmetry import check_symmetries, symmetric_model_points
 from dkpmv.pose.types import MultiViewKeypoints, PoseEstimate, SolverConfig
 
 __all__ = [
@@ -92,9 +98,21 @@ class PnPFusionConfig:
     stage3: SolverConfig = field(default_factory=SolverConfig)
 
 
-def _fusion_score(errors: np.ndarray, tau: float) -> np.ndarray:
-    """MSAC-type multi-view score (...,) from reprojection errors (..., V, N)."""
-    return np.where(errors < tau, 1.0 - (errors / tau) ** 2, 0.0).sum(axis=(-1, -2))
+def _finish(obs, P, G, T, cfg_refine: bool, stage3: SolverConfig, timings, t_start):
+    """Optional stage 3 (per-view symmetry resolution first when G has M > 1) and the
+    final PoseEstimate; stage-3 time is measured from t_start."""
+    with warnings.catch_warnings(), np.errstate(all="ignore"):
+        warnings.simplefilter("ignore", RuntimeWarning)
+        if G is not None and len(G) > 1:
+            sym = resolve_and_refine(obs, P, symmetric_model_points(P, G), T, stage3, cfg_refine)
+            timings["stage3"] = 1e3 * (time.perf_counter() - t_start)
+            return finalize_estimate(obs, sym.model_points, sym.T_world_obj, stage3.tau1_px,
+                                     None, timings, sym.view_symmetries)
+        if cfg_refine:
+            T = run_stage3(obs, P, T, stage3).T_world_obj
+            timings["stage3"] = 1e3 * (time.perf_counter() - t_start)
+    view_sym = None if G is None else np.where(obs.usable().any(axis=1), 0, -1)
+    return finalize_estimate(obs, P, T, stage3.tau1_px, None, timings, view_sym)
 
 
 class Min3PSolver:
@@ -104,9 +122,13 @@ class Min3PSolver:
         self.config = config if config is not None else Min3PConfig()
         self._poselib = _import("poselib", "min3p")
 
-    def estimate(self, obs: MultiViewKeypoints, model_points: np.ndarray) -> PoseEstimate:
+    def estimate(
+        self, obs: MultiViewKeypoints, model_points: np.ndarray,
+        symmetries: np.ndarray | None = None,
+    ) -> PoseEstimate:
         cfg = self.config
         P = check_model_points(model_points, obs.num_points)
+        G = check_symmetries(symmetries)
         V, N = obs.num_views, obs.num_points
         pl = self._poselib
         usable = obs.usable()
@@ -141,12 +163,7 @@ class Min3PSolver:
         timings = {"stage1": 1e3 * (t1 - t0), "stage2": 0.0, "stage3": 0.0}
         if info.get("num_inliers", 0) < 3 or not np.all(np.isfinite(T)):
             return PoseEstimate.failure(V, N, "min3p: RANSAC found no pose", timings)
-        if cfg.refine:
-            with warnings.catch_warnings(), np.errstate(all="ignore"):
-                warnings.simplefilter("ignore", RuntimeWarning)
-                T = run_stage3(obs, P, T, cfg.stage3).T_world_obj
-            timings["stage3"] = 1e3 * (time.perf_counter() - t1)
-        return finalize_estimate(obs, P, T, cfg.stage3.tau1_px, None, timings)
+        return _finish(obs, P, G, T, cfg.refine, cfg.stage3, timings, t1)
 
 
 class PnPFusionSolver:
@@ -158,10 +175,14 @@ class PnPFusionSolver:
         if not hasattr(self._cv2, self.config.method):
             raise ValueError(f"PnPFusionConfig.method: unknown OpenCV flag {self.config.method!r}")
 
-    def estimate(self, obs: MultiViewKeypoints, model_points: np.ndarray) -> PoseEstimate:
+    def estimate(
+        self, obs: MultiViewKeypoints, model_points: np.ndarray,
+        symmetries: np.ndarray | None = None,
+    ) -> PoseEstimate:
         cfg = self.config
         cv2 = self._cv2
         P = check_model_points(model_points, obs.num_points)
+        G = check_symmetries(symmetries)
         V, N = obs.num_views, obs.num_points
         usable = obs.usable()
         t0 = time.perf_counter()
@@ -186,15 +207,14 @@ class PnPFusionSolver:
         if not candidates:
             return PoseEstimate.failure(V, N, "pnp_fusion: no view gave a PnP pose", timings)
         Ts = np.stack(candidates)  # (C, 4, 4)
-        X = np.einsum("cij,nj->cni", Ts[:, :3, :3], P) + Ts[:, None, :3, 3]
+        Q = P[None] if G is None or len(G) < 2 else symmetric_model_points(P, G)  # (M, N, 3)
+        X = np.einsum("cij,mnj->cmni", Ts[:, :3, :3], Q) + Ts[:, None, None, :3, 3]
         with np.errstate(all="ignore"):
             e = reprojection_errors(obs.K, obs.T_cam_world, X, obs.keypoints, usable)
-        T = Ts[int(np.argmax(_fusion_score(e, cfg.reproj_error_px)))]
+        # (C, M, V, N): each view scored under its best element (the only one without G).
+        tau = cfg.reproj_error_px
+        per_view = np.where(e < tau, 1.0 - (e / tau) ** 2, 0.0).sum(axis=-1).max(axis=1)
+        T = Ts[int(np.argmax(per_view.sum(axis=-1)))]
         t2 = time.perf_counter()
         timings["stage2"] = 1e3 * (t2 - t1)
-        if cfg.refine:
-            with warnings.catch_warnings(), np.errstate(all="ignore"):
-                warnings.simplefilter("ignore", RuntimeWarning)
-                T = run_stage3(obs, P, T, cfg.stage3).T_world_obj
-            timings["stage3"] = 1e3 * (time.perf_counter() - t2)
-        return finalize_estimate(obs, P, T, cfg.stage3.tau1_px, None, timings)
+        return _finish(obs, P, G, T, cfg.refine, cfg.stage3, timings, t2)

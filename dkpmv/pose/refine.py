@@ -14,8 +14,8 @@ import numpy as np
 from scipy.optimize import least_squares
 
 from dkpmv.geometry.epipolar import skew
-from dkpmv.pose.stage1 import reprojection_errors
-from dkpmv.pose.types import MultiViewKeypoints, SolverConfig
+from dkpmv.pose.symmetry import model_point_errors
+from dkpmv.pose.types import MultiViewKeypoints, SolverConfig, check_model_points
 
 __all__ = [
     "RefineResult",
@@ -72,27 +72,33 @@ def so3_left_jacobian(omega: np.ndarray) -> np.ndarray:
 def gate_observations(
     obs: MultiViewKeypoints, model_points: np.ndarray, T_world_obj: np.ndarray, tau_px: float
 ) -> np.ndarray:
-    """(V, N) usable observations whose reprojection error at T_world_obj is below tau_px."""
-    X = model_points @ T_world_obj[:3, :3].T + T_world_obj[:3, 3]
-    e = reprojection_errors(obs.K, obs.T_cam_world, X, obs.keypoints, obs.usable())
-    return e < tau_px
+    """(V, N) usable observations whose reprojection error at T_world_obj is below tau_px.
+
+    ``model_points``: (N, 3), or (V, N, 3) per-view model points (symmetric objects).
+    """
+    model_points = check_model_points(model_points, obs.num_points, obs.num_views)
+    return model_point_errors(obs, model_points, T_world_obj) < tau_px
 
 
 class _Problem:
     """Residuals (2L,) and Jacobian (2L, 6) of the reprojection cost on L observations.
 
-    Cameras are applied to all N model points in one GEMM and the observed (view, point)
-    entries gathered; the Jacobian reuses the residual pass's intermediates.
+    With (N, 3) model points the cameras are applied to all N points in one GEMM and the
+    observed (view, point) entries gathered; with per-view (V, N, 3) model points each
+    observation's own point is rotated and mapped by its own camera. The Jacobian reuses
+    the residual pass's intermediates (it only needs each observation's rotated point).
     """
 
     def __init__(self, obs, model_points, observations, R0):
         self.v, self.n = np.nonzero(observations)
         self.R0 = R0
-        self.P = model_points
+        self.per_view = model_points.ndim == 3
+        self.P = model_points[self.v, self.n] if self.per_view else model_points
         Rc = obs.T_cam_world[:, :3, :3]
         self.A_all = Rc.reshape(-1, 3).T  # (3, 3V): stacked camera rotations, transposed
         self.t_all = obs.T_cam_world[:, :3, 3].reshape(-1)  # (3V,)
         self.Rv = Rc[self.v]  # (L, 3, 3)
+        self.tv = obs.T_cam_world[self.v, :3, 3]  # (L, 3)
         Kv = obs.K[self.v]
         self.fx, self.fy = Kv[:, 0, 0], Kv[:, 1, 1]
         self.s, self.cx, self.cy = Kv[:, 0, 1], Kv[:, 0, 2], Kv[:, 1, 2]
@@ -109,12 +115,16 @@ class _Problem:
         self._key = key
         omega, t = params[:3], params[3:]
         self.R = so3_exp(omega) @ self.R0
-        q = self.P @ self.R.T  # (N, 3) rotated model points
-        xc = ((q + t) @ self.A_all + self.t_all).reshape(len(q), self.V, 3)[self.n, self.v]
+        q = self.P @ self.R.T  # (N, 3) or, per view, (L, 3) rotated model points
+        if self.per_view:
+            xc = np.einsum("lij,lj->li", self.Rv, q + t) + self.tv
+            self.q = q
+        else:
+            xc = ((q + t) @ self.A_all + self.t_all).reshape(len(q), self.V, 3)[self.n, self.v]
+            self.q = q[self.n]
         z = xc[:, 2]
         self.z = np.where(np.abs(z) > 1e-9, z, 1e-9)
         self.a, self.b = xc[:, 0] / self.z, xc[:, 1] / self.z
-        self.q = q[self.n]
         u = self.fx * self.a + self.s * self.b + self.cx
         w = self.fy * self.b + self.cy
         res = np.empty((len(u), 2))
@@ -159,10 +169,14 @@ def refine_pose(
 ) -> RefineResult:
     """Refine T_init (4, 4) on ``observations`` (V, N) bool (default: gated at T_init).
 
+    ``model_points``: (N, 3), or (V, N, 3) per-view model points (view v's keypoints are
+    the projections of ``model_points[v]``, as with per-view symmetry elements).
+
     The gate keeps usable observations within ``config.refine_tau_px`` (default 2 tau1)
     of the initial pose's reprojection. Needs >= 3 observations (6 residuals); otherwise
     T_init is returned with ``success=False``. ``tol`` is the optimiser's ftol/xtol/gtol.
     """
+    model_points = check_model_points(model_points, obs.num_points, obs.num_views)
     if observations is None:
         tau = config.refine_tau_px if config.refine_tau_px is not None else 2 * config.tau1_px
         observations = gate_observations(obs, model_points, T_init, tau)
@@ -265,6 +279,7 @@ def run_stage3(
     within it, so those the coarse pose could not yet tell apart are decided by the
     better one.
     """
+    model_points = check_model_points(model_points, obs.num_points, obs.num_views)
     tau = config.refine_tau_px if config.refine_tau_px is not None else 2 * config.tau1_px
     gate = gate_observations(obs, model_points, T_init, tau)
     coarse = config.refine_coarse_observations

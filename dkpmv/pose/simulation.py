@@ -8,6 +8,11 @@ mostly wrong in depth, as a single-view network's do), gross outliers (uniform i
 instance's crop), occluded regions (a spatially coherent group of keypoints displaced
 by a large common offset yet flagged visible) and visibility dropouts. Self-occluded
 keypoints (surface normal facing away) are flagged not visible.
+
+With ``symmetry_order = k >= 2`` the flange has k lobes (the part's symmetry group is the
+k rotations about its axis) and each view is labelled as a SAT-trained network would
+label it: view v's keypoint n is the projection of ``T_world_obj · S_v · p_n``, with
+S_v = argmax_S trace(R_cam_obj_v · R_S) chosen per view in the camera frame.
 """
 
 from __future__ import annotations
@@ -27,7 +32,14 @@ from dkpmv.geometry.transforms import (
 from dkpmv.pose.stage1 import reproject
 from dkpmv.pose.types import MultiViewKeypoints
 
-__all__ = ["SimulationConfig", "SimulatedCase", "part_keypoints", "simulate_case"]
+__all__ = [
+    "SimulationConfig",
+    "SimulatedCase",
+    "part_keypoints",
+    "part_symmetries",
+    "canonical_symmetry_index",
+    "simulate_case",
+]
 
 
 @dataclass
@@ -49,6 +61,8 @@ class SimulationConfig:
         image_size: (width, height) px; f_px, principal point c_px.
         height_mm: (min, max) camera height above the bin floor.
         lateral_mm: maximum horizontal camera offset from the bin centre.
+        symmetry_order: k >= 2: a k-lobed flange (k-fold symmetry about the part's z axis)
+            and per-view SAT-canonical labels; 0 or 1: the plain (asymmetric labels) part.
     """
 
     num_views: int = 4
@@ -67,6 +81,7 @@ class SimulationConfig:
     c_px: tuple[float, float] = (379.326874, 509.437195)
     height_mm: tuple[float, float] = (350.0, 600.0)
     lateral_mm: float = 250.0
+    symmetry_order: int = 0
 
 
 @dataclass
@@ -80,6 +95,10 @@ class SimulatedCase:
         true_inliers: (V, N) bool, visible observations carrying only noise and the
             structured error (not outliers, not occluded).
         diameter: model keypoints' diameter, mm.
+        symmetries: (M, 4, 4) the part's symmetry group (identity first), None when the
+            labels are not symmetric.
+        view_symmetries: (V,) int, each view's SAT element (index into symmetries);
+            None without symmetries.
     """
 
     obs: MultiViewKeypoints
@@ -87,11 +106,28 @@ class SimulatedCase:
     T_world_obj: np.ndarray
     true_inliers: np.ndarray
     diameter: float
+    symmetries: np.ndarray | None = None
+    view_symmetries: np.ndarray | None = None
+
+    @property
+    def view_model_points(self) -> np.ndarray:
+        """(V, N, 3) the model points each view's keypoints are projections of."""
+        V = self.obs.num_views
+        if self.symmetries is None:
+            return np.broadcast_to(self.model_points, (V,) + self.model_points.shape).copy()
+        S = self.symmetries[self.view_symmetries]
+        return self.model_points @ np.swapaxes(S[:, :3, :3], 1, 2) + S[:, None, :3, 3]
 
 
 @lru_cache(maxsize=16)
-def _part_surface(size: float, samples: int = 4096) -> tuple[np.ndarray, np.ndarray]:
-    """Points (M, 3) and outward normals on a flanged tube along z, centred, mm."""
+def _part_surface(
+    size: float, samples: int = 4096, lobes: int = 0
+) -> tuple[np.ndarray, np.ndarray]:
+    """Points (M, 3) and outward normals on a flanged tube along z, centred, mm.
+
+    ``lobes`` k >= 2 modulates the flange radius by (1 + 0.2 cos(k phi)): k-fold symmetric
+    about z (centred along z only, so the axis stays the z axis).
+    """
     rng = np.random.default_rng(12345)
     r, L, rf, hf = 0.18 * size, size, 0.38 * size, 0.12 * size
     areas = np.array([2 * np.pi * r * L, 2 * np.pi * rf * hf, 2 * np.pi * (rf**2 - r**2),
@@ -104,11 +140,16 @@ def _part_surface(size: float, samples: int = 4096) -> tuple[np.ndarray, np.ndar
     m = kind == 0  # tube wall
     pts[m] = np.stack([r * cs[m], r * sn[m], rng.uniform(0, L, m.sum())], 1)
     nrm[m] = np.stack([cs[m], sn[m], np.zeros(m.sum())], 1)
+    k = lobes if lobes >= 2 else 0
+    rfp = rf * (1 + 0.2 * np.cos(k * phi)) if k else np.full(samples, rf)  # flange radius
+    drf = -rf * 0.2 * k * np.sin(k * phi) if k else np.zeros(samples)  # d rfp / d phi
     m = kind == 1  # flange rim
-    pts[m] = np.stack([rf * cs[m], rf * sn[m], rng.uniform(-hf, 0, m.sum())], 1)
-    nrm[m] = np.stack([cs[m], sn[m], np.zeros(m.sum())], 1)
+    pts[m] = np.stack([rfp[m] * cs[m], rfp[m] * sn[m], rng.uniform(-hf, 0, m.sum())], 1)
+    rim_n = np.stack([drf * sn + rfp * cs, -drf * cs + rfp * sn, np.zeros(samples)], 1)
+    nrm[m] = (rim_n / np.linalg.norm(rim_n, axis=1, keepdims=True))[m]
     m = kind == 2  # flange faces (top and bottom)
-    rho = np.sqrt(rng.uniform(r**2, rf**2, m.sum()))
+    u = rng.uniform(0, 1, m.sum())
+    rho = np.sqrt(r**2 + u * (rfp[m] ** 2 - r**2))
     top = rng.random(m.sum()) < 0.5
     pts[m] = np.stack([rho * cs[m], rho * sn[m], np.where(top, 0.0, -hf)], 1)
     nrm[m] = np.stack([np.zeros(m.sum()), np.zeros(m.sum()), np.where(top, 1.0, -1.0)], 1)
@@ -116,20 +157,48 @@ def _part_surface(size: float, samples: int = 4096) -> tuple[np.ndarray, np.ndar
     rho = np.sqrt(rng.uniform(0, r**2, m.sum()))
     pts[m] = np.stack([rho * cs[m], rho * sn[m], np.full(m.sum(), L)], 1)
     nrm[m] = np.array([0.0, 0.0, 1.0])
-    pts -= pts.mean(axis=0)
+    if k:
+        pts[:, 2] -= pts[:, 2].mean()
+    else:
+        pts -= pts.mean(axis=0)
     return pts, nrm
 
 
 @lru_cache(maxsize=16)
-def part_keypoints(num_points: int, size: float = 40.0) -> tuple[np.ndarray, np.ndarray]:
-    """N farthest-point-sampled keypoints (N, 3) and normals (N, 3) of the simulated part."""
-    pts, nrm = _part_surface(size)
+def part_keypoints(
+    num_points: int, size: float = 40.0, symmetry_order: int = 0
+) -> tuple[np.ndarray, np.ndarray]:
+    """N farthest-point-sampled keypoints (N, 3) and normals (N, 3) of the simulated part
+    (k-lobed flange when ``symmetry_order`` k >= 2)."""
+    pts, nrm = _part_surface(size, lobes=symmetry_order)
     idx = np.zeros(num_points, dtype=np.int64)
     d = np.linalg.norm(pts - pts[0], axis=1)
     for i in range(1, num_points):
         idx[i] = int(np.argmax(d))
         d = np.minimum(d, np.linalg.norm(pts - pts[idx[i]], axis=1))
     return pts[idx].copy(), nrm[idx].copy()
+
+
+def part_symmetries(symmetry_order: int) -> np.ndarray:
+    """(k, 4, 4) the k rotations about z of the k-lobed part, identity first."""
+    k = max(int(symmetry_order), 1)
+    G = np.tile(np.eye(4), (k, 1, 1))
+    for j in range(1, k):
+        G[j, :3, :3] = rotation_from_axis_angle(np.array([0.0, 0.0, 2 * np.pi * j / k]))
+    return G
+
+
+def canonical_symmetry_index(R_cam_obj: np.ndarray, symmetries: np.ndarray) -> np.ndarray:
+    """SAT element per pose: argmax_S trace(R_cam_obj · R_S) (= argmin ||R·R_S − I||_F).
+
+    Args:
+        R_cam_obj: (..., 3, 3) rotations; symmetries: (M, 4, 4).
+
+    Returns:
+        (...) int index into symmetries (first on ties).
+    """
+    tr = np.einsum("...ij,mji->...m", R_cam_obj, symmetries[:, :3, :3])
+    return np.argmax(tr, axis=-1)
 
 
 def _look_at(center: np.ndarray, target: np.ndarray, roll: float) -> np.ndarray:
@@ -149,7 +218,8 @@ def _look_at(center: np.ndarray, target: np.ndarray, roll: float) -> np.ndarray:
 def simulate_case(config: SimulationConfig, rng: np.random.Generator) -> SimulatedCase:
     """Draw one instance: a random pose in the bin, V random cameras, corrupted keypoints."""
     V, N = config.num_views, config.num_points
-    P, normals = part_keypoints(N, config.part_size_mm)
+    sym_k = config.symmetry_order if config.symmetry_order >= 2 else 0
+    P, normals = part_keypoints(N, config.part_size_mm, sym_k)
     T_world_obj = make_transform(
         random_rotation(rng),
         np.array([rng.uniform(-80, 80), rng.uniform(-80, 80), rng.uniform(10, 60)]),
@@ -163,12 +233,26 @@ def simulate_case(config: SimulationConfig, rng: np.random.Generator) -> Simulat
         target = T_world_obj[:3, 3] + rng.normal(0, 20, 3)
         T_cw[v] = _look_at(center, target, rng.uniform(-np.pi, np.pi))
 
-    X = P @ T_world_obj[:3, :3].T + T_world_obj[:3, 3]
-    uv_true = reproject(K, T_cw, X)  # (V, N, 2)
-    # Self-occlusion: visible when the surface faces the camera.
-    n_world = normals @ T_world_obj[:3, :3].T
     centers = -np.einsum("vji,vj->vi", T_cw[:, :3, :3], T_cw[:, :3, 3])
-    facing = np.einsum("nj,vnj->vn", n_world, centers[:, None, :] - X[None]) > 0
+    G = view_sym = None
+    if sym_k:
+        # SAT labels: view v sees keypoint n at the projection of S_v p_n (per-view S_v).
+        G = part_symmetries(sym_k)
+        view_sym = canonical_symmetry_index(T_cw[:, :3, :3] @ T_world_obj[:3, :3], G)
+        Rs = G[view_sym, :3, :3]  # (V, 3, 3)
+        Xv = (P @ np.swapaxes(Rs, 1, 2)) @ T_world_obj[:3, :3].T + T_world_obj[:3, 3]
+        Pm = K @ T_cw[:, :3, :]
+        h = Xv @ np.swapaxes(Pm[:, :, :3], 1, 2) + Pm[:, None, :, 3]
+        uv_true = h[..., :2] / h[..., 2:]
+        uv_true[~(h[..., 2] > 0)] = np.nan
+        n_world = (normals @ np.swapaxes(Rs, 1, 2)) @ T_world_obj[:3, :3].T  # (V, N, 3)
+        facing = np.einsum("vnj,vnj->vn", n_world, centers[:, None, :] - Xv) > 0
+    else:
+        X = P @ T_world_obj[:3, :3].T + T_world_obj[:3, 3]
+        uv_true = reproject(K, T_cw, X)  # (V, N, 2)
+        # Self-occlusion: visible when the surface faces the camera.
+        n_world = normals @ T_world_obj[:3, :3].T
+        facing = np.einsum("nj,vnj->vn", n_world, centers[:, None, :] - X[None]) > 0
     W, H = config.image_size
     inside = (uv_true[..., 0] >= 0) & (uv_true[..., 0] < W) & (uv_true[..., 1] >= 0)
     inside &= uv_true[..., 1] < H
@@ -188,7 +272,8 @@ def simulate_case(config: SimulationConfig, rng: np.random.Generator) -> Simulat
         T_err = T_cam_obj.copy()
         T_err[:3, :3] = T_cam_obj[:3, :3] @ dR
         T_err[:3, 3] += dt_cam
-        uv[v] = reproject(K[v : v + 1], (T_err @ invert_transform(T_world_obj))[None], X)[0]
+        Xw = Xv[v] if sym_k else X
+        uv[v] = reproject(K[v : v + 1], (T_err @ invert_transform(T_world_obj))[None], Xw)[0]
     uv += rng.normal(0, config.noise_px, uv.shape)
 
     clean = visible.copy()
@@ -219,4 +304,4 @@ def simulate_case(config: SimulationConfig, rng: np.random.Generator) -> Simulat
     clean &= visible
     diam = float(np.max(np.linalg.norm(P[:, None] - P[None], axis=-1)))
     obs = MultiViewKeypoints(keypoints=uv, visible=visible, K=K, T_cam_world=T_cw)
-    return SimulatedCase(obs, P, T_world_obj, clean, diam)
+    return SimulatedCase(obs, P, T_world_obj, clean, diam, G, view_sym)

@@ -6,7 +6,14 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-__all__ = ["MultiViewKeypoints", "SolverConfig", "PoseEstimate", "LOSSES", "PAIR_SCORES"]
+__all__ = [
+    "MultiViewKeypoints",
+    "SolverConfig",
+    "PoseEstimate",
+    "check_model_points",
+    "LOSSES",
+    "PAIR_SCORES",
+]
 
 LOSSES = ("linear", "huber", "soft_l1", "cauchy")
 PAIR_SCORES = ("paper", "msac")
@@ -21,6 +28,27 @@ def _finite_array(value, name: str, shape: tuple, dtype=np.float64) -> np.ndarra
         dims = ", ".join(str(s) for s in shape)
         raise ValueError(f"{name}: expected shape ({dims}), got {arr.shape}")
     return arr
+
+
+def check_model_points(
+    model_points: np.ndarray, num_points: int, num_views: int | None = None
+) -> np.ndarray:
+    """Return model_points as float64 (N, 3) — or, when ``num_views`` is given, (N, 3) or
+    per-view (V, N, 3) — raising ValueError on a bad shape or value."""
+    P = np.asarray(model_points)
+    if P.dtype.kind not in "fiu":
+        raise ValueError(f"model_points: expected a real numeric array, got dtype {P.dtype}")
+    P = P.astype(np.float64, copy=False)
+    if num_views is None and P.shape != (num_points, 3):
+        raise ValueError(f"model_points: expected shape ({num_points}, 3), got {P.shape}")
+    if num_views is not None and P.shape not in ((num_points, 3), (num_views, num_points, 3)):
+        raise ValueError(
+            f"model_points: expected shape ({num_points}, 3) or ({num_views}, {num_points}, 3),"
+            f" got {P.shape}"
+        )
+    if not np.all(np.isfinite(P)):
+        raise ValueError("model_points: expected finite values")
+    return P
 
 
 @dataclass(frozen=True)
@@ -198,6 +226,8 @@ class PoseEstimate:
             when there are none).
         timings_ms: wall time per stage, ms: {"stage1", "stage2", "stage3"}.
         message: why it failed (empty on success).
+        view_symmetries: (V,) int, with symmetries given: each view's element (index into
+            the symmetries) the final inliers refer to, -1 for unused views; None without.
     """
 
     success: bool
@@ -207,6 +237,7 @@ class PoseEstimate:
     reprojection_rmse_px: float
     timings_ms: dict[str, float] = field(default_factory=dict)
     message: str = ""
+    view_symmetries: np.ndarray | None = None
 
     @staticmethod
     def failure(num_views: int, num_points: int, message: str, timings_ms=None) -> PoseEstimate:
