@@ -811,6 +811,7 @@ class _Built:
     keypoints_3d: np.ndarray
     train_set: Any
     val_set: Any
+    split: dict[str, list[str]]
 
 
 def _resume_path(resume: Any, run_dir: Path) -> Path | None:
@@ -852,6 +853,7 @@ def _checkpoint_payload(model: nn.Module, optimizer: torch.optim.Optimizer, sche
     return {
         **model_checkpoint_entries(model, b.obj.name, b.crop_config),
         "loss_config": asdict(b.loss_config),
+        "data_split": b.split,
         "optimizer": optimizer.state_dict(),
         "scheduler": scheduler.state_dict(),
         "scaler": scaler.state_dict(),
@@ -896,9 +898,11 @@ def train(cfg: Any, *, run_dir: str | os.PathLike | None = None) -> TrainResult:
         if tcfg.deterministic:
             torch.use_deterministic_algorithms(True, warn_only=True)
         _seed_everything(tcfg.seed)
-        b = _build(cfg, tcfg, d)
-        cfg_dict = OmegaConf.to_container(cfg, resolve=True)
         resume_from = _resume_path(cfg.get("resume"), run_path)
+        ckpt = (torch.load(resume_from, map_location="cpu", weights_only=True)
+                if resume_from is not None else None)
+        b = _build(cfg, tcfg, d, split=ckpt.get("data_split") if ckpt else None)
+        cfg_dict = OmegaConf.to_container(cfg, resolve=True)
 
         from dkpmv.models import KeypointNetSAT
 
@@ -917,8 +921,7 @@ def train(cfg: Any, *, run_dir: str | os.PathLike | None = None) -> TrainResult:
         step, best = 0, None
         # Per-rank streams for dropout etc.; model init above used the common seed.
         torch.manual_seed(tcfg.seed + 1_000_003 * d.rank)
-        if resume_from is not None:
-            ckpt = torch.load(resume_from, map_location="cpu", weights_only=True)
+        if ckpt is not None:
             if ckpt.get("model_config") != asdict(b.model_config):
                 raise ValueError(
                     f"resume={resume_from}: the checkpoint's model_config "
@@ -1154,7 +1157,13 @@ class _EpochItems(torch.utils.data.Dataset):
         return self.dataset[index]
 
 
-def _build(cfg: Any, tcfg: TrainerConfig, d: _Dist) -> _Built:
+def _build(cfg: Any, tcfg: TrainerConfig, d: _Dist,
+           split: Mapping[str, list[str]] | None = None) -> _Built:
+    """Typed configs, object, keypoints and the train/val crop datasets of a run.
+
+    ``split`` (a resumed checkpoint's ``data_split``: frame stems) pins the scene split,
+    so frames rendered after the run began do not move scenes between train and val.
+    """
     from dkpmv.data.crops import CropConfig, KeypointCropDataset, load_frames, split_frames
     from dkpmv.models import KeypointNetConfig
     from dkpmv.objects import get_object
@@ -1188,7 +1197,17 @@ def _build(cfg: Any, tcfg: TrainerConfig, d: _Dist) -> _Built:
         dist.barrier()
     obj_dir = _training_set_dir(data, obj, sensor)
     frames = load_frames(obj_dir, sensor)
-    train_frames, val_frames = split_frames(frames, data.val_fraction, seed=tcfg.seed)
+    if split is None:
+        train_frames, val_frames = split_frames(frames, data.val_fraction, seed=tcfg.seed)
+    else:
+        by_stem = {f.stem: (o, f) for o, f in frames}
+        missing = sorted((set(split["train"]) | set(split["val"])) - set(by_stem))
+        if missing:
+            raise FileNotFoundError(
+                f"{obj_dir}: frames of the resumed run's data split are missing: "
+                f"{missing[:5]}{' ...' if len(missing) > 5 else ''}")
+        train_frames = [by_stem[s] for s in split["train"]]
+        val_frames = [by_stem[s] for s in split["val"]]
 
     crop_values = dict(
         crop_size=model_config.crop_size, num_keypoints=model_config.num_keypoints,
@@ -1208,4 +1227,5 @@ def _build(cfg: Any, tcfg: TrainerConfig, d: _Dist) -> _Built:
             f"data.val_fraction={data.val_fraction}; instances below data.min_visibility="
             f"{data.min_visibility} are skipped); render more scenes")
     return _Built(tcfg, data, obj, model_config, loss_config, crop_config, keypoints_3d,
-                  train_set, val_set)
+                  train_set, val_set, {"train": [f.stem for _, f in train_frames],
+                                       "val": [f.stem for _, f in val_frames]})

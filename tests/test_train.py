@@ -254,6 +254,9 @@ def test_smoke_20_steps_writes_events_and_checkpoints(full_run, synth_root):
     assert ckpt["step"] == 20 and ckpt["object"] == "gear"
     assert ckpt["config"]["trainer"]["max_steps"] == 20
     assert ckpt["crop_config"]["sat"] is True and ckpt["crop_config"]["crop_size"] == 32
+    split = ckpt["data_split"]  # whole scenes held out
+    assert split["val"] and not {s.split("_")[0] for s in split["train"]} & {
+        s.split("_")[0] for s in split["val"]}
     m = r.final_metrics
     assert m.num_crops > 0 and np.isfinite(m.err_px_mean) and 0 <= m.roi_accuracy <= 1
     assert m.sym_err_px_mean <= m.err_px_mean + 1e-9
@@ -298,6 +301,13 @@ def test_resume_is_exact(full_run, synth_root, tmp_path):
     assert a["scheduler"]["last_epoch"] == b["scheduler"]["last_epoch"] == 20
     with pytest.raises(FileNotFoundError, match="resume=true"):
         train(_compose(_run_overrides(synth_root, tmp_path / "empty") + ["resume=true"]))
+
+
+def test_time_budget_stops_validates_and_checkpoints(synth_root, tmp_path):
+    r = train(_compose(_run_overrides(synth_root, tmp_path, "trainer.max_time_min=1e-6")))
+    assert r.stopped_early and r.step == 1
+    assert r.final_metrics is not None and r.best_checkpoint is not None
+    assert torch.load(r.last_checkpoint, weights_only=True)["step"] == 1
 
 
 def _ddp_worker(rank: int, port: int, overrides: list[str], out: str) -> None:
