@@ -29,9 +29,9 @@ view_seed: 0
 solvers: [dkpmv, dkpmv_no_refine, min3p, min3p_refine, pnp_fusion_refine]
 checkpoint: null
 checkpoints_dir: outputs/train
-# SAT networks label each view with its own symmetry representative; auto (symmetric object,
-# checkpoint trained with sat=true) refines every solver's pose with those per-view labels
-# (dkpmv.symmetric_fusion). false = the plain solvers.
+# SAT networks label each view with its own symmetry element; auto (symmetric object,
+# checkpoint trained with sat=true) gives every solver the object's symmetry group so it
+# resolves each view's element (dkpmv.pose). false = one labelling for all views.
 symmetric_fusion: auto        # auto | true | false
 workers: 2
 shard: 0

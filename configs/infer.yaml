@@ -14,7 +14,7 @@ views: null          # null = every view of the scene; else a seeded subset of t
 view_seed: 0
 models_root: null
 device: auto
-symmetric_fusion: auto   # auto | true | false: per-view SAT labels (dkpmv.symmetric_fusion)
+symmetric_fusion: auto   # auto | true | false: per-view SAT symmetry resolution (eval_robi.yaml)
 pipeline:
   min_track_views: 2
   use_confidence_weights: true

@@ -241,7 +241,7 @@ def build_estimator(job: EvalJob):
                           else name)
         for name in job.solvers
     }
-    solvers = wrap_symmetric_fusion(solvers, obj, job.checkpoint, job.symmetric_fusion)
+    G = sat_symmetries(obj, job.checkpoint, job.symmetric_fusion)
     estimator = MultiViewPoseEstimator(
         detector=instantiate(job.detector),
         keypoints=predictor,
@@ -250,27 +250,28 @@ def build_estimator(job: EvalJob):
         solver=solvers[job.solvers[0]],
         class_id=obj.obj_id - 1,
         config=PipelineConfig(**job.pipeline),
+        **({"symmetries": G} if G is not None else {}),
     )
     eval_obj = EvalObject.from_object_model(obj, add_mode=job.protocol["add_mode"])
     _ESTIMATORS[key] = (obj, estimator, solvers, eval_obj)
     return _ESTIMATORS[key]
 
 
-def wrap_symmetric_fusion(solvers: dict, obj, checkpoint: str, mode: str) -> dict:
-    """Wrap every solver in a :class:`~dkpmv.symmetric_fusion.SymmetricFusionSolver` when
-    :func:`~dkpmv.symmetric_fusion.fusion_enabled` says so for this object and checkpoint
-    (its ``crop_config`` tells whether it was trained with SAT labels)."""
+def sat_symmetries(obj, checkpoint: str, mode: str) -> np.ndarray | None:
+    """The object's symmetry group (M, 4, 4) for the solvers' per-view symmetry resolution
+    when :func:`~dkpmv.symmetric_fusion.fusion_enabled` says so for this object and
+    checkpoint (its ``crop_config`` tells whether it was trained with SAT labels), else None.
+    """
     from dkpmv.models import load_checkpoint
-    from dkpmv.symmetric_fusion import SymmetricFusionSolver, fusion_enabled, fusion_group
+    from dkpmv.symmetric_fusion import fusion_enabled
 
     if str(mode).lower() == "false" or not obj.symmetric:
         fusion_enabled(mode, obj.symmetric, False)  # validates the mode
-        return solvers
+        return None
     crop = dict(load_checkpoint(checkpoint)["crop_config"])
     if not fusion_enabled(mode, obj.symmetric, bool(crop.get("sat", False))):
-        return solvers
-    G, continuous = fusion_group(obj, int(crop.get("n_continuous", 360)))
-    return {name: SymmetricFusionSolver(s, G, continuous) for name, s in solvers.items()}
+        return None
+    return obj.symmetry_transforms()
 
 
 def _gt_ids_of_detections(detections) -> list[np.ndarray] | None:
@@ -605,8 +606,8 @@ class EvalConfig:
         workers: worker processes over scenes; shard/num_shards: this run's share.
         device: "auto" (cuda when present) | "cpu" | "cuda".
         symmetric_fusion: "auto" (symmetric object and a checkpoint trained with SAT
-            labels) | "true" | "false": refine every solver's poses with each view's own
-            SAT symmetry labels (:mod:`dkpmv.symmetric_fusion`).
+            labels) | "true" | "false": give the solvers the object's symmetry group so
+            they resolve each view's own SAT symmetry element (``dkpmv.pose``).
     """
 
     sensor: Any = None

@@ -83,7 +83,7 @@ def infer_scene(cfg, out_dir: str | Path) -> InferResult:
     from omegaconf import OmegaConf
 
     from dkpmv.data.robi import read_robi_scene
-    from dkpmv.evaluate import detection_context, find_checkpoint, wrap_symmetric_fusion
+    from dkpmv.evaluate import detection_context, find_checkpoint, sat_symmetries
     from dkpmv.models import KeypointPredictor
     from dkpmv.objects import get_object
     from dkpmv.pipeline import MultiViewPoseEstimator, PipelineConfig
@@ -104,13 +104,13 @@ def infer_scene(cfg, out_dir: str | Path) -> InferResult:
     if cfg.views and int(cfg.views) < len(scene.views):
         scene = scene.select_views(int(cfg.views), int(cfg.view_seed))
     pipeline_cfg = OmegaConf.to_container(cfg.pipeline, resolve=True)
-    solver = wrap_symmetric_fusion({"solver": make_solver(instantiate(cfg.solver))}, obj,
-                                   str(ckpt), str(cfg.get("symmetric_fusion", "auto")))["solver"]
+    G = sat_symmetries(obj, str(ckpt), str(cfg.get("symmetric_fusion", "auto")))
     estimator = MultiViewPoseEstimator(
         detector=instantiate(cfg.detector), keypoints=predictor,
         matcher=instantiate(cfg.matching), model_points=predictor.keypoints_3d,
-        solver=solver, class_id=obj.obj_id - 1,
+        solver=make_solver(instantiate(cfg.solver)), class_id=obj.obj_id - 1,
         config=PipelineConfig(**pipeline_cfg),
+        **({"symmetries": G} if G is not None else {}),
     )
     images = [v.load_image() for v in scene.views]
     has_gt = len(scene.instances) > 0

@@ -16,6 +16,14 @@ symmetry relative to T), and re-runs the stage-3 refinement with view v's keypoi
 assigned to the model points ``S_v p_i`` (one block of model points per view), a few
 rounds. The result replaces the base estimate only when it explains more observations.
 
+The ``dkpmv.pose`` solvers now resolve the per-view elements themselves when given the
+group (``estimate(..., symmetries=G)``, scored on the reprojection errors), which is what
+the evaluation uses (:func:`fusion_enabled` decides when; ``symmetric_fusion`` in
+configs/eval_robi.yaml). This wrapper applies the SAT rule itself instead of a score, for
+solvers without that argument; on perfect SAT keypoints it recovers every Gear pose from
+per-view PnP but fewer than the native resolution from the DKPMV solver
+(``tests/test_symmetric_fusion.py``).
+
 NumPy/SciPy only (``dkpmv.pose`` and ``dkpmv.objects.symmetry``).
 """
 

@@ -199,11 +199,10 @@ def test_solvers_come_from_the_solver_configs(robi_fixture, tmp_path, monkeypatc
 
 
 def test_symmetric_fusion_in_the_evaluation(robi_fixture, tmp_path, monkeypatch, fresh_cache):
-    """symmetric_fusion=true wraps every solver (never worse here on perfect SAT keypoints);
-    auto follows the checkpoint (this one has no SAT flag: off); the mode is in the meta."""
+    """Perfect SAT keypoints: symmetric_fusion=true gives the solvers the symmetry group and
+    every pose is found; false scores lower; auto follows the checkpoint (this one has no
+    SAT flag: off); the mode is in the meta."""
     from integration_helpers import SatOracle
-
-    from dkpmv.symmetric_fusion import SymmetricFusionSolver
 
     root, scenes, ckpt = robi_fixture
     gear = get_object("gear")
@@ -215,11 +214,12 @@ def test_symmetric_fusion_in_the_evaluation(robi_fixture, tmp_path, monkeypatch,
         monkeypatch.setattr(ev, "_ESTIMATORS", {})
         cfg = compose_eval(_base(root, ckpt, "[dkpmv]") + [f"symmetric_fusion={mode}"])
         report = ev.evaluate(cfg, tmp_path / mode)
-        (_, _, solvers, _), = ev._ESTIMATORS.values()
-        assert isinstance(solvers["dkpmv"], SymmetricFusionSolver) == (mode == "true")
+        (_, estimator, _, _), = ev._ESTIMATORS.values()
+        assert (getattr(estimator, "symmetries", None) is not None) == (mode == "true")
         assert report.tables["dkpmv"].meta["symmetric_fusion"] == mode
         res[mode] = report.tables["dkpmv"].rows["gear"]
-    assert all(res["true"][m] >= res["false"][m] for m in METRICS)  # (gain: test_symmetric_fusion)
+    assert all(res["true"][m] == 100.0 for m in METRICS)
+    assert res["false"]["rt_2_3"] < 100.0
     assert all(res["auto"][m] == res["false"][m] for m in METRICS)
     with pytest.raises(ValueError, match="symmetric_fusion"):
         ev.evaluate(compose_eval(_base(root, ckpt, "[dkpmv]") + ["symmetric_fusion=maybe"]),

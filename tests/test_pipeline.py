@@ -194,7 +194,7 @@ def test_bad_inputs_raise_naming_the_argument(gear):
         wrong.observe(images, scene.K, scene.T_cam_world, ctx)
 
 
-def _sat_run(gear, seeds):
+def _sat_run(gear, seeds, symmetries=None):
     from dkpmv.eval.protocol import DEFAULT_CRITERIA, EvalObject, criterion_errors
 
     crit = next(c for c in DEFAULT_CRITERIA if c.name == "rt_5_10")
@@ -209,6 +209,7 @@ def _sat_run(gear, seeds):
             S = np.linalg.inv(T) @ oracle.canonical(T)  # (V, 4, 4) chosen symmetry per view
             n_disagree += not np.allclose(S, S[0], atol=1e-6)
         est = _estimator(gear, oracle)
+        est.symmetries = symmetries
         obs = est.observe(scene.images(), scene.K, scene.T_cam_world, _context(scene, gear))
         gt_ids = [np.array([d.gt_instance_id for d in dets]) for dets in obs.detections]
         m = matching_precision_recall(obs.matches, gt_ids)
@@ -225,19 +226,24 @@ def test_sat_canonical_keypoints_across_views(gear):
     symmetry elements S*, so keypoint i is not the same physical point in every view. The
     matching is unaffected and most poses are still found (the view-pair RANSAC picks views
     that agree), but not all: with perfect SAT keypoints the (5 mm, 10°) recall of a 4-view
-    Gear is ~85 % here, vs 100 % with raw-pose keypoints (test above). The evaluation wraps
-    the solvers in dkpmv.symmetric_fusion for SAT checkpoints (symmetric_fusion=auto)."""
+    Gear is ~85 % here, vs 100 % with raw-pose keypoints (test above). The evaluation gives
+    the solvers the symmetry group for SAT checkpoints (symmetric_fusion=auto)."""
     recall, n_disagree = _sat_run(gear, seeds=(0, 1))
     assert n_disagree >= 5  # of 10 instances: the effect is real, not a corner case
     assert recall >= 0.7
 
 
-@pytest.mark.xfail(strict=True, reason="known limitation of the plain solvers: views "
-                   "disagreeing on the SAT symmetry element are not reconciled (see the test "
-                   "above; dkpmv.symmetric_fusion does it, tests/test_symmetric_fusion.py); "
-                   "remove this mark when the solver itself handles it")
-def test_sat_canonical_keypoints_full_recall(gear):
+@pytest.mark.xfail(strict=True, reason="without the symmetry group the solvers assume one "
+                   "labelling for all views, which SAT keypoints break (see the test above)")
+def test_sat_canonical_keypoints_full_recall_needs_the_group(gear):
     recall, _ = _sat_run(gear, seeds=(0, 1))
+    assert recall == 1.0
+
+
+def test_sat_canonical_keypoints_with_the_symmetry_group(gear):
+    """Given the group (``symmetries=``, what eval_robi passes for SAT checkpoints), the
+    solvers resolve each view's element: every pose is found."""
+    recall, _ = _sat_run(gear, seeds=(0, 1), symmetries=gear.symmetry_transforms())
     assert recall == 1.0
 
 
