@@ -1,13 +1,15 @@
-# KeypointNet-SAT, tiny: a CPU-trainable model (128 px crops, 2^5 grid = 4 px cells,
-# 128 keypoints, narrow ResNet-18-style backbone). Fields map 1:1 onto
-# dkpmv.models.KeypointNetConfig (schema model/schema; a typo fails at composition).
-# Parameters: 2.12 M with gnn=attention, 2.00 M with gnn=edgeconv
+# KeypointNet-SAT, tiny: a CPU-trainable model (64 px crops, 2^5 grid = 2 px cells,
+# 128 keypoints, narrow ResNet-18-style backbone). 64 px is about the native size of a
+# ROBI part in a half-resolution render (a 40 mm part at 500 mm spans ~45 px, x1.5 box),
+# so larger crops only upsample; 64 px makes a training step ~4x cheaper than 128 px.
+# Fields map 1:1 onto dkpmv.models.KeypointNetConfig (schema model/schema; a typo fails at composition).
+# Parameters: 2.11 M with gnn=attention, 2.00 M with gnn=edgeconv
 # (scripts/bench_model.py prints them; docs/benchmarks.md, "Model").
 defaults:
   - schema
   - _self_
 
-crop_size: 128
+crop_size: 64
 levels: 5
 initial_bits: 3
 num_keypoints: 128
