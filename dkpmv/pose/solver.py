@@ -117,6 +117,46 @@ def resolve_and_refine(
     return SymmetryResolution(T, Pv, index)
 
 
+def _symmetric_score(obs, Q, T, tau, explained_fraction=0.3):
+    """Symmetric MSAC score of pose T (each view under its best element) and whether it
+    explains every view: each view with >= 3 usable keypoints scores at least
+    ``explained_fraction`` of its usable (weighted) keypoints."""
+    best = resolve_view_symmetries(obs, Q, T, tau)[1].max(axis=1)  # (V,)
+    usable = obs.usable()
+    mass = (obs.weight_array() * usable).sum(axis=1)
+    seen = usable.sum(axis=1) >= 3
+    return float(best.sum()), bool(np.all(best[seen] >= explained_fraction * mass[seen]))
+
+
+def _stage2(obs, P, s1, config, rng):
+    """Stage 2 on the points stage 1 reconstructed (weights: their inlier weights)."""
+    idx = np.flatnonzero(s1.valid)
+    point_weights = (obs.weight_array() * s1.inliers).sum(axis=0)[idx]
+    return align_points(P[idx], s1.points[idx], point_weights, config, rng)
+
+
+def _consistent_views_pose(obs, P, Q, T, config, rng):
+    """Stages 1-2 again on the largest set (>= 2) of views sharing one element at T (T if
+    all views share it, no two do, or the re-run fails)."""
+    index, score = resolve_view_symmetries(obs, Q, T, config.tau1_px)
+    used = index >= 0
+    if used.sum() < 2:
+        return T
+    counts = np.bincount(index[used], minlength=len(Q))
+    support = np.bincount(index[used], weights=score[used, index[used]], minlength=len(Q))
+    ref = int(np.lexsort((-support, -counts))[0])  # most views, then the best score
+    other = (index != ref) & obs.usable().any(axis=1)
+    if counts[ref] < 2 or not other.any():
+        return T
+    sub = MultiViewKeypoints(obs.keypoints, obs.visible & ~other[:, None], obs.K,
+                             obs.T_cam_world, obs.weights)
+    s1 = reconstruct_points(sub, config, rng)
+    if s1.message:
+        return T
+    s2 = _stage2(sub, P, s1, config, rng)
+    return T if s2.message else s2.T_world_obj
+
+
 def estimate_pose(
     obs: MultiViewKeypoints, model_points: np.ndarray, config: SolverConfig | None = None,
     symmetries: np.ndarray | None = None,
@@ -151,16 +191,15 @@ def estimate_pose(
     with warnings.catch_warnings(), np.errstate(all="ignore"):
         warnings.simplefilter("ignore", RuntimeWarning)
         t0 = time.perf_counter()
-        s1 = reconstruct_points(obs, config, rng)
+        cache: dict = {}
+        s1 = reconstruct_points(obs, config, rng, cache=cache)
         t1 = time.perf_counter()
         timings["stage1"] = 1e3 * (t1 - t0)
         if s1.message:
             est = PoseEstimate.failure(V, N, f"stage 1: {s1.message}", timings)
             est.view_symmetries = None if G is None else np.full(V, -1)
             return est
-        idx = np.flatnonzero(s1.valid)
-        point_weights = (obs.weight_array() * s1.inliers).sum(axis=0)[idx]
-        s2 = align_points(P[idx], s1.points[idx], point_weights, config, rng)
+        s2 = _stage2(obs, P, s1, config, rng)
         t2 = time.perf_counter()
         timings["stage2"] = 1e3 * (t2 - t1)
         if s2.message:
@@ -170,8 +209,32 @@ def estimate_pose(
             return est
         T = s2.T_world_obj
         if G is not None and len(G) > 1:
-            sym = resolve_and_refine(obs, P, symmetric_model_points(P, G), T, config,
-                                     config.refine)
+            Q = symmetric_model_points(P, G)
+            # Per-view labels can make an inconsistent pair win stage 1: the next-best
+            # pairs give further hypotheses, each scored over all views under each view's
+            # best element (the symmetric MSAC score).
+            best, explained = _symmetric_score(obs, Q, T, config.tau1_px)
+            for rank in range(1, config.symmetry_pair_hypotheses):
+                if explained:
+                    break  # every view is explained: no further hypotheses needed
+                r_rng = np.random.default_rng(config.seed + rank)
+                s1_r = reconstruct_points(obs, config, r_rng, pair_rank=rank, cache=cache)
+                if s1_r.message or s1_r.pair == s1.pair:
+                    continue
+                s2_r = _stage2(obs, P, s1_r, config, r_rng)
+                if s2_r.message:
+                    continue
+                sc, expl = _symmetric_score(obs, Q, s2_r.T_world_obj, config.tau1_px)
+                if sc > best:
+                    best, explained, T, s1 = sc, expl, s2_r.T_world_obj, s1_r
+            t2 = time.perf_counter()
+            timings["stage2"] = 1e3 * (t2 - t1)
+            if not config.refine:
+                # Without stage 3 the pose is stage 2's: redo stages 1-2 on the views that
+                # share one element, so near-symmetric observations of the other views
+                # (within tau1 by chance) do not bias the reconstruction.
+                T = _consistent_views_pose(obs, P, Q, T, config, rng)
+            sym = resolve_and_refine(obs, P, Q, T, config, config.refine)
             timings["stage3"] = 1e3 * (time.perf_counter() - t2)
             return finalize_estimate(obs, sym.model_points, sym.T_world_obj, config.tau1_px,
                                      s1.points, timings, sym.view_symmetries)

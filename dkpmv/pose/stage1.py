@@ -95,9 +95,16 @@ def _pair_scores(err, pairs, tau, kind, own_views):
 
 
 def reconstruct_points(
-    obs: MultiViewKeypoints, config: SolverConfig, rng: np.random.Generator
+    obs: MultiViewKeypoints, config: SolverConfig, rng: np.random.Generator,
+    pair_rank: int = 0, cache: dict | None = None,
 ) -> Stage1Result:
-    """Run stage 1 on ``obs`` (see the module docstring)."""
+    """Run stage 1 on ``obs`` (see the module docstring).
+
+    ``pair_rank`` r > 0 builds the reconstruction from the r-th best pair instead of the
+    best (the last one when there are fewer pairs): extra hypotheses for symmetric objects,
+    whose per-view labels can make an inconsistent pair score best. Calls on the same
+    ``obs`` and config may share a ``cache`` dict: the pair scoring is then done once.
+    """
     V, N = obs.num_views, obs.num_points
     usable = obs.usable()
     kp = np.where(usable[..., None], obs.keypoints, np.nan)
@@ -126,15 +133,21 @@ def reconstruct_points(
     tau = config.tau1_px
     # Score the pairs on a random subset of the points seen in >= 2 views (all of them
     # when few), then build the winner's inlier mask from every point.
-    cand = np.flatnonzero(usable.sum(axis=0) >= 2)
-    if len(pairs) > 1 and len(cand) > config.stage1_score_points:
-        sub = np.sort(rng.choice(cand, size=config.stage1_score_points, replace=False))
+    if cache is not None and "order" in cache:
+        sub, err_sub, order = cache["sub"], cache["err_sub"], cache["order"]
     else:
-        sub = cand
-    err_sub = _pair_errors(K, T, kp[:, sub], usable[:, sub], pairs, shared[:, sub])
-    score = _pair_scores(err_sub.copy(), pairs, tau, config.pair_score,
-                         config.pair_score_own_views)
-    best = int(np.argmax(score))  # first maximum: deterministic
+        cand = np.flatnonzero(usable.sum(axis=0) >= 2)
+        if len(pairs) > 1 and len(cand) > config.stage1_score_points:
+            sub = np.sort(rng.choice(cand, size=config.stage1_score_points, replace=False))
+        else:
+            sub = cand
+        err_sub = _pair_errors(K, T, kp[:, sub], usable[:, sub], pairs, shared[:, sub])
+        score = _pair_scores(err_sub.copy(), pairs, tau, config.pair_score,
+                             config.pair_score_own_views)
+        order = np.argsort(-score, kind="stable")  # first maximum first: deterministic
+        if cache is not None:
+            cache.update(sub=sub, err_sub=err_sub, order=order)
+    best = int(order[min(pair_rank, len(order) - 1)])
     a, b = pairs[:, 0], pairs[:, 1]
     err = _pair_errors(K, T, kp, usable, pairs[best : best + 1], shared[best : best + 1])[0]
     mask = err < tau

@@ -157,6 +157,10 @@ class SolverConfig:
         loss: robust loss of stage 3: "linear", "huber", "soft_l1" or "cauchy".
         f_scale_px: robust loss scale, px.
         max_nfev: cap on residual evaluations in stage 3.
+        symmetry_pair_hypotheses: with symmetries given and a stage-2 pose that leaves a
+            view unexplained (under every symmetry element, < 30 % of its keypoints score),
+            stages 1-2 are also run from the 2nd..k-th best view pairs, until one explains
+            every view; the best by the symmetric MSAC score is kept (1: best pair only).
         seed: seed of all randomness (same input and seed -> same output).
     """
 
@@ -180,6 +184,7 @@ class SolverConfig:
     loss: str = "huber"
     f_scale_px: float = 2.0
     max_nfev: int = 30
+    symmetry_pair_hypotheses: int = 3
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -192,7 +197,8 @@ class SolverConfig:
                 f"SolverConfig.stage2_confidence: expected < 1, got {self.stage2_confidence}"
             )
         for name in ("max_view_pairs", "stage1_score_points", "stage2_batch",
-                     "stage2_max_hypotheses", "max_nfev", "refine_rounds"):
+                     "stage2_max_hypotheses", "max_nfev", "refine_rounds",
+                     "symmetry_pair_hypotheses"):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"SolverConfig.{name}: expected >= 1, got {getattr(self, name)}")
         for name in ("stage1_refits", "stage2_refits", "refine_coarse_observations",
