@@ -166,6 +166,9 @@ class MultiViewPoseEstimator:
         solver: default solver of :meth:`estimate`.
         class_id: the object class the detector is asked for (BOP obj_id - 1).
         config: :class:`PipelineConfig`.
+        symmetries: optional (M, 4, 4) object-frame symmetry group (identity included, e.g.
+            ``ObjectModel.symmetry_transforms()``) passed to the solver, for a keypoint
+            source trained with SAT labels (each view labelled with its own element).
     """
 
     def __init__(
@@ -177,6 +180,7 @@ class MultiViewPoseEstimator:
         solver: Solver,
         class_id: int = 0,
         config: PipelineConfig | None = None,
+        symmetries: np.ndarray | None = None,
     ) -> None:
         P = np.asarray(model_points, dtype=np.float64)
         if P.ndim != 2 or P.shape[1] != 3 or not np.all(np.isfinite(P)):
@@ -188,6 +192,12 @@ class MultiViewPoseEstimator:
         self.solver = solver
         self.class_id = int(class_id)
         self.config = config or PipelineConfig()
+        self.symmetries = None
+        if symmetries is not None:
+            G = np.asarray(symmetries, dtype=np.float64)
+            if G.ndim != 3 or G.shape[1:] != (4, 4) or len(G) < 1 or not np.all(np.isfinite(G)):
+                raise ValueError(f"symmetries: expected finite (M, 4, 4), got shape {G.shape}")
+            self.symmetries = G
 
     # -- the expensive, solver-independent part ------------------------------------------
     def observe(
@@ -297,7 +307,7 @@ class MultiViewPoseEstimator:
             if len(track.members) < self.config.min_track_views:
                 continue
             track_obs = self.track_keypoints(obs, track.members)
-            est = solver.estimate(track_obs, self.model_points)
+            est = solver.estimate(track_obs, self.model_points, symmetries=self.symmetries)
             if not est.success:
                 failures.append(est.message)
                 continue
