@@ -22,6 +22,7 @@ extra_num_points: [32, 512]   # also run these N for the settings in extra_setti
 extra_settings: [hard]
 quick_settings: [outliers, hard]
 oracle: true
+symmetry_unaware: [dkpmv]     # in symmetric settings also run these without the group (<name>_nosym)
 output_dir: outputs/bench_solver
 
 # Corruptions per setting: fields of dkpmv.pose.simulation.SimulationConfig.
@@ -38,6 +39,11 @@ settings:
     structured_rot_deg: 1.0
     structured_trans_mm: 1.0
     occlusion_prob: 0.5
+  symmetric:             # 6-lobed part, per-view SAT-canonical labels; solvers get the group
+    noise_px: 1.0
+    outlier_ratio: 0.3
+    dropout: 0.2
+    symmetry_order: 6
   hard:
     noise_px: 1.0
     outlier_ratio: 0.3

@@ -50,6 +50,7 @@ class BenchSolverConfig:
     extra_settings: list[str] = field(default_factory=list)
     quick_settings: list[str] = field(default_factory=list)
     oracle: bool = True
+    symmetry_unaware: list[str] = field(default_factory=list)
     output_dir: str = "outputs/bench_solver"
     settings: dict[str, Any] = field(default_factory=dict)
     solvers: dict[str, Any] = field(default_factory=dict)
@@ -74,9 +75,29 @@ class OracleSolver:
         self.config = SolverConfig(loss="linear", max_nfev=50)
 
     def estimate_case(self, case):
-        res = refine_pose(case.obs, case.model_points, case.T_world_obj, self.config,
+        # Per-view model points: with per-view SAT labels, each view's own S_v p.
+        P = case.model_points if case.symmetries is None else case.view_model_points
+        res = refine_pose(case.obs, P, case.T_world_obj, self.config,
                           observations=case.true_inliers)
         return res.T_world_obj, True
+
+
+class SymmetryUnaware:
+    """A solver run without the symmetry group (to show what the group buys)."""
+
+    def __init__(self, solver):
+        self.solver = solver
+
+    def estimate(self, obs, model_points, symmetries=None):
+        return self.solver.estimate(obs, model_points)
+
+
+def symmetric_best(T: np.ndarray, T_gt: np.ndarray, symmetries: np.ndarray | None) -> np.ndarray:
+    """The equivalent pose T·S closest in rotation to T_gt (T itself without symmetries)."""
+    if symmetries is None:
+        return T
+    cand = T @ symmetries
+    return cand[int(np.argmin(rotation_error_deg(cand, T_gt[None])))]
 
 
 def summarize(
@@ -98,11 +119,19 @@ def summarize(
     }
 
 
-def run_setting(name, sim: SimulationConfig, solvers: dict, oracle: bool, n: int, seed: int):
-    """All methods on the same n simulated cases; returns {method: summary}."""
+def run_setting(name, sim: SimulationConfig, solvers: dict, oracle: bool, n: int, seed: int,
+                unaware: tuple = ()):
+    """All methods on the same n simulated cases; returns {method: summary}.
+
+    Symmetric settings (``sim.symmetry_order >= 2``) give every solver the group, score
+    the errors up to symmetry, and add ``<name>_nosym`` rows for the ``unaware`` solvers.
+    """
     rng = np.random.default_rng(seed)
     cases = [simulate_case(sim, rng) for _ in range(n)]
     methods = dict(solvers)
+    if sim.symmetry_order >= 2:
+        methods.update({f"{m}_nosym": SymmetryUnaware(solvers[m]) for m in unaware
+                        if m in solvers})
     if oracle:
         methods["oracle"] = OracleSolver()
     out = {}
@@ -113,12 +142,13 @@ def run_setting(name, sim: SimulationConfig, solvers: dict, oracle: bool, n: int
             if isinstance(solver, OracleSolver):
                 T, success = solver.estimate_case(case)
             else:
-                est = solver.estimate(case.obs, case.model_points)
+                est = solver.estimate(case.obs, case.model_points, symmetries=case.symmetries)
                 T, success = est.T_world_obj, est.success
             ms.append(1e3 * (time.perf_counter() - t0))
             cpu.append(1e3 * (time.process_time() - c0))
             ok.append(bool(success))
             if success:
+                T = symmetric_best(T, case.T_world_obj, case.symmetries)
                 rot.append(float(rotation_error_deg(T, case.T_world_obj)))
                 trans.append(float(translation_error_mm(T, case.T_world_obj)))
                 add.append(float(add_error(T, case.T_world_obj, case.model_points)))
@@ -181,7 +211,8 @@ def run_benchmark(cfg: BenchSolverConfig | DictConfig) -> dict[str, dict[str, di
         params = dict(cfg.settings[setting])
         sim = SimulationConfig(num_views=V, num_points=N, **params)
         key = f"{setting}_V{V}_N{N}"
-        res = run_setting(key, sim, solvers, cfg.oracle, n, cfg.seed)
+        res = run_setting(key, sim, solvers, cfg.oracle, n, cfg.seed,
+                          tuple(getattr(cfg, "symmetry_unaware", ())))
         results[key] = res
         _write_json(out_dir / f"{key}.json", {
             "setting": setting, "num_views": V, "num_points": N, "instances": n,
