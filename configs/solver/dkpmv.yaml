@@ -23,4 +23,5 @@ config:
   loss: huber
   f_scale_px: 2.0
   max_nfev: 30
+  symmetry_pair_hypotheses: 3   # with symmetries: extra view-pair hypotheses when a view is unexplained
   seed: 0

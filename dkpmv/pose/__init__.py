@@ -3,6 +3,10 @@
 >>> from dkpmv.pose import MultiViewKeypoints, SolverConfig, estimate_pose
 >>> est = estimate_pose(MultiViewKeypoints(kp, vis, K, T_cam_world), model_points)
 
+For SAT-canonical keypoints of a symmetric object (each view labelled with its own
+symmetry element) pass the group: ``estimate_pose(obs, model_points,
+symmetries=obj.symmetry_transforms())`` (every solver's ``estimate`` takes it too).
+
 Baselines (``min3p``, ``pnp_fusion``) import PoseLib / OpenCV lazily; pick any solver by
 name or config with :func:`make_solver`.
 """
