@@ -395,7 +395,7 @@ def build_tables(records: Sequence[SceneRecord], solvers: Sequence[str], objects
     solver_table = ResultTable(
         title=f"{meta['title']} — solvers on the same keypoints (ALL row)",
         columns=list(first.columns), rows=comparison_rows, labels=dict(first.labels),
-        meta=dict(meta),
+        meta=dict(meta), row_header="Solver", summary_row=False,
     )
     return tables, solver_table
 

@@ -56,6 +56,9 @@ class ResultTable:
         labels: column key -> header text (defaults to the key).
         meta: free-form run description stored in the JSON (detector, views, sensor, ...).
         decimals: digits shown in markdown and CSV.
+        row_header: header of the first column ("Object"; "Solver" for comparisons).
+        summary_row: append the ALL row (mean over rows); off when rows are alternatives
+            (solvers, variants) rather than objects.
     """
 
     title: str
@@ -64,6 +67,12 @@ class ResultTable:
     labels: dict[str, str] = field(default_factory=dict)
     meta: dict = field(default_factory=dict)
     decimals: int = 1
+    row_header: str = "Object"
+    summary_row: bool = True
+
+    def _rows_out(self) -> list[tuple[str, Mapping[str, float]]]:
+        rows = list(self.rows.items())
+        return rows + [(ALL_ROW, self.all_row())] if self.summary_row else rows
 
     def all_row(self) -> dict[str, float]:
         """Mean over objects of every column (NaN entries skipped)."""
@@ -75,14 +84,14 @@ class ResultTable:
         return "—" if v is None or math.isnan(v) else f"{v:.{self.decimals}f}"
 
     def to_markdown(self) -> str:
-        head = ["Object"] + [self.labels.get(c, c) for c in self.columns]
+        head = [self.row_header] + [self.labels.get(c, c) for c in self.columns]
         lines = [
             f"**{self.title}**",
             "",
             "| " + " | ".join(head) + " |",
             "|" + "|".join(["---"] + ["---:"] * len(self.columns)) + "|",
         ]
-        for name, r in list(self.rows.items()) + [(ALL_ROW, self.all_row())]:
+        for name, r in self._rows_out():
             cells = [f"**{name}**" if name == ALL_ROW else name]
             cells += [self._fmt(r.get(c, float("nan"))) for c in self.columns]
             lines.append("| " + " | ".join(cells) + " |")
@@ -101,15 +110,15 @@ class ResultTable:
             "columns": list(self.columns),
             "labels": {c: self.labels.get(c, c) for c in self.columns},
             "rows": {k: clean(v) for k, v in self.rows.items()},
-            "all": clean(self.all_row()),
+            "all": clean(self.all_row()) if self.summary_row else None,
             "meta": self.meta,
         }
 
     def to_csv(self) -> str:
         buf = io.StringIO()
         w = csv.writer(buf, lineterminator="\n")
-        w.writerow(["object"] + list(self.columns))
-        for name, r in list(self.rows.items()) + [(ALL_ROW, self.all_row())]:
+        w.writerow([self.row_header.lower()] + list(self.columns))
+        for name, r in self._rows_out():
             vals = [r.get(c, float("nan")) for c in self.columns]
             w.writerow(
                 [name] + ["" if math.isnan(v) else f"{v:.{self.decimals + 2}f}" for v in vals]

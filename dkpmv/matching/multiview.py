@@ -117,16 +117,16 @@ class MatchingConfig:
             )
         if not 0.0 < self.quantile < 1.0:
             raise ValueError(f"MatchingConfig.quantile: expected in (0, 1), got {self.quantile}")
-
-    @property
-    def reduction(self) -> str | float:
-        """``statistic`` as the distance functions take it ("mean", "median" or a quantile)."""
-        return self.quantile if self.statistic == "quantile" else self.statistic
         if self.assignment not in ("hungarian", "greedy"):
             raise ValueError(
                 "MatchingConfig.assignment: expected 'hungarian' or 'greedy', "
                 f"got {self.assignment!r}"
             )
+
+    @property
+    def reduction(self) -> str | float:
+        """``statistic`` as the distance functions take it ("mean", "median" or a quantile)."""
+        return self.quantile if self.statistic == "quantile" else self.statistic
 
 
 @dataclass

@@ -220,6 +220,8 @@ def test_bad_inputs_raise():
         match_instances([np.zeros((1, 4, 2))] * 2, [np.ones((1, 4), bool)] * 2, K, T[:1])
     with pytest.raises(ValueError, match="statistic"):
         MatchingConfig(statistic="max")
+    with pytest.raises(ValueError, match="assignment"):
+        MatchingConfig(assignment="greedyy")
 
 
 @pytest.mark.parametrize("candidate_triangulation", [True, False])
