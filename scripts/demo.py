@@ -41,10 +41,12 @@ def main() -> None:
     p.add_argument("--object", default="gear")
     p.add_argument("--out", default="outputs/demo", help="checkpoints, tables and overlays")
     p.add_argument("--data", default="data/synthetic", help="rendered data root")
-    p.add_argument("--train-scenes", type=int, default=40, help="training piles to render")
+    p.add_argument("--train-scenes", type=int, default=30, help="training piles to render")
     p.add_argument("--train-views", type=int, default=4, help="frames per training pile")
     p.add_argument("--test-scenes", type=int, default=3, help="8-view test scenes to render")
-    p.add_argument("--train-minutes", type=float, default=7.0, help="training time budget")
+    p.add_argument("--train-minutes", type=float, default=6.0, help="training time budget")
+    p.add_argument("--train-steps", type=int, default=600,
+                   help="optimiser steps (the LR schedule length); the time budget may stop sooner")
     a = p.parse_args()
     os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
     out = Path(a.out)
@@ -56,6 +58,8 @@ def main() -> None:
     run(["scripts/render_synthetic.py", f"object={a.object}", "split=test",
          f"num_scenes={a.test_scenes}", "views=8", "base_seed=100000", f"output_root={a.data}"])
     run(["scripts/train.py", f"object={a.object}", "model=tiny", f"data.root={a.data}",
+         f"trainer.max_steps={a.train_steps}", "trainer.batch_size=16",
+         "trainer.warmup_steps=50", f"trainer.val_every={max(a.train_steps // 3, 1)}",
          f"trainer.max_time_min={a.train_minutes}", f"run_dir={run_dir}",
          "resume=true" if (run_dir / "last.pt").is_file() else "resume=false"])
     tables = []
