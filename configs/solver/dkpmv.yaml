@@ -24,4 +24,5 @@ config:
   f_scale_px: 2.0
   max_nfev: 30
   symmetry_pair_hypotheses: 3   # with symmetries: extra view-pair hypotheses when a view is unexplained
+  symmetry_relabel: true        # ... and a relabelled-views hypothesis (no two views share an element)
   seed: 0

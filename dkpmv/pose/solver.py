@@ -21,6 +21,7 @@ from dkpmv.pose.symmetry import (
     check_symmetries,
     model_point_errors,
     per_view_model_points,
+    relabel_to_reference,
     resolve_view_symmetries,
     symmetric_model_points,
 )
@@ -128,6 +129,19 @@ def _symmetric_score(obs, Q, T, tau, explained_fraction=0.3):
     return float(best.sum()), bool(np.all(best[seen] >= explained_fraction * mass[seen]))
 
 
+def _relabelled_pose(obs, P, G, config):
+    """Stages 1-2 on the observations relabelled to one reference view (None if that fails)."""
+    sub = relabel_to_reference(obs, P, G, config.tau1_px, 0.5 * config.tau2_mm)
+    if sub is None:
+        return None
+    rng = np.random.default_rng(config.seed)
+    s1 = reconstruct_points(sub, config, rng)
+    if s1.message:
+        return None
+    s2 = _stage2(sub, P, s1, config, rng)
+    return None if s2.message else s2.T_world_obj
+
+
 def _stage2(obs, P, s1, config, rng):
     """Stage 2 on the points stage 1 reconstructed (weights: their inlier weights)."""
     idx = np.flatnonzero(s1.valid)
@@ -227,6 +241,15 @@ def estimate_pose(
                 sc, expl = _symmetric_score(obs, Q, s2_r.T_world_obj, config.tau1_px)
                 if sc > best:
                     best, explained, T, s1 = sc, expl, s2_r.T_world_obj, s1_r
+            if not explained and config.symmetry_relabel:
+                # Maybe no two views share an element: relabel every view to one
+                # reference view's labelling (nearest keypoint under the element that
+                # best fits the epipolar geometry) and run stages 1-2 on that.
+                T_r = _relabelled_pose(obs, P, G, config)
+                if T_r is not None:
+                    sc, _ = _symmetric_score(obs, Q, T_r, config.tau1_px)
+                    if sc > best:
+                        best, T = sc, T_r
             t2 = time.perf_counter()
             timings["stage2"] = 1e3 * (t2 - t1)
             if not config.refine:

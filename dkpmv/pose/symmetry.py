@@ -14,8 +14,12 @@ from ``ObjectModel.symmetry_transforms()``); this module imports nothing from
 
 from __future__ import annotations
 
-import numpy as np
+from functools import lru_cache
 
+import numpy as np
+from scipy.spatial import cKDTree
+
+from dkpmv.geometry.epipolar import fundamental_from_cameras, sampson_distance
 from dkpmv.pose.stage1 import reprojection_errors
 from dkpmv.pose.types import MultiViewKeypoints
 
@@ -26,6 +30,8 @@ __all__ = [
     "resolve_view_symmetries",
     "per_view_model_points",
     "transform_model_points",
+    "symmetry_permutations",
+    "relabel_to_reference",
 ]
 
 
@@ -144,3 +150,66 @@ def per_view_model_points(
     out = sym_points[np.maximum(index, 0)]
     out[index < 0] = model_points
     return out
+
+
+@lru_cache(maxsize=32)
+def _nearest_cached(p_bytes: bytes, g_bytes: bytes, n: int) -> tuple[np.ndarray, np.ndarray]:
+    P = np.frombuffer(p_bytes).reshape(n, 3)
+    G = np.frombuffer(g_bytes).reshape(-1, 4, 4)
+    dist, idx = cKDTree(P).query(symmetric_model_points(P, G).reshape(-1, 3))
+    return idx.reshape(len(G), n), dist.reshape(len(G), n)
+
+
+def symmetry_permutations(
+    model_points: np.ndarray, symmetries: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Nearest-keypoint maps of the group: ``index[m, n]`` is the keypoint nearest to
+    ``S_m · p_n`` and ``dist[m, n]`` (mm) how near; both (M, N), cached per model."""
+    P = np.ascontiguousarray(model_points, dtype=np.float64)
+    G = np.ascontiguousarray(symmetries, dtype=np.float64)
+    return _nearest_cached(P.tobytes(), G.tobytes(), len(P))
+
+
+def relabel_to_reference(
+    obs: MultiViewKeypoints, model_points: np.ndarray, symmetries: np.ndarray, tau_px: float,
+    max_dist_mm: float,
+) -> MultiViewKeypoints | None:
+    """Observations re-indexed so that every view (approximately) uses the labelling of
+    one reference view: a pose-free hypothesis for stage 1 when no two views share an
+    element.
+
+    View b's keypoint m is the physical point of reference-view keypoint n when
+    ``p_m ≈ E p_n`` with E = S_b⁻¹ S_ref; for each view the element E whose re-indexed
+    keypoints best satisfy the epipolar constraint with the reference view (MSAC on the
+    Sampson distance, tau_px) is taken, and keypoint n of view b becomes its keypoint
+    ``index[E, n]`` (invisible where that keypoint is farther than max_dist_mm from
+    E p_n). The reference is the view with most usable keypoints. None when fewer than
+    2 views have usable keypoints.
+    """
+    usable = obs.usable()
+    counts = usable.sum(axis=1)
+    if (counts >= 3).sum() < 2:
+        return None
+    ref = int(np.argmax(counts))
+    perm, dist = symmetry_permutations(model_points, symmetries)  # (M, N)
+    others = np.flatnonzero((counts >= 3) & (np.arange(obs.num_views) != ref))
+    F = fundamental_from_cameras(obs.K[ref], obs.T_cam_world[ref], obs.K[others],
+                                 obs.T_cam_world[others])  # (B, 3, 3)
+    kp_b = obs.keypoints[others][:, perm]  # (B, M, N, 2): view b re-indexed by each E
+    ok = usable[others][:, perm] & usable[ref] & (dist <= max_dist_mm)  # (B, M, N)
+    x_a = np.broadcast_to(np.where(usable[ref, :, None], obs.keypoints[ref], 0.0), kp_b.shape)
+    with np.errstate(all="ignore"):
+        d = sampson_distance(F[:, None], x_a, np.where(ok[..., None], kp_b, 0.0))
+    s = np.where(ok & (d < tau_px), 1.0 - (d / tau_px) ** 2, 0.0).sum(axis=2)  # (B, M)
+    best = np.argmax(s, axis=1)
+    rows = np.arange(len(others))
+    kp = obs.keypoints.copy()
+    vis = np.zeros_like(obs.visible)
+    vis[ref] = obs.visible[ref]
+    kp[others] = kp_b[rows, best]
+    vis[others] = ok[rows, best]
+    w = None
+    if obs.weights is not None:
+        w = obs.weights.copy()
+        w[others] = obs.weights[others][:, perm][rows, best]
+    return MultiViewKeypoints(kp, vis, obs.K, obs.T_cam_world, w)

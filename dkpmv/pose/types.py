@@ -161,6 +161,10 @@ class SolverConfig:
             view unexplained (under every symmetry element, < 30 % of its keypoints score),
             stages 1-2 are also run from the 2nd..k-th best view pairs, until one explains
             every view; the best by the symmetric MSAC score is kept (1: best pair only).
+        symmetry_relabel: if still no pose explains every view (possibly no two views
+            share an element), also try stages 1-2 on the views relabelled to one
+            reference view (:func:`dkpmv.pose.symmetry.relabel_to_reference`, nearest
+            keypoints within tau2/2).
         seed: seed of all randomness (same input and seed -> same output).
     """
 
@@ -185,6 +189,7 @@ class SolverConfig:
     f_scale_px: float = 2.0
     max_nfev: int = 30
     symmetry_pair_hypotheses: int = 3
+    symmetry_relabel: bool = True
     seed: int = 0
 
     def __post_init__(self) -> None:

@@ -218,3 +218,25 @@ def test_every_solver_takes_symmetries(name):
     assert rot < tol and trans < tol
     _check_view_symmetries(est, case)
     assert est.inliers[case.true_inliers].mean() > 0.9
+
+
+def test_no_two_views_share_an_element_relabelled_hypothesis():
+    """4 views, 6 elements, all different: no view pair triangulates; the relabelled-views
+    hypothesis still finds the pose (and without it the solver does not)."""
+    found = plain_ok = 0
+    for seed in range(40):
+        case = _case(seed, V=4, k=6, N=128, noise_px=0.5)
+        if _has_consistent_pair(case) or (case.obs.usable().sum(axis=1) < 3).any():
+            continue
+        found += 1
+        est = estimate_pose(case.obs, case.model_points, symmetries=case.symmetries)
+        rot, trans = _sym_errors(est.T_world_obj, case.T_world_obj, case.symmetries)
+        assert est.success and rot < 0.5 and trans < 0.5
+        _check_view_symmetries(est, case)
+        off = estimate_pose(case.obs, case.model_points, SolverConfig(symmetry_relabel=False),
+                            symmetries=case.symmetries)
+        r_off, t_off = _sym_errors(off.T_world_obj, case.T_world_obj, case.symmetries)
+        plain_ok += r_off < 0.5 and t_off < 0.5
+        if found == 4:
+            break
+    assert found == 4 and plain_ok < found
