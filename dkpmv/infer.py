@@ -82,7 +82,7 @@ def infer_scene(cfg, out_dir: str | Path) -> InferResult:
     from hydra.utils import instantiate
     from omegaconf import OmegaConf
 
-    from dkpmv.data.robi import read_robi_scene
+    from dkpmv.data.robi import GT_FILENAME, read_robi_scene
     from dkpmv.evaluate import detection_context, find_checkpoint, sat_symmetries
     from dkpmv.models import KeypointPredictor
     from dkpmv.objects import get_object
@@ -100,7 +100,12 @@ def infer_scene(cfg, out_dir: str | Path) -> InferResult:
     predictor = KeypointPredictor.from_checkpoint(ckpt, device=None if cfg.device == "auto"
                                                   else cfg.device)
     obj = get_object(predictor.object_name, models_root=cfg.models_root)
-    scene = read_robi_scene(Path(cfg.scene), cfg.sensor.name)
+    scene = read_robi_scene(Path(cfg.scene), cfg.sensor.name, require_gt=False)
+    if not scene.instances and cfg.detector.get("name") == "gt":
+        raise ValueError(
+            f"scene {cfg.scene}: no {GT_FILENAME}, so detector=gt has no boxes to give; "
+            "use a real detector (detector=yolo detector.weights=<best.pt>)"
+        )
     if cfg.views and int(cfg.views) < len(scene.views):
         scene = scene.select_views(int(cfg.views), int(cfg.view_seed))
     pipeline_cfg = OmegaConf.to_container(cfg.pipeline, resolve=True)

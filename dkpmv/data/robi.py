@@ -389,7 +389,9 @@ class RobiScene:
 
     @property
     def T_world_obj(self) -> np.ndarray:
-        """(M, 4, 4) ground-truth poses of the instances."""
+        """(M, 4, 4) ground-truth poses of the instances ((0, 4, 4) for unlabelled scenes)."""
+        if not self.instances:
+            return np.zeros((0, 4, 4))
         return np.stack([i.T_world_obj for i in self.instances])
 
     def visibility(self, instance_id: int) -> np.ndarray:
@@ -410,17 +412,21 @@ def _resolve_sensor(sensor: str | SensorSpec) -> SensorSpec:
     return sensor if isinstance(sensor, SensorSpec) else get_sensor(sensor)
 
 
-def read_robi_scene(scene_dir: Path, sensor: str | SensorSpec) -> RobiScene:
+def read_robi_scene(scene_dir: Path, sensor: str | SensorSpec, require_gt: bool = True
+                    ) -> RobiScene:
     """Read a test-layout scene ``<root>/<Obj>/Scene_<k>`` for one sensor.
 
     Every view in ``<sensor folder>/list.txt`` must have its image and JSON; a view with
-    a ``cam_K`` uses it, otherwise the sensor's full-resolution intrinsics.
+    a ``cam_K`` uses it, otherwise the sensor's full-resolution intrinsics. With
+    ``require_gt=False`` a scene without ``GT_world2obj.json`` (an unlabelled capture in
+    the same layout) is read with no instances.
     """
     scene_dir = Path(scene_dir)
     spec = _resolve_sensor(sensor)
     if not scene_dir.is_dir():
         raise RobiFormatError(f"{scene_dir}: scene directory not found")
-    gt = read_gt_file(scene_dir / GT_FILENAME)
+    gt_path = scene_dir / GT_FILENAME
+    gt = read_gt_file(gt_path) if require_gt or gt_path.exists() else {}
     sensor_dir = scene_dir / spec.folder
     stems = read_list_file(sensor_dir / LIST_FILENAME)
     image_dir = sensor_dir / spec.image_dir
@@ -434,7 +440,7 @@ def read_robi_scene(scene_dir: Path, sensor: str | SensorSpec) -> RobiScene:
             raise RobiFormatError(f"{image_path}: image of view {stem!r} listed in "
                                   f"{sensor_dir / LIST_FILENAME} not found")
         unknown = sorted(set(rec.visibility) - set(gt))
-        if unknown:
+        if unknown and gt:
             raise RobiFormatError(f"{json_path}: visibility given for instances {unknown} "
                                   f"that {scene_dir / GT_FILENAME} does not list")
         mask_path = mask_dir / f"{MASK_PREFIX}{stem}.png"

@@ -243,3 +243,13 @@ def test_synthetic_errors_name_the_path(tmp_path, robi_fx, rng):
     path.write_text(json.dumps(data))
     with pytest.raises(RobiFormatError, match="0_Mask.png"):
         read_synthetic_frame(obj_dir, "0").load_mask()
+
+
+def test_unlabelled_scene_reads_without_gt_only_when_asked(tmp_path, robi_fx):
+    spec = robi_fx.write_test_scene(tmp_path)
+    (spec.scene_dir / "GT_world2obj.json").unlink()
+    with pytest.raises(RobiFormatError, match="GT_world2obj.json"):
+        read_robi_scene(spec.scene_dir, "ensenso")
+    scene = read_robi_scene(spec.scene_dir, "ensenso", require_gt=False)
+    assert scene.instances == [] and scene.T_world_obj.shape == (0, 4, 4)
+    assert len(scene.views) > 0 and scene.T_cam_world.shape == (len(scene.views), 4, 4)
