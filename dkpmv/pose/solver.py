@@ -247,8 +247,10 @@ def estimate_pose(
                 # best fits the epipolar geometry) and run stages 1-2 on that.
                 T_r = _relabelled_pose(obs, P, G, config)
                 if T_r is not None:
-                    sc, _ = _symmetric_score(obs, Q, T_r, config.tau1_px)
-                    if sc > best:
+                    # Only a hypothesis that explains every view replaces the best pair's:
+                    # with per-view elements a wrong pose can still collect a high score.
+                    sc, expl = _symmetric_score(obs, Q, T_r, config.tau1_px)
+                    if expl and sc > best:
                         best, T = sc, T_r
             t2 = time.perf_counter()
             timings["stage2"] = 1e3 * (t2 - t1)
