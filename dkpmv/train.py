@@ -352,6 +352,9 @@ class KeypointMetrics:
         sym_err_px_mean, sym_err_px_median, sym_err_img_px_mean, sym_err_img_px_median,
         sym_within_1_cell, sym_within_2_cells: as above, vs the symmetry-aware minimum.
         sym_roi_accuracy: ROI accuracy against the chosen symmetric label set.
+        panels: when asked for, the first crops' "image" (P,3,S,S), "true" / "pred"
+            (P,N,2) crop px, "roi_true" / "roi_pred" (P,N) bool, for
+            :func:`draw_keypoint_panels`; None otherwise (not part of :meth:`scalars`).
     """
 
     num_crops: int
@@ -371,13 +374,14 @@ class KeypointMetrics:
     sym_within_1_cell: float | None = None
     sym_within_2_cells: float | None = None
     sym_roi_accuracy: float | None = None
+    panels: dict[str, np.ndarray] | None = field(default=None, repr=False, compare=False)
 
     def scalars(self) -> dict[str, float]:
         """Flat name -> float (levels as ``bit_accuracy/l<i>``), Nones left out."""
         out: dict[str, float] = {}
         for f in fields(self):
             v = getattr(self, f.name)
-            if v is None:
+            if v is None or f.name == "panels":
                 continue
             if isinstance(v, list):
                 out.update({f"{f.name}/l{i}": float(x) for i, x in enumerate(v)})
@@ -426,7 +430,7 @@ def evaluate_keypoints(
     device: torch.device | str | None = None,
     max_crops: int | None = None,
     panels: int = 0,
-) -> tuple[KeypointMetrics, dict[str, np.ndarray] | None]:
+) -> KeypointMetrics:
     """Keypoint accuracy of ``model`` over the contract-4 batches of ``loader``.
 
     Args:
@@ -438,12 +442,8 @@ def evaluate_keypoints(
         symmetries: (M, 4, 4) the object's symmetry group (identity included).
         device: where to run; None = the model's device.
         max_crops: stop after this many crops (None = all).
-        panels: also return the first ``panels`` crops' images, labels and predictions
-            (for :func:`draw_keypoint_panels`).
-
-    Returns:
-        (metrics, panel arrays or None): the arrays are "image" (P,3,S,S), "true" (P,N,2),
-        "pred" (P,N,2), "roi_true" (P,N) bool, "roi_pred" (P,N) bool.
+        panels: also keep the first ``panels`` crops' images, labels and predictions in
+            ``KeypointMetrics.panels`` (for :func:`draw_keypoint_panels`).
     """
     net = _unwrap(model)
     was_training = net.training
@@ -558,10 +558,9 @@ def evaluate_keypoints(
             sym_err_img_px_mean=ss["mean_img"], sym_err_img_px_median=ss["median_img"],
             sym_within_1_cell=ss["w1"], sym_within_2_cells=ss["w2"],
             sym_roi_accuracy=sym_roi_hits / max(roi_total, 1))
-    panel = None
     if panels and panel_parts["image"]:
-        panel = {k: np.concatenate(v)[:panels] for k, v in panel_parts.items()}
-    return metrics, panel
+        metrics.panels = {k: np.concatenate(v)[:panels] for k, v in panel_parts.items()}
+    return metrics
 
 
 def draw_keypoint_panels(image: np.ndarray, true: np.ndarray, pred: np.ndarray,
@@ -972,13 +971,15 @@ def train(cfg: Any, *, run_dir: str | os.PathLike | None = None) -> TrainResult:
                      d.world_size, run_path)
 
         def validate(at_step: int) -> KeypointMetrics:
-            metrics, panel = evaluate_keypoints(
+            metrics = evaluate_keypoints(
                 net, val_loader, keypoints_3d=b.keypoints_3d, symmetries=symmetries,
                 device=device, max_crops=tcfg.val_max_crops, panels=tcfg.num_panels)
             _log_scalars(writer, {f"val/{k}": v for k, v in metrics.scalars().items()}, at_step)
-            if panel is not None:
+            if metrics.panels is not None:
                 writer.add_images("val/keypoints_true_green_pred_red",
-                                  draw_keypoint_panels(**panel), at_step, dataformats="NHWC")
+                                  draw_keypoint_panels(**metrics.panels), at_step,
+                                  dataformats="NHWC")
+                metrics.panels = None  # keep results and metrics.json small
             return metrics
 
         def checkpoint(at_step: int, name: str) -> Path:
@@ -1097,7 +1098,7 @@ def _write_metrics_json(path: Path, step: int, best: float | None,
     import json
 
     payload = {"step": step, "best_error_px": best,
-               "final": asdict(metrics) if metrics is not None else None}
+               "final": metrics.scalars() if metrics is not None else None}
     tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
     tmp.write_text(json.dumps(payload, indent=2, allow_nan=True))
     os.replace(tmp, path)

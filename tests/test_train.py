@@ -183,8 +183,8 @@ def test_evaluate_keypoints_symmetry_aware():
         bit_logits=torch.as_tensor(np.where(np.stack(bits) > 0, 5.0, -5.0)).float(),
         keypoints_crop=torch.as_tensor(np.stack(preds)).float(), confidence=torch.ones(B, 16),
         mask_logits=None, bits=torch.as_tensor(np.stack(bits)).float(), sample_points=[])
-    metrics, panel = evaluate_keypoints(_Oracle([out]), [batch], keypoints_3d=kp,
-                                        symmetries=sym, panels=2)
+    metrics = evaluate_keypoints(_Oracle([out]), [batch], keypoints_3d=kp, symmetries=sym,
+                                 panels=2)
     assert metrics.num_crops == B
     assert metrics.err_px_mean > 1.0
     assert metrics.sym_err_px_mean == pytest.approx(0.0, abs=1e-3)
@@ -193,11 +193,12 @@ def test_evaluate_keypoints_symmetry_aware():
     scale = 90.0 / S
     assert metrics.err_img_px_mean == pytest.approx(metrics.err_px_mean * scale, rel=1e-5)
     assert set(metrics.scalars()) >= {"err_px_mean", "sym_err_px_mean", "bit_accuracy/l0"}
-    img = draw_keypoint_panels(**panel)
+    assert "panels" not in metrics.scalars()
+    img = draw_keypoint_panels(**metrics.panels)
     assert img.shape == (2, 2 * S, 2 * S, 3) and img.dtype == np.uint8
     assert (img[..., 1] == 255).any()  # green ground-truth dots drawn
 
-    plain, _ = evaluate_keypoints(_Oracle([out]), [batch])
+    plain = evaluate_keypoints(_Oracle([out]), [batch])
     assert plain.sym_err_px_mean is None
     assert plain.err_px_mean == pytest.approx(metrics.err_px_mean)
 
