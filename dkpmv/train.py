@@ -11,7 +11,7 @@ runs of a symmetric object are comparable.
 Exact resumption: batch ``b`` of a run is a pure function of ``(seed, b)``
 (:class:`ResumableBatchSampler`), and a checkpoint holds the model, optimiser, scheduler,
 grad scaler, step, best metric and every RNG state, so a run stopped at step k and resumed
-ends, on CPU, with the same weights as one that never stopped (``tests/train``).
+ends, on CPU, with the same weights as one that never stopped (``tests/test_train.py``).
 
 Distributed: under ``torchrun`` (``WORLD_SIZE`` > 1) the same function joins the process
 group (gloo on CPU, NCCL on CUDA), shards every global batch over the ranks, and only rank
@@ -876,8 +876,10 @@ def train(cfg: Any, *, run_dir: str | os.PathLike | None = None) -> TrainResult:
         cfg: the composed Hydra config (DictConfig or a plain mapping of the same shape).
         run_dir: output folder; default ``cfg.run_dir``, else the Hydra run dir.
 
-    Writes under the run dir: ``last.pt`` / ``best.pt`` (contract-5 checkpoints), ``tb/``
-    TensorBoard events (rank 0), ``metrics.json`` (final and best validation metrics).
+    Writes under the run dir (rank 0): ``last.pt`` / ``best.pt`` (contract-5 checkpoints,
+    plus optimizer, scheduler, grad scaler, step, best error, per-rank RNG states, the
+    resolved config, the world size and the train/val frame split), ``tb/`` TensorBoard
+    events and ``metrics.json`` (final and best validation metrics).
     """
     from omegaconf import OmegaConf
     from torch.utils.tensorboard import SummaryWriter
