@@ -54,6 +54,7 @@ __all__ = [
     "evaluate_keypoints",
     "draw_keypoint_panels",
     "save_checkpoint_atomic",
+    "ensure_training_set",
     "train",
     "register_configs",
 ]
