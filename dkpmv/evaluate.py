@@ -336,17 +336,28 @@ def _worker_init(threads: int) -> None:
 
 
 def run_jobs(jobs: Sequence[EvalJob], workers: int, progress: bool = True) -> list[SceneRecord]:
-    """Evaluate ``jobs`` in ``workers`` processes (1 = in this process), in job order."""
+    """Evaluate ``jobs`` in ``workers`` processes (1 = in this process), in job order.
+
+    Each process gets ``cpu_count // workers`` torch threads, also when a single job runs
+    in this process: more threads than cores per process make torch's intra-op threads
+    spin against each other (an order of magnitude slower on a loaded 2-core machine).
+    """
+    import torch
     from tqdm.auto import tqdm
 
     bar = tqdm(total=len(jobs), desc="scenes", unit="scene", disable=not progress)
     records: list[SceneRecord] = []
+    threads = max(1, (os.cpu_count() or 1) // max(workers, 1))
     if workers <= 1 or len(jobs) <= 1:
-        for job in jobs:
-            records.append(evaluate_scene_job(job))
-            bar.update()
+        previous = torch.get_num_threads()
+        torch.set_num_threads(threads)
+        try:
+            for job in jobs:
+                records.append(evaluate_scene_job(job))
+                bar.update()
+        finally:
+            torch.set_num_threads(previous)
     else:
-        threads = max(1, (os.cpu_count() or 1) // workers)
         ctx = mp.get_context("spawn")
         with ctx.Pool(workers, initializer=_worker_init, initargs=(threads,)) as pool:
             for rec in pool.imap(evaluate_scene_job, jobs):
