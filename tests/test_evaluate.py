@@ -71,14 +71,19 @@ def _base(root, ckpt, out_solvers="[dkpmv,pnp_fusion]") -> list[str]:
 
 
 def _check_table_files(out: Path, stem: str, solvers=None) -> dict:
+    """Object tables end in the ALL row; the solver comparison has one row per solver."""
     for ext in ("md", "json", "csv"):
         assert (out / f"{stem}.{ext}").is_file(), f"{stem}.{ext}"
     data = json.loads((out / f"{stem}.json").read_text())
     rows = list(csv.reader((out / f"{stem}.csv").read_text().splitlines()))
-    assert rows[0][0] == "object" and rows[-1][0] == "ALL"
     md = (out / f"{stem}.md").read_text()
-    assert "| **ALL** |" in md and "ADD" in md
-    if solvers is not None:
+    assert "ADD" in md
+    if solvers is None:
+        assert rows[0][0] == "object" and rows[-1][0] == "ALL"
+        assert "| **ALL** |" in md
+    else:
+        assert rows[0][0] == "solver" and [r[0] for r in rows[1:]] == list(solvers)
+        assert "| **ALL** |" not in md and data["all"] is None
         assert list(data["rows"]) == list(solvers)
     return data
 
