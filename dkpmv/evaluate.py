@@ -70,7 +70,7 @@ class EvalJob:
         detector, matching, pipeline: plain dicts of the Hydra configs (instantiated in
             the worker). protocol: {visibility_threshold, visibility_aggregation, add_mode}.
         models_root: real meshes (None = procedural). device: "auto" | "cpu" | "cuda".
-        symmetric_fusion: "auto" | "true" | "false", see :mod:`dkpmv.symmetric_fusion`.
+        symmetric_fusion: "auto" | "true" | "false", see :func:`sat_symmetries`.
     """
 
     object_name: str
@@ -257,20 +257,29 @@ def build_estimator(job: EvalJob):
     return _ESTIMATORS[key]
 
 
-def sat_symmetries(obj, checkpoint: str, mode: str) -> np.ndarray | None:
-    """The object's symmetry group (M, 4, 4) for the solvers' per-view symmetry resolution
-    when :func:`~dkpmv.symmetric_fusion.fusion_enabled` says so for this object and
-    checkpoint (its ``crop_config`` tells whether it was trained with SAT labels), else None.
-    """
-    from dkpmv.models import load_checkpoint
-    from dkpmv.symmetric_fusion import fusion_enabled
+FUSION_MODES = ("auto", "true", "false")
 
-    if str(mode).lower() == "false" or not obj.symmetric:
-        fusion_enabled(mode, obj.symmetric, False)  # validates the mode
+
+def sat_symmetries(obj, checkpoint: str, mode: str) -> np.ndarray | None:
+    """The object's symmetry group (M, 4, 4) for the solvers' per-view symmetry resolution,
+    or None.
+
+    A network trained with SAT labels predicts, in each view, the keypoints of that view's
+    canonical pose, so the views of one object may label different symmetry elements; the
+    solvers then resolve the element per view (``estimate(..., symmetries=G)``).
+    ``mode``: ``auto`` = the object is symmetric and the checkpoint's ``crop_config`` says
+    it was trained with SAT; ``true`` = the object is symmetric; ``false`` = never.
+    """
+    m = str(mode).lower()
+    if m not in FUSION_MODES:
+        raise ValueError(f"symmetric_fusion: expected one of {FUSION_MODES}, got {mode!r}")
+    if m == "false" or not obj.symmetric:
         return None
-    crop = dict(load_checkpoint(checkpoint)["crop_config"])
-    if not fusion_enabled(mode, obj.symmetric, bool(crop.get("sat", False))):
-        return None
+    if m == "auto":
+        from dkpmv.models import load_checkpoint
+
+        if not bool(dict(load_checkpoint(checkpoint)["crop_config"]).get("sat", False)):
+            return None
     return obj.symmetry_transforms()
 
 
