@@ -24,4 +24,5 @@ initial_gnn_layers: 3
 refine_gnn_layers: 2
 position_encoding: true
 mask_head: true
+embed_stride: 32      # 8x8 keypoint embeddings from the coarsest backbone map (CheckerPose)
 teacher_forcing: false

@@ -3,7 +3,7 @@
 # ROBI part in a half-resolution render (a 40 mm part at 500 mm spans ~45 px, x1.5 box),
 # so larger crops only upsample; 64 px makes a training step ~4x cheaper than 128 px.
 # Fields map 1:1 onto dkpmv.models.KeypointNetConfig (schema model/schema; a typo fails at composition).
-# Parameters: 2.11 M with gnn=attention, 2.00 M with gnn=edgeconv
+# Parameters: 2.10 M with gnn=attention, 1.98 M with gnn=edgeconv
 # (scripts/bench_model.py prints them; docs/benchmarks.md, "Model").
 defaults:
   - schema
@@ -26,4 +26,5 @@ initial_gnn_layers: 2
 refine_gnn_layers: 1
 position_encoding: true
 mask_head: true
+embed_stride: 8       # 8x8 embeddings from the stride-8 decoder map (stride 32: 2x2 at 64 px)
 teacher_forcing: false

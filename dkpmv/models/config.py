@@ -39,6 +39,10 @@ class KeypointNetConfig:
         position_encoding: add an MLP encoding of the normalised 3D keypoint position to
             the initial node features.
         mask_head: predict visible/full object masks at stride 4.
+        embed_stride: stride of the map whose cells embed each keypoint initially: 32 (the
+            coarsest backbone map, as in CheckerPose) or 16 / 8 (decoder maps). The
+            embedding has (S / embed_stride)^2 entries, so small crops want a finer map:
+            at S = 64 the stride-32 map is 2 x 2, four numbers per keypoint.
         teacher_forcing: in training mode, refinement stages sample features at the cell
             given by the ground-truth bits (``teacher_codes``) instead of the network's
             own thresholded bits (CheckerPose uses its own bits; DESIGN.md §7).
@@ -61,6 +65,7 @@ class KeypointNetConfig:
     refine_gnn_layers: int = 1
     position_encoding: bool = True
     mask_head: bool = True
+    embed_stride: int = 32
     teacher_forcing: bool = False
 
     def __post_init__(self) -> None:
@@ -76,6 +81,8 @@ class KeypointNetConfig:
                 f"levels/initial_bits: expected 1 <= initial_bits <= levels <= 16, "
                 f"got initial_bits={self.initial_bits}, levels={self.levels}"
             )
+        if self.embed_stride not in (8, 16, 32):
+            raise ValueError(f"embed_stride: expected 8, 16 or 32, got {self.embed_stride}")
         if self.crop_size % 2**self.levels:
             raise ValueError(
                 f"levels: 2^levels must divide crop_size, got levels={self.levels}, "

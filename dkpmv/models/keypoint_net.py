@@ -3,8 +3,9 @@
 Pipeline for a batch of crops (B, 3, S, S):
 
 1. ResNet backbone -> maps at strides 4..32; skip decoder -> maps at strides 16, 8, 4.
-2. Initial node features: a 1x1 conv maps the stride-32 map to N channels; keypoint i's
-   own (S/32 x S/32) map, flattened and linearly projected to d, is its embedding (plus an
+2. Initial node features: a 1x1 conv maps the stride-32 map (or, ``embed_stride``, a
+   finer decoder map for small crops) to N channels; keypoint i's own map, flattened and
+   linearly projected to d, is its embedding (plus an
    optional MLP encoding of its normalised 3D position). GNN layers over the static kNN
    keypoint graph; a head predicts the ROI bit and the first b bits of x and y.
 3. Refinement stage s (current level l = b + s): sample decoder features (bilinear) at the
@@ -154,8 +155,10 @@ class KeypointNetSAT(nn.Module):
             config.in_channels, config.stem_width, config.widths, config.blocks
         )
         self.decoder = SkipDecoder(self.backbone.out_channels, config.decoder_widths)
-        coarse = config.crop_size // 32
-        self.node_conv = nn.Conv2d(self.backbone.out_channels[-1], n, 1)
+        coarse = config.crop_size // config.embed_stride
+        embed_channels = (self.backbone.out_channels[-1] if config.embed_stride == 32
+                          else self.decoder.out_channels[config.embed_stride])
+        self.node_conv = nn.Conv2d(embed_channels, n, 1)
         self.node_proj = nn.Linear(coarse * coarse, d)
         self.position_mlp = (
             nn.Sequential(nn.Linear(3, d), nn.ReLU(), nn.Linear(d, d))
@@ -225,7 +228,8 @@ class KeypointNetSAT(nn.Module):
         feats = self.backbone(images)
         dec = self.decoder(feats)
 
-        emb = self.node_conv(feats[-1]).flatten(2)  # (B, N, h*w)
+        embed_map = feats[-1] if cfg.embed_stride == 32 else dec[cfg.embed_stride]
+        emb = self.node_conv(embed_map).flatten(2)  # (B, N, h*w)
         x = self.node_proj(emb)
         if self.position_mlp is not None:
             x = x + self.position_mlp(self.keypoints_norm)

@@ -157,3 +157,22 @@ def test_bad_inputs_raise():
 def test_config_validation(overrides, field):
     with pytest.raises(ValueError, match=field):
         small_config(**overrides)
+
+
+@pytest.mark.parametrize("embed_stride", [32, 16, 8])
+def test_embedding_map_stride_sets_the_embedding_size(gnn, embed_stride):
+    """Keypoint embeddings come from the chosen map: (S / stride)^2 cells, and the image
+    reaches the initial node features through it (a different crop changes them)."""
+    cfg = small_config(gnn=gnn, crop_size=64, embed_stride=embed_stride)
+    model = _model(cfg).eval()
+    cells = (64 // embed_stride) ** 2
+    assert model.node_proj.in_features == cells
+    expected_in = (model.backbone.out_channels[-1] if embed_stride == 32
+                   else model.decoder.out_channels[embed_stride])
+    assert model.node_conv.in_channels == expected_in
+    with torch.no_grad():
+        a = model(torch.randn(2, 3, 64, 64)).roi_logits
+        b = model(torch.randn(2, 3, 64, 64)).roi_logits
+    assert a.shape == (2, cfg.num_keypoints) and not torch.allclose(a, b)
+    with pytest.raises(ValueError, match="embed_stride"):
+        small_config(embed_stride=4)
