@@ -241,7 +241,6 @@ def build_estimator(job: EvalJob):
                           else name)
         for name in job.solvers
     }
-    G = sat_symmetries(obj, job.checkpoint, job.symmetric_fusion)
     estimator = MultiViewPoseEstimator(
         detector=instantiate(job.detector),
         keypoints=predictor,
@@ -250,7 +249,7 @@ def build_estimator(job: EvalJob):
         solver=solvers[job.solvers[0]],
         class_id=obj.obj_id - 1,
         config=PipelineConfig(**job.pipeline),
-        **({"symmetries": G} if G is not None else {}),
+        symmetries=sat_symmetries(obj, job.checkpoint, job.symmetric_fusion),
     )
     eval_obj = EvalObject.from_object_model(obj, add_mode=job.protocol["add_mode"])
     _ESTIMATORS[key] = (obj, estimator, solvers, eval_obj)

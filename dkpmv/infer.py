@@ -109,13 +109,12 @@ def infer_scene(cfg, out_dir: str | Path) -> InferResult:
     if cfg.views and int(cfg.views) < len(scene.views):
         scene = scene.select_views(int(cfg.views), int(cfg.view_seed))
     pipeline_cfg = OmegaConf.to_container(cfg.pipeline, resolve=True)
-    G = sat_symmetries(obj, str(ckpt), str(cfg.get("symmetric_fusion", "auto")))
     estimator = MultiViewPoseEstimator(
         detector=instantiate(cfg.detector), keypoints=predictor,
         matcher=instantiate(cfg.matching), model_points=predictor.keypoints_3d,
         solver=make_solver(instantiate(cfg.solver)), class_id=obj.obj_id - 1,
         config=PipelineConfig(**pipeline_cfg),
-        **({"symmetries": G} if G is not None else {}),
+        symmetries=sat_symmetries(obj, str(ckpt), str(cfg.get("symmetric_fusion", "auto"))),
     )
     images = [v.load_image() for v in scene.views]
     has_gt = len(scene.instances) > 0

@@ -41,11 +41,11 @@ def main() -> None:
     p.add_argument("--object", default="gear")
     p.add_argument("--out", default="outputs/demo", help="checkpoints, tables and overlays")
     p.add_argument("--data", default="data/synthetic", help="rendered data root")
-    p.add_argument("--train-scenes", type=int, default=30, help="training piles to render")
+    p.add_argument("--train-scenes", type=int, default=60, help="training piles to render")
     p.add_argument("--train-views", type=int, default=4, help="frames per training pile")
     p.add_argument("--test-scenes", type=int, default=3, help="8-view test scenes to render")
-    p.add_argument("--train-minutes", type=float, default=6.0, help="training time budget")
-    p.add_argument("--train-steps", type=int, default=600,
+    p.add_argument("--train-minutes", type=float, default=9.0, help="training time budget")
+    p.add_argument("--train-steps", type=int, default=1100,
                    help="optimiser steps (the LR schedule length); the time budget may stop sooner")
     a = p.parse_args()
     os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
