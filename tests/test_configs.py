@@ -1,0 +1,75 @@
+"""Every shipped config composes, and every `_target_` group option instantiates.
+
+Top-level configs are composed the way their script composes them (the script module is
+imported so that its ConfigStore schemas are registered); group options with a
+``_target_`` (detector, matching, solver) are instantiated into their components.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import sys
+from pathlib import Path
+
+import pytest
+from hydra import compose, initialize_config_dir
+from hydra.core.global_hydra import GlobalHydra
+from hydra.utils import instantiate
+from omegaconf import OmegaConf
+
+ROOT = Path(__file__).resolve().parents[1]
+CONFIGS = ROOT / "configs"
+
+#: top-level config -> the script that runs it (imported for its schema registrations)
+TOP_LEVEL = {
+    "train": "train.py",
+    "eval_robi": "eval_robi.py",
+    "infer": "infer.py",
+    "render_synthetic": "render_synthetic.py",
+    "ablations": "ablation.py",
+    "bench_solver": "bench_solver.py",
+}
+
+
+def _import_script(name: str) -> None:
+    spec = importlib.util.spec_from_file_location(f"script_{Path(name).stem}",
+                                                  ROOT / "scripts" / name)
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module  # dataclasses look their module up there
+    spec.loader.exec_module(module)
+
+
+def _compose(config: str, overrides=()):
+    GlobalHydra.instance().clear()
+    with initialize_config_dir(config_dir=str(CONFIGS), version_base="1.3"):
+        return compose(config, overrides=list(overrides))
+
+
+def test_every_top_level_config_is_covered():
+    shipped = {p.stem for p in CONFIGS.glob("*.yaml")}
+    assert shipped == set(TOP_LEVEL), f"add new top-level configs to TOP_LEVEL: {shipped}"
+
+
+@pytest.mark.parametrize("config", sorted(TOP_LEVEL))
+def test_top_level_config_composes_and_resolves(config):
+    _import_script(TOP_LEVEL[config])
+    cfg = _compose(config)
+    # Everything but Hydra's own run-time interpolations must resolve.
+    container = OmegaConf.to_container(cfg, resolve=True)
+    assert isinstance(container, dict) and container
+
+
+@pytest.mark.parametrize("group", ["detector", "matching", "solver"])
+def test_every_group_option_instantiates(group):
+    for path in sorted((CONFIGS / group).glob("*.yaml")):
+        GlobalHydra.instance().clear()
+        with initialize_config_dir(config_dir=str(CONFIGS / group), version_base="1.3"):
+            node = compose(path.stem)
+        if "config" in node and "weights" in node.config.keys() and OmegaConf.is_missing(
+                node.config, "weights"):
+            # the YOLO detector needs trained weights: a clear error, not a crash
+            with pytest.raises(Exception, match="weights"):
+                instantiate(node)
+            continue
+        obj = instantiate(node)
+        assert obj is not None, path
