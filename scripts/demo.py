@@ -73,7 +73,7 @@ def main() -> None:
 
     scene = list_robi_scenes(Path(a.data), a.object, "ensenso")[0]
     infer_dir = out / "infer"
-    run(["scripts/infer.py", f"scene={scene}", f"checkpoint={run_dir}", "views=4",
+    run(["scripts/infer.py", f"scene={scene}", f"checkpoint={run_dir}",
          f"hydra.run.dir={infer_dir}"])
 
     print("\n" + "=" * 78)
