@@ -128,16 +128,21 @@ def _parse_json_lines(text: str, path: Path) -> dict:
     return merged
 
 
+def _finite_matrix(value, path: Path, key: str, n: int) -> np.ndarray:
+    """An (n, n) float matrix from n*n row-major floats (or a nested list), else an error."""
+    try:
+        M = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        M = None
+    if M is None or M.size != n * n or not np.all(np.isfinite(M)):
+        raise RobiFormatError(f"{path}: {key!r} must be {n * n} finite floats "
+                              f"(row-major {n}x{n}), got {value!r:.120}")
+    return M.reshape(n, n)
+
+
 def _as_transform(value, path: Path, key: str) -> np.ndarray:
     """A rigid (4, 4) transform from 16 row-major floats (or a nested 4x4 list)."""
-    try:
-        T = np.asarray(value, dtype=np.float64)
-    except (TypeError, ValueError):
-        T = None
-    if T is None or T.size != 16 or not np.all(np.isfinite(T)):
-        raise RobiFormatError(f"{path}: {key!r} must be 16 finite floats (row-major 4x4), "
-                              f"got {value!r:.120}")
-    T = T.reshape(4, 4)
+    T = _finite_matrix(value, path, key, 4)
     R = T[:3, :3]
     if (np.abs(T[3] - [0, 0, 0, 1]).max() > _RIGID_TOL
             or np.abs(R.T @ R - np.eye(3)).max() > _RIGID_TOL or np.linalg.det(R) < 0):
@@ -148,14 +153,7 @@ def _as_transform(value, path: Path, key: str) -> np.ndarray:
 
 
 def _as_intrinsics(value, path: Path, key: str = "cam_K") -> np.ndarray:
-    try:
-        K = np.asarray(value, dtype=np.float64)
-    except (TypeError, ValueError):
-        K = None
-    if K is None or K.size != 9 or not np.all(np.isfinite(K)):
-        raise RobiFormatError(f"{path}: {key!r} must be 9 finite floats (row-major 3x3), "
-                              f"got {value!r:.120}")
-    K = K.reshape(3, 3)
+    K = _finite_matrix(value, path, key, 3)
     if K[0, 0] <= 0 or K[1, 1] <= 0 or np.abs(K[2] - [0, 0, 1]).max() > 1e-9:
         raise RobiFormatError(f"{path}: {key!r} is not a pinhole intrinsic matrix: {K.tolist()}")
     return K
