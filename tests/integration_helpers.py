@@ -24,21 +24,14 @@ import numpy as np
 
 from dkpmv.data.boxes import boxes_from_projection
 from dkpmv.data.sensors import get_sensor
+from dkpmv.data.synthetic.cameras import look_at as camera_look_at
 from dkpmv.geometry.camera import project_world_points
 from dkpmv.geometry.transforms import invert_transform, make_transform, rotation_from_axis_angle
 
 
 def look_at(eye: np.ndarray, target: np.ndarray, up=(0.0, 1.0, 0.0)) -> np.ndarray:
     """T_world_cam (4, 4) of an OpenCV camera at ``eye`` looking at ``target``."""
-    eye = np.asarray(eye, float)
-    z = np.asarray(target, float) - eye
-    z /= np.linalg.norm(z)
-    x = np.cross(z, np.asarray(up, float))
-    if np.linalg.norm(x) < 1e-6:
-        x = np.cross(z, [1.0, 0.0, 0.0])
-    x /= np.linalg.norm(x)
-    y = np.cross(z, x)
-    return make_transform(np.stack([x, y, z], axis=1), eye)
+    return camera_look_at(eye, target, np.asarray(up, float))
 
 
 @dataclass

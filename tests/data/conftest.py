@@ -15,20 +15,13 @@ import numpy as np
 import pytest
 
 from dkpmv.data.sensors import get_sensor
+from dkpmv.data.synthetic.cameras import look_at as camera_look_at
 from dkpmv.geometry.transforms import make_transform, random_rotation
 
 
 def look_at(eye: np.ndarray, target: np.ndarray, up=(0.0, 0.0, 1.0)) -> np.ndarray:
     """T_world_cam (4, 4) of an OpenCV camera at ``eye`` looking at ``target``."""
-    eye = np.asarray(eye, float)
-    z = np.asarray(target, float) - eye
-    z /= np.linalg.norm(z)
-    x = np.cross(z, np.asarray(up, float))
-    if np.linalg.norm(x) < 1e-6:
-        x = np.cross(z, [0.0, 1.0, 0.0])
-    x /= np.linalg.norm(x)
-    y = np.cross(z, x)
-    return make_transform(np.stack([x, y, z], axis=1), eye)
+    return camera_look_at(eye, target, np.asarray(up, float))
 
 
 def hemisphere_cameras(n: int, radius: float, rng: np.random.Generator,
