@@ -28,6 +28,7 @@ from dkpmv.pose import MultiViewKeypoints, PoseEstimate, Solver
 
 __all__ = [
     "KeypointSource",
+    "SceneKeypointSource",
     "PipelineConfig",
     "ViewKeypoints",
     "SceneObservations",
@@ -46,6 +47,20 @@ class KeypointSource(Protocol):
     """
 
     def predict(self, image: np.ndarray, boxes: np.ndarray): ...
+
+
+class SceneKeypointSource(Protocol):
+    """A keypoint source that also sees the scene, e.g. the ground-truth oracle
+    (:mod:`dkpmv.oracle`): the pipeline calls ``predict_view`` instead of ``predict`` when a
+    source has it.
+
+    ``predict_view(image, detections, view, context)`` gets view ``view``'s image, its
+    detections (with ``gt_instance_id`` where the detector knows it) and the scene's
+    :class:`DetectionContext`, and returns what ``predict`` returns for those boxes.
+    """
+
+    def predict_view(self, image: np.ndarray, detections: Sequence[Detection], view: int,
+                     context: DetectionContext): ...
 
 
 @dataclass(frozen=True)
@@ -235,13 +250,17 @@ class MultiViewPoseEstimator:
         t1 = time.perf_counter()
         N = self.model_points.shape[0]
         per_view: list[ViewKeypoints] = []
-        for image, dets in zip(images, detections):
+        scene_aware = hasattr(self.keypoint_source, "predict_view")
+        for v, (image, dets) in enumerate(zip(images, detections)):
             boxes, _, _ = detections_to_arrays(dets)
             if len(boxes) == 0:
                 per_view.append(ViewKeypoints(np.zeros((0, N, 2)), np.zeros((0, N), bool),
                                               np.zeros((0, N))))
                 continue
-            pred = self.keypoint_source.predict(image, boxes)
+            if scene_aware:
+                pred = self.keypoint_source.predict_view(image, dets, v, context)
+            else:
+                pred = self.keypoint_source.predict(image, boxes)
             kp = np.asarray(pred.keypoints, dtype=np.float64)
             if kp.shape != (len(boxes), N, 2):
                 raise ValueError(
