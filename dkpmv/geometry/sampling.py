@@ -8,7 +8,12 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["farthest_point_sampling", "sample_surface_points", "triangle_areas"]
+__all__ = [
+    "farthest_point_sampling",
+    "orbit_farthest_point_sampling",
+    "sample_surface_points",
+    "triangle_areas",
+]
 
 
 def triangle_areas(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
@@ -85,6 +90,80 @@ def farthest_point_sampling(points: np.ndarray, n: int, start_index: int = 0) ->
         indices[k] = nxt
         np.minimum(min_sq, np.sum((points - points[nxt]) ** 2, axis=1), out=min_sq)
     return indices
+
+
+def orbit_farthest_point_sampling(
+    points: np.ndarray, transforms: np.ndarray, n: int, start_index: int = 0,
+    merge_tol: float = 1e-6,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Farthest point sampling of whole orbits of a symmetry group.
+
+    Greedy FPS over the candidate ``points`` in which every pick adds the pick's full orbit
+    ``{S_m p}`` under the M rigid ``transforms`` (the object's symmetry group, identity
+    included), so the selected set is mapped onto itself by every element and each
+    element permutes it exactly. Orbits are added while they fit in ``n``; the remaining
+    ``n mod |orbit|`` points are plain FPS picks (orbit id -1), which no non-identity element
+    permutes exactly. Coincident orbit points (a pick on a symmetry axis or plane) are
+    merged within ``merge_tol``.
+
+    Args:
+        points: (D, 3) candidate points on the surface (any units; orbit points S_m p are
+            added as computed, so they are on the surface when the symmetry is exact).
+        transforms: (M, 4, 4) rigid transforms in the points' frame, identity first.
+        n: number of points, 1 <= n <= D.
+        start_index: the first pick (later picks maximise the smaller of the distance to
+            the selected set and the distance to the pick's own nearest image).
+        merge_tol: distance below which two orbit points are one.
+
+    Returns:
+        ``(selected, orbit_id)``: (n, 3) points, orbit by orbit (orbit members in the
+        order of ``transforms``), and (n,) int64 orbit index, -1 for the plain picks.
+    """
+    points = np.asarray(points, dtype=np.float64)
+    G = np.asarray(transforms, dtype=np.float64)
+    if points.ndim != 2 or points.shape[1] != 3:
+        raise ValueError(f"points: expected shape (D, 3), got {points.shape}")
+    if G.ndim != 3 or G.shape[1:] != (4, 4) or len(G) < 1:
+        raise ValueError(f"transforms: expected shape (M, 4, 4) with M >= 1, got {G.shape}")
+    n = int(n)
+    if not 1 <= n <= points.shape[0]:
+        raise ValueError(f"n: expected 1 <= n <= D = {points.shape[0]}, got {n}")
+    selected: list[np.ndarray] = []
+    orbit_ids: list[np.ndarray] = []
+    count = 0
+    min_sq = np.full(points.shape[0], np.inf)
+    # A pick adds its orbit, whose members are as close to each other as the pick is to
+    # its nearest image: score = min(distance to the selected set, to its own images)²,
+    # so picks near a mirror plane or an axis (near-duplicate keypoints) are avoided.
+    images = points @ G[1:, :3, :3].transpose(0, 2, 1) + G[1:, None, :3, 3]  # (M-1, D, 3)
+    self_sq = (np.sum((images - points) ** 2, axis=2).min(axis=0) if len(G) > 1
+               else np.full(points.shape[0], np.inf))
+    pick = int(start_index)
+    n_orbits = 0
+    while count < n:
+        orbit = points[pick] @ G[:, :3, :3].transpose(0, 2, 1) + G[:, :3, 3]  # (M, 3)
+        keep = [0]
+        for m in range(1, len(orbit)):  # M <= a few dozen: merge coincident members
+            if np.min(np.linalg.norm(orbit[keep] - orbit[m], axis=1)) > merge_tol:
+                keep.append(m)
+        orbit = orbit[keep]
+        if count + len(orbit) > n:  # the orbit does not fit: plain FPS for the rest
+            rest = np.empty(n - count, dtype=np.int64)
+            for k in range(len(rest)):
+                rest[k] = pick if k == 0 else int(np.argmax(min_sq))
+                np.minimum(min_sq, np.sum((points - points[rest[k]]) ** 2, axis=1),
+                           out=min_sq)
+            selected.append(points[rest])
+            orbit_ids.append(np.full(len(rest), -1, dtype=np.int64))
+            break
+        selected.append(orbit)
+        orbit_ids.append(np.full(len(orbit), n_orbits, dtype=np.int64))
+        n_orbits += 1
+        count += len(orbit)
+        d_sq = np.sum((points[:, None, :] - orbit[None]) ** 2, axis=2).min(axis=1)
+        np.minimum(min_sq, d_sq, out=min_sq)
+        pick = int(np.argmax(np.minimum(min_sq, self_sq)))
+    return np.concatenate(selected)[:n], np.concatenate(orbit_ids)[:n]
 
 
 def _check_mesh(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -20,6 +20,17 @@ Algorithm (:func:`match_instances`):
 4. Detections that fit nothing (false detections, objects seen in one view only) stay
    unmatched; they never join a track because every admission is thresholded.
 
+Symmetric objects (SAT labels, DESIGN.md §7): a SAT network labels each view with its own
+symmetry element, so keypoint n of view u and keypoint n of view v are different physical
+points whenever the elements differ. With ``relabelings`` (the group's keypoint
+permutations, :func:`keypoint_relabelings`) every distance above is the minimum over the
+group of the distance after relabelling the second instance's keypoints, all elements in
+the same array op as the instances; each member records the relabelling that maps it onto
+its track's labelling, so the track's triangulation combines physical points.
+
+Gates: the fixed pixel thresholds suit ~1 px keypoints; ``adaptive_thresholds`` widens
+them with the noise scale measured on the first seed pair (see :class:`MatchingConfig`).
+
 Inputs are per view: keypoints (I_v, N, 2) image pixels and visibility (I_v, N) bool of the
 same N model keypoints (from the keypoint network), K (V, 3, 3) and T_cam_world (V, 4, 4).
 Only NumPy/SciPy are used; the fundamental matrix and Sampson distance come from
@@ -29,7 +40,7 @@ Only NumPy/SciPy are used; the fundamental matrix and Sampson distance come from
 from __future__ import annotations
 
 import time
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -45,6 +56,7 @@ __all__ = [
     "MatchResult",
     "MultiViewMatcher",
     "match_instances",
+    "keypoint_relabelings",
     "pair_sampson_distances",
     "reprojection_costs",
     "candidate_reprojection_costs",
@@ -90,6 +102,15 @@ class MatchingConfig:
             keypoints (None = all); the tracks' ``points_3d`` always use all keypoints.
         min_baseline_mm: view pairs closer than this are skipped (degenerate epipolar
             geometry).
+        adaptive_thresholds: scale both thresholds with the observed keypoint noise: the
+            robust scale s of the first seed pair's distances (median of its mutual-nearest
+            distances below ``max_threshold_scale`` x ``sampson_threshold_px``) gives the
+            factor clip(``adaptive_factor`` s / ``sampson_threshold_px``, 1,
+            ``max_threshold_scale``). Accurate keypoints keep the fixed values; a weaker
+            network widens the gates (losing precision gradually) instead of losing recall
+            at a fixed pixel value. Off = the fixed values.
+        adaptive_factor: gate in multiples of the noise scale.
+        max_threshold_scale: the most the gates may widen.
     """
 
     sampson_threshold_px: float = 6.0
@@ -104,8 +125,15 @@ class MatchingConfig:
     max_keypoints: int | None = 64
     worst_view: bool = False
     min_baseline_mm: float = 1.0
+    adaptive_thresholds: bool = True
+    adaptive_factor: float = 3.0
+    max_threshold_scale: float = 4.0
 
     def __post_init__(self) -> None:
+        if self.adaptive_factor <= 0 or self.max_threshold_scale < 1.0:
+            raise ValueError("MatchingConfig: expected adaptive_factor > 0 and "
+                             f"max_threshold_scale >= 1, got {self.adaptive_factor}, "
+                             f"{self.max_threshold_scale}")
         if self.sampson_threshold_px <= 0 or self.reprojection_threshold_px <= 0:
             raise ValueError("MatchingConfig: thresholds must be > 0 px")
         if self.min_common_keypoints < 1:
@@ -140,12 +168,16 @@ class Track:
             for the seed views, mean reprojection error for the others), px.
         points_3d: (N, 3) keypoints triangulated from all members, world frame, mm; NaN
             where fewer than two members see a keypoint.
+        relabeling: view index -> row m of the matcher's ``relabelings`` that maps the
+            member's keypoints onto the first seed view's labelling (keypoint n of the
+            member is its keypoint ``relabelings[m, n]``); all 0 without symmetries.
     """
 
     members: dict[int, int]
     seed_views: tuple[int, int]
     costs_px: dict[int, float] = field(default_factory=dict)
     points_3d: np.ndarray | None = None
+    relabeling: dict[int, int] = field(default_factory=dict)
 
     @property
     def views(self) -> list[int]:
@@ -163,11 +195,17 @@ class MatchResult:
         tracks: list of :class:`Track`.
         assignment: per view, (I_v,) int track index of every instance, -1 = unmatched.
         timings_ms: wall time of the matching, ms (``{"total": ...}``).
+        thresholds_px: the (seed, join) gates used, px (the fixed ones, or widened by the
+            noise scale with ``adaptive_thresholds``).
+        noise_px: the robust noise scale of the first seed pair, px (None when not
+            estimated).
     """
 
     tracks: list[Track]
     assignment: list[np.ndarray]
     timings_ms: dict[str, float] = field(default_factory=dict)
+    thresholds_px: tuple[float, float] | None = None
+    noise_px: float | None = None
 
     @property
     def unmatched(self) -> list[tuple[int, int]]:
@@ -313,14 +351,15 @@ def _normal_matrices(
     return Q * vis[..., None, None]
 
 
-def _track_normals(tracks, ids, Qv, viss, N) -> tuple[np.ndarray, np.ndarray]:
-    """Summed normal matrices (T, N, 4, 4) and view counts (T, N) of tracks' members."""
-    Q = np.zeros((len(ids), N, 4, 4))
-    n = np.zeros((len(ids), N), dtype=np.int64)
-    for a, t in enumerate(ids):
-        for w, inst in tracks[t].members.items():
-            Q[a] += Qv[w][inst]
-            n[a] += viss[w][inst]
+def _track_normals(member_rows, Qv, viss, N) -> tuple[np.ndarray, np.ndarray]:
+    """Summed normal matrices (T, N, 4, 4) and view counts (T, N) of tracks' members
+    ({view: row} each)."""
+    Q = np.zeros((len(member_rows), N, 4, 4))
+    n = np.zeros((len(member_rows), N), dtype=np.int64)
+    for a, r in enumerate(member_rows):
+        for w, row in r.items():
+            Q[a] += Qv[w][row]
+            n[a] += viss[w][row]
     return Q, n
 
 
@@ -470,12 +509,77 @@ def _check_inputs(
     return kps, viss, K, T_cam_world
 
 
+def keypoint_relabelings(
+    model_points: np.ndarray, symmetries: np.ndarray | None, tol_mm: float = 1e-3
+) -> np.ndarray | None:
+    """Keypoint permutations of a symmetry group, as :func:`match_instances` takes them.
+
+    Row m maps keypoint n to the keypoint ``index[m, n]`` nearest to ``S_m · p_n``; -1 where
+    that keypoint is farther than ``tol_mm`` (no exact partner: the keypoint set is not
+    closed under S_m there; keypoints sampled as symmetry orbits, see
+    :mod:`dkpmv.objects.keypoints`, are closed up to ``N mod |G|`` of them).
+
+    Args:
+        model_points: (N, 3) model keypoints, object frame, mm.
+        symmetries: (M, 4, 4) group, identity first, or None.
+        tol_mm: largest distance of a partner, mm.
+
+    Returns:
+        (M, N) int64, or None when ``symmetries`` is None or holds only the identity.
+    """
+    from dkpmv.pose.symmetry import check_symmetries, symmetry_permutations
+
+    G = check_symmetries(symmetries)
+    if G is None or len(G) < 2:
+        return None
+    index, dist = symmetry_permutations(np.asarray(model_points, dtype=np.float64), G)
+    return np.where(dist <= tol_mm, index, -1).astype(np.int64)
+
+
+def _check_relabelings(relabelings, N: int) -> np.ndarray:
+    if relabelings is None:
+        return np.arange(N, dtype=np.int64)[None]
+    perm = np.asarray(relabelings)
+    if perm.ndim != 2 or perm.shape[1] != N or perm.dtype.kind not in "iu":
+        raise ValueError(f"relabelings: expected (M, {N}) int keypoint indices, got "
+                         f"{perm.shape} {perm.dtype}")
+    if perm.min() < -1 or perm.max() >= N:
+        raise ValueError(f"relabelings: expected indices in [-1, {N}), got "
+                         f"[{perm.min()}, {perm.max()}]")
+    return perm.astype(np.int64)
+
+
+def _relabel(kp: np.ndarray, vis: np.ndarray, perm: np.ndarray, sub: np.ndarray | None
+             ) -> tuple[np.ndarray, np.ndarray]:
+    """Every instance under every relabelling: (I * M, n, 2) and (I * M, n), row i * M + m
+    holding instance i's keypoints ``perm[m]`` (restricted to the columns ``sub``)."""
+    P = perm if sub is None else perm[:, sub]  # (M, n)
+    ok = P >= 0
+    Pc = np.maximum(P, 0)
+    I, (M, n) = kp.shape[0], P.shape
+    if I == 0:
+        return np.zeros((0, n, 2)), np.zeros((0, n), dtype=bool)
+    kr = kp[:, Pc]  # (I, M, n, 2)
+    vr = vis[:, Pc] & ok[None]
+    return kr.reshape(I * M, n, 2), vr.reshape(I * M, n)
+
+
+def _noise_scale(D: np.ndarray, cap: float) -> float | None:
+    """Robust scale (px) of a seed pair's distances: the median of its mutual-nearest
+    distances below ``cap`` (true pairs dominate them); None when there are none."""
+    pairs = mutual_nearest_pairs(D, cap)
+    if len(pairs) == 0:
+        return None
+    return float(np.median(D[pairs[:, 0], pairs[:, 1]]))
+
+
 def match_instances(
     keypoints: Sequence[np.ndarray],
     visible: Sequence[np.ndarray],
     K: np.ndarray,
     T_cam_world: np.ndarray,
     config: MatchingConfig | None = None,
+    relabelings: np.ndarray | None = None,
 ) -> MatchResult:
     """Group per-view instances of one object type into multi-view tracks.
 
@@ -485,6 +589,12 @@ def match_instances(
         visible: per view v, (I_v, N) bool predicted visibility (ROI bit).
         K: (V, 3, 3) intrinsics; T_cam_world: (V, 4, 4) world -> camera.
         config: :class:`MatchingConfig`.
+        relabelings: optional (M, N) keypoint permutations of the object's symmetry group
+            (:func:`keypoint_relabelings`; identity first, -1 = no partner), for keypoints
+            labelled per view with the view's own symmetry element (SAT). Every distance is
+            then the minimum over the M relabellings of the second instance's keypoints,
+            and each track member records the relabelling that maps it onto the labelling
+            of the track's first seed view (``Track.relabeling``). None = one labelling.
 
     Returns:
         :class:`MatchResult`. Deterministic; invariant to the order of instances in a view
@@ -495,16 +605,20 @@ def match_instances(
     kps_all, viss_all, K, T_cw = _check_inputs(keypoints, visible, K, T_cam_world)
     V = len(kps_all)
     N_all = next((kp.shape[1] for kp in kps_all if kp.shape[0]), 0)
+    perm = _check_relabelings(relabelings, N_all) if N_all else np.zeros((1, 0), np.int64)
+    M = perm.shape[0]
+    sub = None
     if cfg.max_keypoints and N_all > cfg.max_keypoints:
         # An evenly spread fixed subset: plenty to tell instances apart, and much cheaper.
         sub = np.unique(np.round(np.linspace(0, N_all - 1, cfg.max_keypoints)).astype(int))
-        kps = [kp[:, sub] if kp.shape[0] else kp for kp in kps_all]
-        viss = [vs[:, sub] if vs.shape[0] else vs for vs in viss_all]
-    else:
-        kps, viss = kps_all, viss_all
-    assignment = [np.full(kp.shape[0], -1, dtype=np.int64) for kp in kps]
+    # Row i * M + m of view v: instance i relabelled by element m (M = 1: the instance).
+    rel = [_relabel(kps_all[v], viss_all[v], perm, sub) for v in range(V)]
+    kpR = [r[0] for r in rel]
+    visR = [r[1] for r in rel]
+    n_inst = [kp.shape[0] for kp in kps_all]
+    assignment = [np.full(n, -1, dtype=np.int64) for n in n_inst]
     tracks: list[Track] = []
-    active = [v for v in range(V) if kps[v].shape[0] > 0]
+    active = [v for v in range(V) if n_inst[v] > 0]
     centers = camera_centers(T_cw) if V else np.zeros((0, 3))
     pairs = sorted(
         (float(np.linalg.norm(centers[u] - centers[v])), u, v)
@@ -514,9 +628,14 @@ def match_instances(
     pairs = [p for p in pairs if p[0] >= cfg.min_baseline_mm]
     if not cfg.seed_all_pairs:
         pairs = pairs[:1]
-    N = next((kp.shape[1] for kp in kps if kp.shape[0]), 0)
+    N = kpR[active[0]].shape[1] if active else 0
     plain = not cfg.candidate_triangulation
-    Qv = [] if plain else [_normal_matrices(kps[v], viss[v], K[v], T_cw[v]) for v in range(V)]
+    Qv = [] if plain else [_normal_matrices(kpR[v], visR[v], K[v], T_cw[v]) for v in range(V)]
+    seed_thr, join_thr = cfg.sampson_threshold_px, cfg.reprojection_threshold_px
+    noise_px = None
+
+    def rows(members: Mapping[int, int], relab: Mapping[int, int]) -> dict[int, int]:
+        return {w: i * M + relab[w] for w, i in members.items()}
 
     for _, u, v in pairs:
         free_u = np.flatnonzero(assignment[u] < 0)
@@ -524,16 +643,26 @@ def match_instances(
         if free_u.size == 0 or free_v.size == 0:
             continue
         F_vu = fundamental_from_cameras(K[u], T_cw[u], K[v], T_cw[v])
-        D = pair_sampson_distances(
-            kps[u][free_u],
-            viss[u][free_u],
-            kps[v][free_v],
-            viss[v][free_v],
+        rows_v = (free_v[:, None] * M + np.arange(M)).reshape(-1)
+        DM = pair_sampson_distances(
+            kpR[u][free_u * M],  # the first view keeps its own labelling (element 0)
+            visR[u][free_u * M],
+            kpR[v][rows_v],
+            visR[v][rows_v],
             F_vu,
             cfg.min_common_keypoints,
             cfg.reduction,
-        )
-        seeds = mutual_nearest_pairs(D, cfg.sampson_threshold_px)
+        ).reshape(free_u.size, free_v.size, M)
+        elem = np.argmin(DM, axis=2)
+        D = np.take_along_axis(DM, elem[..., None], axis=2)[..., 0]
+        if cfg.adaptive_thresholds and noise_px is None:
+            noise_px = _noise_scale(D, cfg.sampson_threshold_px * cfg.max_threshold_scale)
+            if noise_px is not None:
+                scale = np.clip(cfg.adaptive_factor * noise_px / cfg.sampson_threshold_px,
+                                1.0, cfg.max_threshold_scale)
+                seed_thr = cfg.sampson_threshold_px * scale
+                join_thr = cfg.reprojection_threshold_px * scale
+        seeds = mutual_nearest_pairs(D, seed_thr)
         if seeds.size == 0:
             continue
         new = []
@@ -541,11 +670,13 @@ def match_instances(
             tid = len(tracks)
             iu, iv = int(free_u[i]), int(free_v[j])
             cost = float(D[i, j])
-            tracks.append(Track({u: iu, v: iv}, (u, v), {u: cost, v: cost}))
+            tracks.append(Track({u: iu, v: iv}, (u, v), {u: cost, v: cost},
+                                relabeling={u: 0, v: int(elem[i, j])}))
             assignment[u][iu] = assignment[v][iv] = tid
             new.append(tid)
         if plain:
-            points = _triangulate(tracks, new, kps, viss, K, T_cw, N)
+            points = _triangulate([rows(tracks[t].members, tracks[t].relabeling) for t in new],
+                                  kpR, visR, K, T_cw, N)
         # Remaining views, nearest to the seed pair first.
         others = [w for w in active if w not in (u, v)]
         dist = [
@@ -556,75 +687,80 @@ def match_instances(
             free_w = np.flatnonzero(assignment[w] < 0)
             if free_w.size == 0:
                 continue
+            rows_w = (free_w[:, None] * M + np.arange(M)).reshape(-1)
+            member_rows = [rows(tracks[t].members, tracks[t].relabeling) for t in new]
             if not plain:
-                Q, n_seen = _track_normals(tracks, new, Qv, viss, N)
-                C = candidate_reprojection_costs(
+                Q, n_seen = _track_normals(member_rows, Qv, visR, N)
+                CM = candidate_reprojection_costs(
                     Q,
                     n_seen,
-                    kps[w][free_w],
-                    viss[w][free_w],
+                    kpR[w][rows_w],
+                    visR[w][rows_w],
                     K[w],
                     T_cw[w],
                     cfg.min_common_keypoints,
                     cfg.reduction,
-                    Q_candidates=Qv[w][free_w],
-                    members=_member_arrays(tracks, new, kps, viss, K, T_cw, N)
+                    Q_candidates=Qv[w][rows_w],
+                    members=_member_arrays(member_rows, kpR, visR, K, T_cw, N)
                     if cfg.worst_view
                     else None,
                 )
             else:
-                C = reprojection_costs(
+                CM = reprojection_costs(
                     points,
-                    kps[w][free_w],
-                    viss[w][free_w],
+                    kpR[w][rows_w],
+                    visR[w][rows_w],
                     K[w],
                     T_cw[w],
                     cfg.min_common_keypoints,
                     cfg.reduction,
                 )
-            joined = _assign(C, cfg.reprojection_threshold_px, cfg.assignment)
+            CM = CM.reshape(len(new), free_w.size, M)
+            elem_w = np.argmin(CM, axis=2)
+            C = np.take_along_axis(CM, elem_w[..., None], axis=2)[..., 0]
+            joined = _assign(C, join_thr, cfg.assignment)
             for r, c in joined:
                 tid = new[int(r)]
                 inst = int(free_w[c])
                 tracks[tid].members[w] = inst
+                tracks[tid].relabeling[w] = int(elem_w[r, c])
                 tracks[tid].costs_px[w] = float(C[r, c])
                 assignment[w][inst] = tid
             if plain and cfg.retriangulate and len(joined):
-                points = _triangulate(tracks, new, kps, viss, K, T_cw, N)
+                points = _triangulate(
+                    [rows(tracks[t].members, tracks[t].relabeling) for t in new],
+                    kpR, visR, K, T_cw, N)
     if tracks:  # final points from every member of every track, one batched DLT
-        pts = _triangulate(tracks, list(range(len(tracks))), kps_all, viss_all, K, T_cw, N_all)
+        full = [_relabel(kps_all[v], viss_all[v], perm, None) for v in range(V)]
+        pts = _triangulate([rows(t.members, t.relabeling) for t in tracks],
+                           [f[0] for f in full], [f[1] for f in full], K, T_cw, N_all)
         for k, track in enumerate(tracks):
             track.points_3d = pts[k]
-    return MatchResult(tracks, assignment, {"total": (time.perf_counter() - t0) * 1e3})
+    timings = {"total": (time.perf_counter() - t0) * 1e3}
+    return MatchResult(tracks, assignment, timings,
+                       thresholds_px=(float(seed_thr), float(join_thr)), noise_px=noise_px)
 
 
-def _member_arrays(tracks, ids, kps, viss, K, T_cw, N):
-    """Keypoints (T, W, N, 2), visibility (T, W, N), K (W, 3, 3), T_cam_world (W, 4, 4) of the
-    given tracks' members over the W views any of them uses."""
-    views = sorted({w for t in ids for w in tracks[t].members})
-    kp = np.zeros((len(ids), len(views), N, 2))
-    vis = np.zeros((len(ids), len(views), N), dtype=bool)
-    for a, t in enumerate(ids):
+def _member_arrays(member_rows, kps, viss, K, T_cw, N):
+    """Keypoints (T, W, N, 2), visibility (T, W, N), K (W, 3, 3), T_cam_world (W, 4, 4) of
+    tracks' members ({view: row} each) over the W views any of them uses."""
+    views = sorted({w for r in member_rows for w in r})
+    kp = np.zeros((len(member_rows), len(views), N, 2))
+    vis = np.zeros((len(member_rows), len(views), N), dtype=bool)
+    for a, r in enumerate(member_rows):
         for b, w in enumerate(views):
-            inst = tracks[t].members.get(w)
-            if inst is not None:
-                kp[a, b] = kps[w][inst]
-                vis[a, b] = viss[w][inst]
+            row = r.get(w)
+            if row is not None:
+                kp[a, b] = kps[w][row]
+                vis[a, b] = viss[w][row]
     return kp, vis, K[views], T_cw[views]
 
 
-def _triangulate(tracks, ids, kps, viss, K, T_cw, N) -> np.ndarray:
-    """(len(ids), N, 3) DLT points of the given tracks over the views of their members."""
-    views = sorted({w for t in ids for w in tracks[t].members})
-    kp = np.full((len(ids), len(views), N, 2), np.nan)
-    vis = np.zeros((len(ids), len(views), N), dtype=bool)
-    for a, t in enumerate(ids):
-        for b, w in enumerate(views):
-            inst = tracks[t].members.get(w)
-            if inst is not None:
-                kp[a, b] = kps[w][inst]
-                vis[a, b] = viss[w][inst]
-    return triangulate_tracks(kp, vis, K[views], T_cw[views])
+def _triangulate(member_rows, kps, viss, K, T_cw, N) -> np.ndarray:
+    """(T, N, 3) DLT points of tracks' members ({view: row} each) over their views."""
+    kp, vis, Kw, Tw = _member_arrays(member_rows, kps, viss, K, T_cw, N)
+    kp = np.where(vis[..., None], kp, np.nan)
+    return triangulate_tracks(kp, vis, Kw, Tw)
 
 
 class MultiViewMatcher:
@@ -633,8 +769,8 @@ class MultiViewMatcher:
     def __init__(self, config: MatchingConfig | None = None) -> None:
         self.config = config or MatchingConfig()
 
-    def __call__(self, keypoints, visible, K, T_cam_world) -> MatchResult:
-        return match_instances(keypoints, visible, K, T_cam_world, self.config)
+    def __call__(self, keypoints, visible, K, T_cam_world, relabelings=None) -> MatchResult:
+        return match_instances(keypoints, visible, K, T_cam_world, self.config, relabelings)
 
     match = __call__
 

@@ -154,7 +154,10 @@ class ObjectModel:
         """(n, 3) float64 FPS keypoints on the mesh surface, mm, object frame.
 
         Deterministic in (mesh, n, seed), cached in memory and on disk (see
-        :mod:`dkpmv.objects.keypoints`). The first k of n keypoints are the k keypoints.
+        :mod:`dkpmv.objects.keypoints`). The first k of n keypoints are the k keypoints
+        (for a discretely symmetric object: whole orbits, so k a multiple of the group
+        order; each symmetry element then permutes the keypoints exactly, up to the
+        ``n mod |G|`` last ones).
         """
         from dkpmv.objects.keypoints import object_keypoints
 

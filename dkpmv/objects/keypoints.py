@@ -3,12 +3,18 @@
 Keypoints are a pure function of (mesh content, n, seed): ``dense`` points are sampled
 uniformly by area on the surface with ``numpy.random.default_rng(seed)``, then farthest
 point sampling picks ``n`` of them, starting from the dense point farthest from the mesh's
-bounding-box centre. The disk cache lives in ``$DKPMV_CACHE/keypoints`` (default
+bounding-box centre. For an object with a discrete symmetry group the FPS picks whole
+orbits (:func:`~dkpmv.geometry.sampling.orbit_farthest_point_sampling`): the keypoint set
+is mapped onto itself by every symmetry element (up to the ``n mod |G|`` plain picks that
+complete the count), so relabelling SAT keypoints between views (matching, the solver's
+per-view symmetry resolution) permutes keypoints exactly instead of to a nearest
+neighbour 1-2 mm away. The disk cache lives in ``$DKPMV_CACHE/keypoints`` (default
 ``~/.cache/dkpmv/keypoints``), one atomically written ``.npy`` per key.
 """
 
 from __future__ import annotations
 
+import hashlib
 import os
 import tempfile
 from pathlib import Path
@@ -16,12 +22,23 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from dkpmv.geometry.sampling import farthest_point_sampling, sample_surface_points
+from dkpmv.geometry.sampling import (
+    farthest_point_sampling,
+    orbit_farthest_point_sampling,
+    sample_surface_points,
+)
 
 if TYPE_CHECKING:
     from dkpmv.objects.catalog import ObjectModel
 
-__all__ = ["KEYPOINT_COUNTS", "DENSE_POINTS", "cache_dir", "compute_keypoints", "object_keypoints"]
+__all__ = [
+    "KEYPOINT_COUNTS",
+    "DENSE_POINTS",
+    "cache_dir",
+    "compute_keypoints",
+    "keypoint_symmetries",
+    "object_keypoints",
+]
 
 #: Keypoint counts used in the paper's experiments (others are accepted too).
 KEYPOINT_COUNTS = (32, 64, 128, 256, 512)
@@ -38,8 +55,13 @@ def cache_dir() -> Path:
 
 
 def compute_keypoints(vertices: np.ndarray, faces: np.ndarray, n: int, seed: int = 0,
-                      dense: int = DENSE_POINTS) -> np.ndarray:
-    """(n, 3) FPS keypoints on the surface of a mesh (vertices (V, 3), faces (F, 3))."""
+                      dense: int = DENSE_POINTS, symmetries: np.ndarray | None = None
+                      ) -> np.ndarray:
+    """(n, 3) FPS keypoints on the surface of a mesh (vertices (V, 3), faces (F, 3)).
+
+    ``symmetries``: optional (M, 4, 4) symmetry group of the mesh (identity first, object
+    frame, mm); with M > 1 whole orbits are sampled (see the module docstring).
+    """
     if int(n) < 1 or int(n) > dense:
         raise ValueError(f"n: expected 1 <= n <= {dense}, got {n}")
     rng = np.random.default_rng(seed)
@@ -47,7 +69,18 @@ def compute_keypoints(vertices: np.ndarray, faces: np.ndarray, n: int, seed: int
     vertices = np.asarray(vertices, dtype=np.float64)
     centre = 0.5 * (vertices.min(axis=0) + vertices.max(axis=0))
     start = int(np.argmax(np.sum((points - centre) ** 2, axis=1)))
+    if symmetries is not None and len(symmetries) > 1:
+        return orbit_farthest_point_sampling(points, symmetries, int(n), start_index=start)[0]
     return points[farthest_point_sampling(points, int(n), start_index=start)]
+
+
+def keypoint_symmetries(obj: ObjectModel) -> np.ndarray | None:
+    """The group whose orbits the keypoints of ``obj`` are sampled in: its discrete
+    symmetries (M, 4, 4), identity first; None without discrete symmetries or with a
+    continuous one (a continuous orbit cannot be sampled by a finite set)."""
+    if not obj.symmetries_discrete or obj.symmetries_continuous:
+        return None
+    return obj.symmetry_transforms()
 
 
 def object_keypoints(obj: ObjectModel, n: int, seed: int = 0, use_disk: bool = True
@@ -56,10 +89,14 @@ def object_keypoints(obj: ObjectModel, n: int, seed: int = 0, use_disk: bool = T
     if isinstance(n, bool) or int(n) != n or int(n) < 1:
         raise ValueError(f"n: expected a positive integer number of keypoints, got {n!r}")
     n = int(n)
-    key = (obj.name, obj.mesh_hash, n, int(seed), DENSE_POINTS)
+    G = keypoint_symmetries(obj)
+    tag = "" if G is None else "_orbit" + hashlib.sha1(
+        np.round(G, 9).tobytes()).hexdigest()[:8]
+    key = (obj.name, obj.mesh_hash, n, int(seed), DENSE_POINTS, tag)
     if key in _MEMORY:
         return _MEMORY[key].copy()
-    path = cache_dir() / f"{obj.name}_{obj.mesh_hash}_n{n}_s{int(seed)}_d{DENSE_POINTS}.npy"
+    path = cache_dir() / (f"{obj.name}_{obj.mesh_hash}_n{n}_s{int(seed)}_d{DENSE_POINTS}"
+                          f"{tag}.npy")
     kp = None
     if use_disk and path.is_file():
         try:
@@ -69,7 +106,7 @@ def object_keypoints(obj: ObjectModel, n: int, seed: int = 0, use_disk: bool = T
         except (OSError, ValueError):
             kp = None  # corrupt cache entry: recompute and overwrite
     if kp is None:
-        kp = compute_keypoints(obj.mesh.vertices, obj.mesh.faces, n, seed=seed)
+        kp = compute_keypoints(obj.mesh.vertices, obj.mesh.faces, n, seed=seed, symmetries=G)
         if use_disk:
             _atomic_save(path, kp)
     _MEMORY[key] = kp
