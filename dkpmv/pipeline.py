@@ -19,12 +19,14 @@ from dataclasses import dataclass, field
 from typing import Protocol
 
 import numpy as np
+from scipy.spatial.distance import pdist
 
 from dkpmv.detection.base import Detection, DetectionContext, Detector, detections_to_arrays
 from dkpmv.geometry.camera import check_intrinsics
 from dkpmv.geometry.transforms import check_transforms
-from dkpmv.matching.multiview import MatchResult, MultiViewMatcher
+from dkpmv.matching.multiview import MatchResult, MultiViewMatcher, keypoint_relabelings
 from dkpmv.pose import MultiViewKeypoints, PoseEstimate, Solver
+from dkpmv.pose.symmetry import symmetric_model_points
 
 __all__ = [
     "KeypointSource",
@@ -63,6 +65,9 @@ class SceneKeypointSource(Protocol):
                      context: DetectionContext): ...
 
 
+DEDUP_MODES = ("merge", "suppress", "none")
+
+
 @dataclass(frozen=True)
 class PipelineConfig:
     """Options of :class:`MultiViewPoseEstimator`.
@@ -75,12 +80,23 @@ class PipelineConfig:
         score: how an estimate is scored for ranking: ``inlier_fraction`` (inlier (point,
             view) observations / visible ones, times the fraction of keypoints with >= 2
             inlier views) or ``inlier_count`` (inlier observations / N).
+        dedup: one estimate per physical object. Two estimates are one object when their
+            poses agree up to symmetry: the mean distance between the model keypoints at
+            one pose and at the other (minimum over the symmetry group) is below
+            ``dedup_fraction`` x the keypoint set's diameter, the ADD criterion; two real
+            parts that close would interpenetrate. ``merge`` (default): the better-scored
+            estimate is re-solved on the union of both tracks' views (its own detection
+            where both use one view) and the re-solved pose kept when it scores at least
+            as well; ``suppress``: the lower-scored one is dropped; ``none``: keep all.
+        dedup_fraction: the agreement threshold, a fraction of the diameter.
     """
 
     min_track_views: int = 2
     use_confidence_weights: bool = True
     min_confidence: float = 0.0
     score: str = "inlier_fraction"
+    dedup: str = "merge"
+    dedup_fraction: float = 0.1
 
     def __post_init__(self) -> None:
         if self.min_track_views < 2:
@@ -93,6 +109,10 @@ class PipelineConfig:
             raise ValueError(
                 f"score: expected 'inlier_fraction' or 'inlier_count', got {self.score!r}"
             )
+        if self.dedup not in DEDUP_MODES:
+            raise ValueError(f"dedup: expected one of {DEDUP_MODES}, got {self.dedup!r}")
+        if not 0.0 < self.dedup_fraction < 1.0:
+            raise ValueError(f"dedup_fraction: expected in (0, 1), got {self.dedup_fraction}")
 
 
 @dataclass
@@ -150,11 +170,16 @@ class ObjectPose:
 
 @dataclass
 class SceneEstimate:
-    """All objects found in a scene by one solver, with per-stage timings (ms)."""
+    """All objects found in a scene by one solver, with per-stage timings (ms).
+
+    Fields: objects; timings_ms; failures (solver messages of tracks without a pose);
+    n_duplicates (estimates merged into or suppressed by another of the same object).
+    """
 
     objects: list[ObjectPose]
     timings_ms: dict[str, float]
     failures: list[str] = field(default_factory=list)
+    n_duplicates: int = 0
 
     @property
     def poses(self) -> np.ndarray:
@@ -213,6 +238,13 @@ class MultiViewPoseEstimator:
             if G.ndim != 3 or G.shape[1:] != (4, 4) or len(G) < 1 or not np.all(np.isfinite(G)):
                 raise ValueError(f"symmetries: expected finite (M, 4, 4), got shape {G.shape}")
             self.symmetries = G
+        # SAT keypoints label each view with its own element: the matcher relabels them.
+        self.relabelings = keypoint_relabelings(P, self.symmetries)
+        sub = np.unique(np.linspace(0, len(P) - 1, min(len(P), 64)).astype(int))
+        self._dedup_points = P[sub]  # enough keypoints to tell two poses apart
+        G = self.symmetries if self.symmetries is not None else np.eye(4)[None]
+        self._dedup_sym_points = symmetric_model_points(self._dedup_points, G)
+        self.diameter = float(np.max(pdist(P))) if len(P) > 1 else 0.0
 
     # -- the expensive, solver-independent part ------------------------------------------
     def observe(
@@ -271,8 +303,10 @@ class MultiViewPoseEstimator:
             visible = np.asarray(pred.visible, dtype=bool) & (conf >= self.config.min_confidence)
             per_view.append(ViewKeypoints(kp, visible, conf))
         t2 = time.perf_counter()
+        extra = {} if self.relabelings is None else {"relabelings": self.relabelings}
         matches = self.matcher.match(
-            [vk.keypoints for vk in per_view], [vk.visible for vk in per_view], K, T_cam_world
+            [vk.keypoints for vk in per_view], [vk.visible for vk in per_view], K, T_cam_world,
+            **extra,
         )
         t3 = time.perf_counter()
         return SceneObservations(
@@ -333,9 +367,52 @@ class MultiViewPoseEstimator:
             objects.append(ObjectPose(T_world_obj=est.T_world_obj,
                                       score=self._score(est, track_obs),
                                       support=dict(track.members), estimate=est))
+        n_before = len(objects)
+        if self.config.dedup != "none":
+            objects = self.deduplicate(objects, obs, solver)
         timings = dict(obs.timings_ms)
         timings["solver"] = 1e3 * (time.perf_counter() - t0)
-        return SceneEstimate(objects=objects, timings_ms=timings, failures=failures)
+        return SceneEstimate(objects=objects, timings_ms=timings, failures=failures,
+                             n_duplicates=n_before - len(objects))
+
+    # -- one estimate per object -------------------------------------------------------
+    def same_object(self, poses: np.ndarray) -> np.ndarray:
+        """(E, E) bool: estimates whose poses (E, 4, 4) agree up to symmetry (the ADD
+        criterion at ``dedup_fraction`` x diameter; see :class:`PipelineConfig`)."""
+        X = transform_points(self._dedup_points, poses)  # (E, n, 3)
+        Y = transform_points(self._dedup_sym_points, poses)  # (E, M, n, 3)
+        d = np.linalg.norm(X[:, None, None] - Y[None], axis=-1).mean(axis=-1)  # (E, E, M)
+        return d.min(axis=-1) < self.config.dedup_fraction * self.diameter
+
+    def deduplicate(self, objects: list[ObjectPose], obs: SceneObservations, solver: Solver
+                    ) -> list[ObjectPose]:
+        """One estimate per physical object (``PipelineConfig.dedup``), best score first."""
+        if len(objects) < 2:
+            return objects
+        order = sorted(range(len(objects)), key=lambda k: -objects[k].score)
+        objects = [objects[k] for k in order]
+        same = self.same_object(np.stack([o.T_world_obj for o in objects]))
+        kept: list[ObjectPose] = []
+        gone = np.zeros(len(objects), dtype=bool)
+        for a, best in enumerate(objects):
+            if gone[a]:
+                continue
+            dups = [b for b in range(a + 1, len(objects)) if same[a, b] and not gone[b]]
+            gone[dups] = True
+            if dups and self.config.dedup == "merge":
+                support = dict(best.support)
+                for b in dups:
+                    for v, i in objects[b].support.items():
+                        support.setdefault(v, i)
+                if len(support) > len(best.support):
+                    track_obs = self.track_keypoints(obs, support)
+                    est = solver.estimate(track_obs, self.model_points,
+                                          symmetries=self.symmetries)
+                    score = self._score(est, track_obs) if est.success else 0.0
+                    if est.success and score >= best.score:
+                        best = ObjectPose(est.T_world_obj, score, support, est)
+            kept.append(best)
+        return kept
 
     def estimate(
         self,
@@ -346,6 +423,14 @@ class MultiViewPoseEstimator:
     ) -> SceneEstimate:
         """All objects of this type in the scene: :meth:`observe` then :meth:`solve`."""
         return self.solve(self.observe(images, K, T_cam_world, context))
+
+
+def transform_points(points: np.ndarray, T: np.ndarray) -> np.ndarray:
+    """Points (..., n, 3) under each of the E poses T (E, 4, 4): (E, ..., n, 3)."""
+    R, t = T[:, :3, :3], T[:, :3, 3]
+    flat = points.reshape(-1, 3)
+    out = np.einsum("eij,pj->epi", R, flat) + t[:, None]
+    return out.reshape((len(T),) + points.shape)
 
 
 def obs_views(track_obs: MultiViewKeypoints) -> int:

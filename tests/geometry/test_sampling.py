@@ -6,6 +6,7 @@ from scipy.spatial.distance import pdist
 
 from dkpmv.geometry.sampling import (
     farthest_point_sampling,
+    orbit_farthest_point_sampling,
     sample_surface_points,
     triangle_areas,
 )
@@ -95,3 +96,55 @@ def test_triangle_areas_and_mesh_errors():
         sample_surface_points(_CUBE_V, _CUBE_F + 8, 10, np.random.default_rng(0))
     with pytest.raises(ValueError, match="vertices"):
         sample_surface_points(_CUBE_V[:, :2], _CUBE_F, 10, np.random.default_rng(0))
+
+
+# ------------------------------------------------------------------ orbit FPS
+
+
+def _cyclic_group(k: int, dihedral: bool) -> np.ndarray:
+    a = 2 * np.pi * np.arange(k) / k
+    R = np.zeros((k, 3, 3))
+    R[:, 0, 0] = R[:, 1, 1] = np.cos(a)
+    R[:, 0, 1], R[:, 1, 0] = -np.sin(a), np.sin(a)
+    R[:, 2, 2] = 1.0
+    if dihedral:
+        R = np.concatenate([R, R @ np.diag([1.0, -1.0, -1.0])])
+    T = np.tile(np.eye(4), (len(R), 1, 1))
+    T[:, :3, :3] = R
+    return T
+
+
+@settings(max_examples=25, deadline=None)
+@given(k=st.integers(2, 8), dihedral=st.booleans(), orbits=st.integers(1, 6),
+       extra=st.integers(0, 3), seed=st.integers(0, 2**16))
+def test_orbit_fps_is_closed_under_the_group(k, dihedral, orbits, extra, seed):
+    G = _cyclic_group(k, dihedral)
+    rng = np.random.default_rng(seed)
+    pts = rng.normal(size=(400, 3)) * [20.0, 20.0, 5.0]
+    n = orbits * len(G) + min(extra, len(G) - 1)
+    sel, orbit_id = orbit_farthest_point_sampling(pts, G, n)
+    assert sel.shape == (n, 3) and orbit_id.shape == (n,)
+    closed = orbit_id >= 0
+    assert closed.sum() == orbits * len(G)  # generic points: full orbits of |G| members
+    # Every element maps the orbit part onto itself.
+    P = sel[closed]
+    for S in G:
+        moved = P @ S[:3, :3].T + S[:3, 3]
+        d = np.linalg.norm(moved[:, None] - P[None], axis=-1).min(axis=1)
+        assert d.max() < 1e-9
+    assert len(np.unique(np.round(sel, 9), axis=0)) == n
+
+
+def test_orbit_fps_with_identity_only_is_plain_fps():
+    rng = np.random.default_rng(0)
+    pts = rng.normal(size=(300, 3))
+    sel, orbit_id = orbit_farthest_point_sampling(pts, np.eye(4)[None], 20, start_index=7)
+    np.testing.assert_array_equal(sel, pts[farthest_point_sampling(pts, 20, start_index=7)])
+    np.testing.assert_array_equal(orbit_id, np.arange(20))
+
+
+def test_orbit_fps_errors():
+    with pytest.raises(ValueError, match="transforms"):
+        orbit_farthest_point_sampling(np.zeros((5, 3)), np.eye(3), 2)
+    with pytest.raises(ValueError, match="n:"):
+        orbit_farthest_point_sampling(np.zeros((5, 3)), np.eye(4)[None], 6)

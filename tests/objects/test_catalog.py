@@ -194,3 +194,20 @@ def test_write_models_info_script(tmp_path):
                     f"hydra.run.dir={tmp_path / 'hydra'}"], check=True, capture_output=True)
     assert sorted(p.name for p in out.glob("*.stl")) == ["Gear.stl", "Zigzag.stl"]
     assert sorted(read_models_info(out / "models_info.json")) == [4, 5]
+
+
+def test_symmetric_keypoints_are_orbits(cache):
+    """FPS keypoints of a discretely symmetric part are whole orbits of its group: every
+    element permutes them exactly, but for the N mod |G| last ones."""
+    from dkpmv.pose.symmetry import symmetry_permutations
+
+    for name in ("gear", "tube_fitting", "eye_bolt"):
+        obj = get_object(name)
+        G = obj.symmetry_transforms()
+        kp = obj.keypoints(128)
+        assert point_surface_distance(kp, obj.mesh.vertices, obj.mesh.faces).max() < 1e-6
+        _, dist = symmetry_permutations(kp, G)
+        exact = (dist < 1e-6).all(axis=0)
+        assert exact.sum() == 128 - 128 % len(G)
+        assert len(np.unique(np.round(kp, 6), axis=0)) == 128
+    assert kpmod.keypoint_symmetries(get_object("zigzag")) is None
