@@ -8,6 +8,7 @@ Test layout (real ROBI and our multi-view renders)::
     <root>/<Obj>/Scene_<k>/RealSense/list.txt
     <root>/<Obj>/Scene_<k>/RealSense/Color/RGB_<stem>.bmp / .json
     <root>/<Obj>/Scene_<k>/<Sensor>/Mask/MASK_<stem>.png   (DKPMV extension, optional)
+    <root>/<Obj>/Scene_<k>/<Sensor>/Depth/DEPTH_<stem>.png (uint16, x 0.03125 = mm, optional)
 
 A view JSON is plain JSON ``{"cam_pose": [16 floats], ...}`` or JSON Lines (line 1
 ``{"cam_pose": ...}``, then one ``{"object_<i>_visibility": v}`` per line). ``cam_pose``
@@ -41,6 +42,7 @@ import cv2
 import numpy as np
 
 from dkpmv.data.sensors import SensorSpec, get_sensor
+from dkpmv.data.synthetic.writers import DEPTH_UNIT_MM
 from dkpmv.geometry.transforms import invert_transform
 
 __all__ = [
@@ -61,10 +63,13 @@ __all__ = [
     "read_synthetic_frame",
     "load_image_file",
     "load_mask_file",
+    "load_depth_file",
     "parse_json_or_jsonl",
     "GT_FILENAME",
     "MASK_DIR",
     "MASK_PREFIX",
+    "DEPTH_DIR",
+    "DEPTH_PREFIX",
 ]
 
 GT_FILENAME = "GT_world2obj.json"
@@ -72,6 +77,9 @@ LIST_FILENAME = "list.txt"
 #: DKPMV extension: instance masks of test views at ``<Sensor folder>/Mask/MASK_<stem>.png``.
 MASK_DIR = "Mask"
 MASK_PREFIX = "MASK_"
+#: Depth images of test views (ROBI's own layout; our writer adds them for renders).
+DEPTH_DIR = "Depth"
+DEPTH_PREFIX = "DEPTH_"
 
 _GT_KEY = re.compile(r"^Object_(\d+)$")
 _VIS_KEY = re.compile(r"^object_(\d+)_visibility$", re.IGNORECASE)
@@ -276,6 +284,20 @@ def load_mask_file(path: Path) -> np.ndarray:
     return m.astype(np.int32)
 
 
+def load_depth_file(path: Path) -> np.ndarray:
+    """Depth image (H, W) float32 mm from a uint16 PNG in ROBI units (x ``DEPTH_UNIT_MM``)."""
+    path = Path(path)
+    if not path.is_file():
+        raise RobiFormatError(f"{path}: depth file not found")
+    d = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    if d is None:
+        raise RobiFormatError(f"{path}: cannot decode as an image")
+    if d.ndim != 2 or d.dtype != np.uint16:
+        raise RobiFormatError(f"{path}: expected a single-channel uint16 depth PNG, got "
+                              f"{d.shape} {d.dtype}")
+    return d.astype(np.float32) * np.float32(DEPTH_UNIT_MM)
+
+
 # --------------------------------------------------------------------------- test layout
 
 
@@ -299,6 +321,7 @@ class RobiView:
         visibility: instance id -> visibility fraction (empty for plain-JSON views).
         mask_path: instance mask (DKPMV extension) or None.
         grayscale: whether :meth:`load_image` returns (H, W) (the sensor's kind).
+        depth_path: depth PNG (``<Sensor>/Depth/DEPTH_<stem>.png``) or None.
     """
 
     stem: str
@@ -308,6 +331,7 @@ class RobiView:
     visibility: dict[int, float]
     mask_path: Path | None
     grayscale: bool = True
+    depth_path: Path | None = None
 
     @property
     def T_world_cam(self) -> np.ndarray:
@@ -321,6 +345,11 @@ class RobiView:
     def load_mask(self) -> np.ndarray | None:
         """(H, W) int32 instance ids (0 = background), or None when the view has no mask."""
         return None if self.mask_path is None else load_mask_file(self.mask_path)
+
+    def load_depth(self) -> np.ndarray | None:
+        """(H, W) float32 depth along the optical axis, mm (0 = none), or None when the
+        view has no depth image."""
+        return None if self.depth_path is None else load_depth_file(self.depth_path)
 
 
 def _scene_number(scene_dir: Path) -> int:
@@ -429,6 +458,7 @@ def read_robi_scene(scene_dir: Path, sensor: str | SensorSpec, require_gt: bool 
     stems = read_list_file(sensor_dir / LIST_FILENAME)
     image_dir = sensor_dir / spec.image_dir
     mask_dir = sensor_dir / MASK_DIR
+    depth_dir = sensor_dir / DEPTH_DIR
     views = []
     for stem in stems:
         image_path = image_dir / f"{spec.image_prefix}{stem}{spec.image_ext}"
@@ -442,6 +472,7 @@ def read_robi_scene(scene_dir: Path, sensor: str | SensorSpec, require_gt: bool 
             raise RobiFormatError(f"{json_path}: visibility given for instances {unknown} "
                                   f"that {scene_dir / GT_FILENAME} does not list")
         mask_path = mask_dir / f"{MASK_PREFIX}{stem}.png"
+        depth_path = depth_dir / f"{DEPTH_PREFIX}{stem}.png"
         views.append(RobiView(
             stem=stem,
             image_path=image_path,
@@ -450,6 +481,7 @@ def read_robi_scene(scene_dir: Path, sensor: str | SensorSpec, require_gt: bool 
             visibility=rec.visibility,
             mask_path=mask_path if mask_path.is_file() else None,
             grayscale=spec.grayscale,
+            depth_path=depth_path if depth_path.is_file() else None,
         ))
     instances = [RobiInstance(i, T) for i, T in gt.items()]
     return RobiScene(object_name=scene_dir.parent.name, scene_dir=scene_dir, sensor=spec,
