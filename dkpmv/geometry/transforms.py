@@ -11,6 +11,7 @@ from scipy.spatial.transform import Rotation
 
 __all__ = [
     "check_transforms",
+    "check_rigid_transforms",
     "make_transform",
     "invert_transform",
     "transform_points",
@@ -28,6 +29,46 @@ def check_transforms(T: np.ndarray, name: str = "T") -> np.ndarray:
     if T.ndim < 2 or T.shape[-2:] != (4, 4):
         raise ValueError(f"{name}: expected shape (*, 4, 4), got {T.shape}")
     return T
+
+
+def check_rigid_transforms(
+    T: np.ndarray, name: str = "T", atol: float = 1e-6, index_name: str = "index"
+) -> np.ndarray:
+    """Return ``T`` (*, 4, 4) as float64, raising ``ValueError`` unless every transform is
+    rigid: finite, rotation block orthonormal with det +1 (no scale or shear, within
+    ``atol``) and last row exactly ``0 0 0 1`` (within ``atol``).
+
+    The message names the first offending transform by its (flat) index as
+    ``{name}[{index_name}=i]`` and what is wrong with it, e.g.
+    ``T_cam_world[view=2]: rotation block is not orthonormal (scaled or sheared) ...``.
+    """
+    T = check_transforms(T, name)
+    flat = T.reshape(-1, 4, 4)
+    if not np.all(np.isfinite(flat)):
+        i = int(np.flatnonzero(~np.all(np.isfinite(flat), axis=(1, 2)))[0])
+        raise ValueError(f"{name}[{index_name}={i}]: expected finite values")
+    R = flat[:, :3, :3]
+    ortho = np.abs(R @ np.swapaxes(R, 1, 2) - np.eye(3)).max(axis=(1, 2))
+    det = np.linalg.det(R)
+    last = np.abs(flat[:, 3] - np.array([0.0, 0.0, 0.0, 1.0])).max(axis=1)
+    bad = (ortho > atol) | (det < 0) | (last > atol)
+    if not np.any(bad):
+        return T
+    i = int(np.flatnonzero(bad)[0])
+    if ortho[i] > atol:
+        raise ValueError(
+            f"{name}[{index_name}={i}]: rotation block is not orthonormal (scaled or "
+            f"sheared; max |R R^T - I| = {ortho[i]:.3g} > {atol:g}); expected a rigid "
+            "transform"
+        )
+    if det[i] < 0:
+        raise ValueError(
+            f"{name}[{index_name}={i}]: rotation block has det {det[i]:.3g} (a "
+            "reflection); expected a rigid transform with det +1"
+        )
+    raise ValueError(
+        f"{name}[{index_name}={i}]: last row is {flat[i, 3].tolist()}, expected [0, 0, 0, 1]"
+    )
 
 
 def make_transform(R: np.ndarray, t: np.ndarray) -> np.ndarray:
