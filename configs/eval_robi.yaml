@@ -3,6 +3,7 @@
 #   python scripts/eval_robi.py object=gear views=8 checkpoint=outputs/train/gear/<run>
 #   python scripts/eval_robi.py data.robi_root=/data/ROBI data.models_root=/data/ROBI/models
 #   python scripts/eval_robi.py -m views=4,8 sensor=ensenso,realsense   # Tables I/II
+#   python scripts/eval_robi.py keypoints=oracle object=gear views=4   # GT keypoints, no checkpoint
 # Real ROBI is used when data.robi_root exists, else the embedded synthetic test set
 # (rendered on first use). Schema: dkpmv.evaluate.EvalConfig.
 defaults:
@@ -11,6 +12,7 @@ defaults:
   - detector: gt
   - matching: default
   - object: null        # null = every object; object=gear picks configs/object/gear.yaml
+  - keypoints: network  # network (trained checkpoint) | oracle (ground truth, configs/keypoints)
   # Every shipped solver config, by name; `solvers` below picks the ones to run.
   # Change one: solver_configs.dkpmv.config.tau1_px=6; add one:
   # +solver@solver_configs.dkpmv_fast=dkpmv_fast 'solvers=[dkpmv,dkpmv_fast]'

@@ -4,7 +4,9 @@ For every object (or one), every scene of the test set (real ROBI at ``data.robi
 when it exists, else the embedded synthetic test set, rendered on first use), the chosen
 V views (``views``, seeded rule of :meth:`dkpmv.data.robi.RobiScene.select_views`):
 
-1. detector -> keypoint network -> multi-view matching, once per scene;
+1. detector -> keypoint source -> multi-view matching, once per scene; the keypoint source
+   (``keypoints=network|oracle``, configs/keypoints) is the trained checkpoint or the
+   ground-truth oracle of :mod:`dkpmv.oracle` (no checkpoint: every object is evaluated);
 2. every configured solver on the same tracks (ours, ours w/o NO, Min3P +/- NO, PnP fusion);
 3. the protocol of :mod:`dkpmv.eval.protocol`: valid GT (visibility > 0.75), greedy
    matching by score, recall of ADD / (5 mm, 10°) / (2 mm, 3°) with the symmetric minimum.
@@ -48,6 +50,9 @@ __all__ = [
     "SceneRecord",
     "EvalReport",
     "find_checkpoint",
+    "is_oracle",
+    "keypoints_label",
+    "build_keypoint_source",
     "resolve_test_root",
     "detection_context",
     "evaluate_scene_job",
@@ -63,7 +68,8 @@ class EvalJob:
     Fields:
         object_name: short object name. scene_dir: the ROBI-layout scene folder.
         sensor: sensor name. views: V views evaluated. view_seed: seed of the view rule.
-        checkpoint: keypoint-network checkpoint. solvers: solver names (table rows).
+        checkpoint: keypoint-network checkpoint (None with the oracle).
+        solvers: solver names (table rows).
         solver_configs: solver name -> plain dict of its ``configs/solver`` node
             (instantiated in the worker); a name without one uses
             ``dkpmv.pose.make_solver(name)`` (the dataclass defaults).
@@ -71,6 +77,7 @@ class EvalJob:
             the worker). protocol: {visibility_threshold, visibility_aggregation, add_mode}.
         models_root: real meshes (None = procedural). device: "auto" | "cpu" | "cuda".
         symmetric_fusion: "auto" | "true" | "false", see :func:`sat_symmetries`.
+        keypoints: plain dict of the ``configs/keypoints`` node (``name`` network|oracle).
     """
 
     object_name: str
@@ -78,7 +85,7 @@ class EvalJob:
     sensor: str
     views: int
     view_seed: int
-    checkpoint: str
+    checkpoint: str | None
     solvers: tuple[str, ...]
     detector: dict
     matching: dict
@@ -88,6 +95,7 @@ class EvalJob:
     device: str = "auto"
     solver_configs: dict = field(default_factory=dict)
     symmetric_fusion: str = "false"
+    keypoints: dict = field(default_factory=lambda: {"name": "network"})
 
 
 @dataclass
@@ -190,12 +198,15 @@ def resolve_test_root(robi_root: str | None, synthetic_root: str) -> tuple[Path,
     return Path(synthetic_root), "synthetic"
 
 
-def detection_context(scene, obj, seed: int):
-    """A :class:`DetectionContext` of a :class:`RobiScene` (GT for simulated detectors)."""
+def detection_context(scene, obj, seed: int, load_depth: bool = False):
+    """A :class:`DetectionContext` of a :class:`RobiScene` (GT for simulated detectors and
+    the keypoint oracle); with ``load_depth`` the views' depth images (mm, None where a
+    view has none) go to ``extra["depths"]`` (the oracle's self-occlusion test)."""
     from dkpmv.detection.base import DetectionContext
 
     ids = np.array([inst.instance_id for inst in scene.instances], dtype=np.int64)
     masks = [v.load_mask() for v in scene.views]
+    extra = {"depths": [v.load_depth() for v in scene.views]} if load_depth else {}
     return DetectionContext(
         class_id=obj.obj_id - 1,
         K=scene.K,
@@ -206,7 +217,56 @@ def detection_context(scene, obj, seed: int):
         visibility=visibility_matrix([v.visibility for v in scene.views], ids),
         model_vertices=np.asarray(obj.mesh.vertices, dtype=np.float64),
         seed=seed,
+        extra=extra,
     )
+
+
+# ------------------------------------------------------------------ keypoint sources
+def is_oracle(keypoints_node) -> bool:
+    """Whether a ``configs/keypoints`` node (or dict, None = network) is the oracle."""
+    return keypoints_node is not None and str(keypoints_node.get("name", "network")) == "oracle"
+
+
+def _oracle_config(keypoints_node):
+    from dkpmv.oracle import OracleConfig
+
+    return OracleConfig.from_node(keypoints_node)
+
+
+def keypoints_label(keypoints_node) -> str:
+    """``network`` or the oracle's short description (``oracle σ1px``) for table titles."""
+    return _oracle_config(keypoints_node).label if is_oracle(keypoints_node) else "network"
+
+
+def build_keypoint_source(keypoints_node, obj, checkpoint: str | None, device: str = "auto"):
+    """The keypoint source of a ``configs/keypoints`` node and whether its labels are SAT.
+
+    Returns ``(source, sat)``: the :class:`dkpmv.oracle.OracleKeypointSource` (``sat`` =
+    the object is symmetric and ``oracle.sat``) or the checkpoint's
+    :class:`dkpmv.models.KeypointPredictor` (``sat`` None: read from the checkpoint by
+    :func:`sat_symmetries`); both have ``keypoints_3d`` and ``object_name``.
+    """
+    if is_oracle(keypoints_node):
+        from dkpmv.oracle import OracleKeypointSource
+
+        source = OracleKeypointSource(obj, _oracle_config(keypoints_node))
+        return source, source.sat
+    name = "network" if keypoints_node is None else str(keypoints_node.get("name", "network"))
+    if name != "network":
+        raise ValueError(f"keypoints: expected 'network' or 'oracle', got {name!r}")
+    if not checkpoint:
+        raise ValueError("checkpoint: keypoints=network needs a trained KeypointNet "
+                         "checkpoint (or use keypoints=oracle)")
+    from dkpmv.models import KeypointPredictor
+
+    predictor = KeypointPredictor.from_checkpoint(
+        checkpoint, device=None if device == "auto" else device)
+    if predictor.object_name != obj.name:
+        raise ValueError(
+            f"checkpoint {checkpoint}: trained for object {predictor.object_name!r}, "
+            f"evaluated on {obj.name!r}"
+        )
+    return predictor, None
 
 
 # ------------------------------------------------------------------ per-scene worker
@@ -217,25 +277,18 @@ def build_estimator(job: EvalJob):
     """The pipeline for a job's object and checkpoint (cached per process)."""
     key = (job.object_name, job.checkpoint, json.dumps([job.detector, job.matching,
                                                         job.pipeline, job.solver_configs,
-                                                        job.symmetric_fusion],
+                                                        job.symmetric_fusion, job.keypoints],
                                                        sort_keys=True))
     if key in _ESTIMATORS:
         return _ESTIMATORS[key]
     from hydra.utils import instantiate
 
-    from dkpmv.models import KeypointPredictor
     from dkpmv.objects import get_object
     from dkpmv.pipeline import MultiViewPoseEstimator, PipelineConfig
     from dkpmv.pose import make_solver
 
     obj = get_object(job.object_name, models_root=job.models_root)
-    device = None if job.device == "auto" else job.device
-    predictor = KeypointPredictor.from_checkpoint(job.checkpoint, device=device)
-    if predictor.object_name != obj.name:
-        raise ValueError(
-            f"checkpoint {job.checkpoint}: trained for object {predictor.object_name!r}, "
-            f"evaluated on {obj.name!r}"
-        )
+    source, sat = build_keypoint_source(job.keypoints, obj, job.checkpoint, job.device)
     solvers = {
         name: make_solver(instantiate(job.solver_configs[name]) if name in job.solver_configs
                           else name)
@@ -243,13 +296,13 @@ def build_estimator(job: EvalJob):
     }
     estimator = MultiViewPoseEstimator(
         detector=instantiate(job.detector),
-        keypoints=predictor,
+        keypoints=source,
         matcher=instantiate(job.matching),
-        model_points=predictor.keypoints_3d,
+        model_points=source.keypoints_3d,
         solver=solvers[job.solvers[0]],
         class_id=obj.obj_id - 1,
         config=PipelineConfig(**job.pipeline),
-        symmetries=sat_symmetries(obj, job.checkpoint, job.symmetric_fusion),
+        symmetries=sat_symmetries(obj, job.checkpoint, job.symmetric_fusion, sat=sat),
     )
     eval_obj = EvalObject.from_object_model(obj, add_mode=job.protocol["add_mode"])
     _ESTIMATORS[key] = (obj, estimator, solvers, eval_obj)
@@ -259,21 +312,25 @@ def build_estimator(job: EvalJob):
 FUSION_MODES = ("auto", "true", "false")
 
 
-def sat_symmetries(obj, checkpoint: str, mode: str) -> np.ndarray | None:
+def sat_symmetries(obj, checkpoint: str | None, mode: str, sat: bool | None = None
+                   ) -> np.ndarray | None:
     """The object's symmetry group (M, 4, 4) for the solvers' per-view symmetry resolution,
     or None.
 
     A network trained with SAT labels predicts, in each view, the keypoints of that view's
     canonical pose, so the views of one object may label different symmetry elements; the
     solvers then resolve the element per view (``estimate(..., symmetries=G)``).
-    ``mode``: ``auto`` = the object is symmetric and the checkpoint's ``crop_config`` says
-    it was trained with SAT; ``true`` = the object is symmetric; ``false`` = never.
+    ``mode``: ``auto`` = the object is symmetric and its keypoints are SAT labels (``sat``
+    when the source says so, as the oracle does; else the checkpoint's ``crop_config``);
+    ``true`` = the object is symmetric; ``false`` = never.
     """
     m = str(mode).lower()
     if m not in FUSION_MODES:
         raise ValueError(f"symmetric_fusion: expected one of {FUSION_MODES}, got {mode!r}")
     if m == "false" or not obj.symmetric:
         return None
+    if m == "auto" and sat is not None:
+        return obj.symmetry_transforms() if sat else None
     if m == "auto":
         from dkpmv.models import load_checkpoint
 
@@ -305,7 +362,8 @@ def evaluate_scene_job(job: EvalJob) -> SceneRecord:
             f"{job.sensor} views"
         )
     images = [v.load_image() for v in scene.views]
-    context = detection_context(scene, obj, seed=scene.scene_number)
+    context = detection_context(scene, obj, seed=scene.scene_number,
+                                load_depth=_needs_depth(job.keypoints))
     obs = estimator.observe(images, scene.K, scene.T_cam_world, context)
     valid = valid_gt_mask(context.visibility, job.protocol["visibility_threshold"],
                           job.protocol["visibility_aggregation"])
@@ -334,6 +392,12 @@ def evaluate_scene_job(job: EvalJob) -> SceneRecord:
         matching=matching,
         n_detections=[len(d) for d in obs.detections],
     )
+
+
+def _needs_depth(keypoints_node) -> bool:
+    """The oracle's occlusion visibility reads the views' depth images."""
+    return is_oracle(keypoints_node) and keypoints_node.get("visibility", "occlusion") == (
+        "occlusion")
 
 
 def _worker_init(threads: int) -> None:
@@ -381,9 +445,18 @@ def _mean(values) -> float:
     return float(np.mean(values)) if values else float("nan")
 
 
+#: Digits of the non-percent columns of the evaluation tables.
+TABLE_DECIMALS = {"est_per_gt": 2, "s_net": 2, "s_match": 3, "s_solver": 2}
+
+
 def build_tables(records: Sequence[SceneRecord], solvers: Sequence[str], objects: Sequence[str],
                  meta: dict) -> tuple[dict[str, ResultTable], ResultTable]:
-    """Per-solver objects x metrics tables and the solvers x metrics comparison."""
+    """Per-solver objects x metrics tables and the solvers x metrics comparison.
+
+    Columns: the recalls (%), matching precision / recall (%, mean over scenes), ``est/GT``
+    (estimates per valid ground truth: sum of estimates / sum of valid GTs over the
+    object's scenes; 1 = one estimate per object) and seconds per scene by stage.
+    """
     tables: dict[str, ResultTable] = {}
     comparison_rows: dict[str, dict[str, float]] = {}
     for s in solvers:
@@ -393,9 +466,12 @@ def build_tables(records: Sequence[SceneRecord], solvers: Sequence[str], objects
         extra: dict[str, dict[str, float]] = {}
         for o in objects:
             rs = [r for r in records if r.object_name == o]
+            n_valid = sum(r.results[s].n_valid for r in rs)
             extra[o] = {
                 "match_p": 100.0 * _mean(r.matching["precision"] for r in rs if r.matching),
                 "match_r": 100.0 * _mean(r.matching["recall"] for r in rs if r.matching),
+                "est_per_gt": (sum(r.results[s].n_estimates for r in rs) / n_valid
+                               if n_valid else float("nan")),
                 "s_net": _mean((r.timings_ms["detection"] + r.timings_ms["keypoints"]) / 1e3
                                for r in rs),
                 "s_match": _mean(r.timings_ms["matching"] / 1e3 for r in rs),
@@ -403,10 +479,11 @@ def build_tables(records: Sequence[SceneRecord], solvers: Sequence[str], objects
             }
         table = table_from_accumulator(
             acc, title=f"{meta['title']} — solver {s}", objects=objects, extra=extra,
-            extra_labels={"match_p": "match P", "match_r": "match R",
+            extra_labels={"match_p": "match P", "match_r": "match R", "est_per_gt": "est/GT",
                           "s_net": "s/scene det+kp", "s_match": "s/scene match",
                           "s_solver": "s/scene solver"},
             meta={**meta, "solver": s},
+            column_decimals=TABLE_DECIMALS,
         )
         tables[s] = table
         comparison_rows[s] = table.all_row()
@@ -415,6 +492,7 @@ def build_tables(records: Sequence[SceneRecord], solvers: Sequence[str], objects
         title=f"{meta['title']} — solvers on the same keypoints (ALL row)",
         columns=list(first.columns), rows=comparison_rows, labels=dict(first.labels),
         meta=dict(meta), row_header="Solver", summary_row=False,
+        column_decimals=TABLE_DECIMALS,
     )
     return tables, solver_table
 
@@ -485,16 +563,23 @@ def evaluate(cfg, out_dir: str | os.PathLike) -> EvalReport:
             f"added as /solver@solver_configs.<name>); available: {sorted(available)}"
         )
     as_dict = lambda node: OmegaConf.to_container(node, resolve=True)  # noqa: E731
+    keypoints = as_dict(cfg.keypoints) if cfg.get("keypoints") is not None else {
+        "name": "network"}
+    oracle = is_oracle(keypoints)
+    label = keypoints_label(keypoints)  # validates an oracle node before any work
     jobs: list[EvalJob] = []
     objects: list[str] = []
     skipped: dict[str, str] = {}
     for name in _objects_to_evaluate(cfg.object):
         obj = get_object(name, models_root=cfg.data.models_root)
-        ckpt = find_checkpoint(obj.name, cfg.checkpoint if cfg.object is not None else None,
-                               cfg.checkpoints_dir)
-        if ckpt is None:
-            skipped[obj.name] = f"no checkpoint under {cfg.checkpoints_dir}/{obj.name}/*/best.pt"
-            continue
+        ckpt = None
+        if not oracle:  # the oracle needs no checkpoint: every object is evaluated
+            ckpt = find_checkpoint(obj.name, cfg.checkpoint if cfg.object is not None
+                                   else None, cfg.checkpoints_dir)
+            if ckpt is None:
+                skipped[obj.name] = (f"no checkpoint under {cfg.checkpoints_dir}/{obj.name}"
+                                     "/*/best.pt")
+                continue
         # A missing <root>/<Obj> folder means "no scenes" (rendered below when synthetic),
         # not an error: with object=null other objects may still be evaluated.
         has_dir = (root / obj.robi_name).is_dir()
@@ -511,12 +596,14 @@ def evaluate(cfg, out_dir: str | os.PathLike) -> EvalReport:
                 continue
             jobs.append(EvalJob(
                 object_name=obj.name, scene_dir=str(scene_dir), sensor=cfg.sensor.name,
-                views=int(cfg.views), view_seed=int(cfg.view_seed), checkpoint=str(ckpt),
+                views=int(cfg.views), view_seed=int(cfg.view_seed),
+                checkpoint=None if ckpt is None else str(ckpt),
                 solvers=solvers, detector=as_dict(cfg.detector), matching=as_dict(cfg.matching),
                 pipeline=as_dict(cfg.pipeline), protocol=as_dict(cfg.protocol),
                 models_root=cfg.data.models_root, device=str(cfg.device),
                 solver_configs={s: as_dict(available[s]) for s in solvers},
                 symmetric_fusion=str(cfg.get("symmetric_fusion", "false")).lower(),
+                keypoints=keypoints,
             ))
     for name, why in skipped.items():
         log.warning("skipping %s: %s", name, why)
@@ -531,13 +618,15 @@ def evaluate(cfg, out_dir: str | os.PathLike) -> EvalReport:
     detector_name = str(cfg.detector.get("name", cfg.detector.get("_target_", "?")))
     meta = {
         "title": f"ROBI protocol, {source} test set, {cfg.sensor.name}, {cfg.views} views, "
-                 f"detector={detector_name}",
+                 f"detector={detector_name}, keypoints={label}",
         "data_source": source,
         "root": str(root),
         "sensor": cfg.sensor.name,
         "views": int(cfg.views),
         "view_seed": int(cfg.view_seed),
         "detector": detector_name,
+        "keypoints": label,
+        "keypoints_config": keypoints,
         "checkpoints": {j.object_name: j.checkpoint for j in jobs},
         "shard": [int(cfg.shard), int(cfg.num_shards)],
         "skipped": skipped,
@@ -611,10 +700,13 @@ class EvalPipelineConfig:
 
 @dataclass
 class EvalConfig:
-    """Schema of configs/eval_robi.yaml (sensor/detector/matching are their groups' nodes).
+    """Schema of configs/eval_robi.yaml (sensor/detector/matching/keypoints are their groups'
+    nodes).
 
     Attributes:
         object: None (every object) or the ``configs/object`` node of one object.
+        keypoints: the ``configs/keypoints`` node: ``network`` (the trained checkpoint) or
+            ``oracle`` (ground-truth keypoints, :mod:`dkpmv.oracle`; no checkpoint needed).
         views: views per scene (4 or 8 in the paper); view_seed: seed of the view rule.
         solvers: solver names (keys of ``solver_configs``); the first is the main table.
         solver_configs: name -> ``configs/solver`` node (``_target_`` + config); the
@@ -633,6 +725,7 @@ class EvalConfig:
     detector: Any = None
     matching: Any = None
     object: Any = None
+    keypoints: Any = None
     views: int = 4
     view_seed: int = 0
     solvers: list[str] = field(default_factory=lambda: [
@@ -651,7 +744,11 @@ class EvalConfig:
 
 
 def register_configs() -> None:
-    """Register :class:`EvalConfig` as ``eval_schema`` so typos fail at composition."""
+    """Register :class:`EvalConfig` as ``eval_schema`` (and the ``keypoints`` group's
+    schemas) so typos fail at composition."""
     from hydra.core.config_store import ConfigStore
 
+    from dkpmv.oracle import register_configs as register_keypoints
+
     ConfigStore.instance().store(name="eval_schema", node=EvalConfig)
+    register_keypoints()

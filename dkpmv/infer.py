@@ -1,6 +1,8 @@
 """Run the pipeline on one multi-view scene and write what a user looks at.
 
-What ``scripts/infer.py scene=<path> checkpoint=<path>`` calls. Writes into ``out_dir``:
+What ``scripts/infer.py scene=<path> checkpoint=<path>`` calls (or ``keypoints=oracle``:
+ground-truth keypoints, :mod:`dkpmv.oracle`, no checkpoint; the object then comes from
+``object=`` or the scene's folder). Writes into ``out_dir``:
 - ``poses.json``: per object T_world_obj (mm), score, supporting views, solver timings;
 - ``poses_bop.csv``: BOP format ``scene_id,im_id,obj_id,score,R,t,time`` (one row per
   object and view; im_id = k of the view stem ``view_<k>``; R row-major and t in mm in
@@ -24,7 +26,15 @@ import numpy as np
 from dkpmv.eval.protocol import DEFAULT_CRITERIA, EvalObject, criterion_errors
 from dkpmv.eval.tables import atomic_write_text
 
-__all__ = ["InferResult", "pose_status", "view_image_id", "bop_rows", "infer_scene"]
+__all__ = ["InferResult", "pose_status", "view_image_id", "bop_rows", "infer_scene",
+           "register_configs"]
+
+
+def register_configs() -> None:
+    """Register the schemas configs/infer.yaml's groups need (``keypoints``)."""
+    from dkpmv.oracle import register_configs as register_keypoints
+
+    register_keypoints()
 
 
 @dataclass
@@ -77,13 +87,37 @@ def bop_rows(scene_id: int, obj_id: int, T_cam_world: np.ndarray, T_world_obj: n
     return rows
 
 
+def _oracle_object_name(cfg) -> str:
+    """The object of a ``keypoints=oracle`` run: ``object=`` or the scene's folder name."""
+    from dkpmv.objects import resolve_name
+
+    node = cfg.get("object")
+    if node is not None:
+        return node if isinstance(node, str) else str(node.name)
+    folder = Path(str(cfg.scene)).resolve().parent.name
+    try:
+        return resolve_name(folder)
+    except ValueError:
+        raise ValueError(f"object: keypoints=oracle has no checkpoint to name the object and "
+                         f"the scene's folder {folder!r} is no object name; pass "
+                         "object=<name>") from None
+
+
 def infer_scene(cfg, out_dir: str | Path) -> InferResult:
-    """Estimate every object of ``cfg.scene`` (ROBI test layout) with ``cfg.checkpoint``."""
+    """Estimate every object of ``cfg.scene`` (ROBI test layout) with ``cfg.checkpoint``
+    (or the ground-truth oracle with ``keypoints=oracle``)."""
     from hydra.utils import instantiate
     from omegaconf import OmegaConf
 
     from dkpmv.data.robi import GT_FILENAME, read_robi_scene
-    from dkpmv.evaluate import detection_context, find_checkpoint, sat_symmetries
+    from dkpmv.evaluate import (
+        build_keypoint_source,
+        detection_context,
+        find_checkpoint,
+        is_oracle,
+        keypoints_label,
+        sat_symmetries,
+    )
     from dkpmv.models import KeypointPredictor
     from dkpmv.objects import get_object
     from dkpmv.pipeline import MultiViewPoseEstimator, PipelineConfig
@@ -94,31 +128,43 @@ def infer_scene(cfg, out_dir: str | Path) -> InferResult:
     out.mkdir(parents=True, exist_ok=True)
     if not cfg.scene:
         raise ValueError("scene: expected a ROBI-layout scene folder (<root>/<Obj>/Scene_<k>)")
-    ckpt = find_checkpoint("", cfg.checkpoint, None)
-    if ckpt is None:
-        raise ValueError("checkpoint: expected a trained KeypointNet checkpoint (best.pt)")
-    predictor = KeypointPredictor.from_checkpoint(ckpt, device=None if cfg.device == "auto"
-                                                  else cfg.device)
-    obj = get_object(predictor.object_name, models_root=cfg.models_root)
+    kp_node = cfg.get("keypoints")
+    kp_node = None if kp_node is None else OmegaConf.to_container(kp_node, resolve=True)
+    oracle = is_oracle(kp_node)
+    ckpt = None
+    if oracle:
+        obj = get_object(_oracle_object_name(cfg), models_root=cfg.models_root)
+        source, sat = build_keypoint_source(kp_node, obj, None)
+    else:
+        ckpt = find_checkpoint("", cfg.checkpoint, None)
+        if ckpt is None:
+            raise ValueError("checkpoint: expected a trained KeypointNet checkpoint (best.pt), "
+                             "or keypoints=oracle for ground-truth keypoints")
+        source = KeypointPredictor.from_checkpoint(
+            ckpt, device=None if cfg.device == "auto" else cfg.device)
+        obj = get_object(source.object_name, models_root=cfg.models_root)
+        sat = None  # read from the checkpoint by sat_symmetries
     scene = read_robi_scene(Path(cfg.scene), cfg.sensor.name, require_gt=False)
-    if not scene.instances and cfg.detector.get("name") == "gt":
+    if not scene.instances and (cfg.detector.get("name") == "gt" or oracle):
         raise ValueError(
-            f"scene {cfg.scene}: no {GT_FILENAME}, so detector=gt has no boxes to give; "
-            "use a real detector (detector=yolo detector.weights=<best.pt>)"
+            f"scene {cfg.scene}: no {GT_FILENAME}, so detector=gt / keypoints=oracle have "
+            "no ground truth to give; use a real detector and the network (detector=yolo "
+            "detector.weights=<best.pt> keypoints=network)"
         )
     if cfg.views and int(cfg.views) < len(scene.views):
         scene = scene.select_views(int(cfg.views), int(cfg.view_seed))
     pipeline_cfg = OmegaConf.to_container(cfg.pipeline, resolve=True)
     estimator = MultiViewPoseEstimator(
-        detector=instantiate(cfg.detector), keypoints=predictor,
-        matcher=instantiate(cfg.matching), model_points=predictor.keypoints_3d,
+        detector=instantiate(cfg.detector), keypoints=source,
+        matcher=instantiate(cfg.matching), model_points=source.keypoints_3d,
         solver=make_solver(instantiate(cfg.solver)), class_id=obj.obj_id - 1,
         config=PipelineConfig(**pipeline_cfg),
-        symmetries=sat_symmetries(obj, str(ckpt), str(cfg.get("symmetric_fusion", "auto"))),
+        symmetries=sat_symmetries(obj, None if ckpt is None else str(ckpt),
+                                  str(cfg.get("symmetric_fusion", "auto")), sat=sat),
     )
     images = [v.load_image() for v in scene.views]
     has_gt = len(scene.instances) > 0
-    context = detection_context(scene, obj, seed=scene.scene_number)
+    context = detection_context(scene, obj, seed=scene.scene_number, load_depth=oracle)
     t0 = time.perf_counter()
     obs = estimator.observe(images, scene.K, scene.T_cam_world, context)
     est = estimator.solve(obs)
@@ -129,7 +175,9 @@ def infer_scene(cfg, out_dir: str | Path) -> InferResult:
     files: list[Path] = []
     poses_json = {
         "scene": str(scene.scene_dir), "object": obj.name, "obj_id": obj.obj_id,
-        "sensor": cfg.sensor.name, "views": scene.view_stems, "checkpoint": str(ckpt),
+        "sensor": cfg.sensor.name, "views": scene.view_stems,
+        "checkpoint": None if ckpt is None else str(ckpt),
+        "keypoints": keypoints_label(kp_node), "keypoints_config": kp_node or {"name": "network"},
         "solver": OmegaConf.to_container(cfg.solver, resolve=True), "seconds": seconds,
         "timings_ms": est.timings_ms,
         "objects": [

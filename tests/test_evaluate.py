@@ -231,6 +231,33 @@ def test_symmetric_fusion_in_the_evaluation(robi_fixture, tmp_path, monkeypatch,
                     tmp_path / "bad")
 
 
+def test_oracle_keypoints_evaluate_every_object_without_a_checkpoint(robi_fixture, tmp_path,
+                                                                      fresh_cache):
+    """keypoints=oracle needs no checkpoint (object=null: every object with scenes), scores
+    100 % on exact keypoints, names the source in the title, and reports estimates per
+    valid GT; a typo in the oracle's options fails at composition."""
+    root, _, _ = robi_fixture
+    cfg = compose_eval([f"data.robi_root={root}", "workers=1", "solvers=[dkpmv,pnp_fusion]",
+                        "views=4", "keypoints=oracle", "keypoints.sigma_px=0.2",
+                        "keypoints.num_keypoints=64", f"checkpoints_dir={tmp_path / 'none'}"])
+    report = ev.evaluate(cfg, tmp_path / "out")
+    table = report.tables["dkpmv"]
+    assert list(table.rows) == ["gear"] and "zigzag" in table.meta["skipped"]
+    assert "no ensenso test scenes" in table.meta["skipped"]["zigzag"]
+    assert "keypoints=oracle σ0.2px" in table.title and table.meta["keypoints"] == "oracle σ0.2px"
+    assert table.meta["checkpoints"] == {"gear": None}
+    row = table.rows["gear"]
+    assert row["add"] == 100.0 and row["rt_5_10"] == 100.0 and row["match_r"] == 100.0
+    # 7 instances estimated (one of them not a valid GT) over 6 valid ones
+    assert row["est_per_gt"] == pytest.approx(7 / 6)
+    assert "| est/GT |" in table.to_markdown() and "| 1.17 |" in table.to_markdown()
+    (_, estimator, _, _), = ev._ESTIMATORS.values()
+    assert estimator.symmetries is not None  # gear is symmetric, the oracle labels with SAT
+    assert estimator.keypoint_source.object_name == "gear"
+    with pytest.raises(Exception, match="sigma"):
+        compose_eval(["keypoints=oracle", "keypoints.sigma=3"])
+
+
 @pytest.mark.slow
 def test_multiprocess_workers_match_in_process(robi_fixture, tmp_path, fresh_cache):
     """workers=2 (spawned processes) gives the same records as workers=1."""

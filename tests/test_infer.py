@@ -18,7 +18,7 @@ from integration_helpers import (
 )
 
 from dkpmv.geometry.transforms import invert_transform
-from dkpmv.infer import bop_rows, infer_scene
+from dkpmv.infer import bop_rows, infer_scene, register_configs
 from dkpmv.models import KeypointPredictor
 from dkpmv.objects import get_object
 from dkpmv.visualize import COLORS
@@ -37,6 +37,7 @@ def scene_fixture(tmp_path_factory):
 
 
 def compose_infer(overrides):
+    register_configs()
     with initialize_config_dir(config_dir=str(CONFIGS), version_base="1.3"):
         return compose("infer", overrides=overrides)
 
@@ -131,6 +132,26 @@ def test_tiny_checkpoint_end_to_end(scene_fixture, tmp_path):
     assert len(_parse_bop(out / "poses_bop.csv")) == 5 * len(res.estimate.objects)
     assert len(list(out.glob("overlay_view_*.png"))) == 5
     assert (out / "tracks.png").is_file() and (out / "poses.json").is_file()
+
+
+def test_oracle_keypoints_need_no_checkpoint(scene_fixture, tmp_path):
+    """keypoints=oracle: the object comes from the scene's folder (or object=), every
+    instance is found; the keypoint source is recorded."""
+    scene_dir, _, _ = scene_fixture
+    res = infer_scene(compose_infer([f"scene={scene_dir}", "keypoints=oracle",
+                                     "keypoints.sigma_px=0.2"]), tmp_path / "a")
+    assert res.status == ["correct"] * 3
+    poses = json.loads((tmp_path / "a" / "poses.json").read_text())
+    assert poses["object"] == "gear" and poses["checkpoint"] is None
+    assert poses["keypoints"] == "oracle σ0.2px"
+    res = infer_scene(compose_infer([f"scene={scene_dir}", "keypoints=oracle", "object=gear",
+                                     "views=3"]), tmp_path / "b")
+    assert len(res.estimate.objects) == 3
+    with pytest.raises(ValueError, match="object=<name>"):
+        infer_scene(compose_infer([f"scene={tmp_path / 'Scene_1'}", "keypoints=oracle"]),
+                    tmp_path / "c")
+    with pytest.raises(Exception, match="sigma"):
+        compose_infer([f"scene={scene_dir}", "keypoints=oracle", "keypoints.sigma=3"])
 
 
 def test_bad_arguments(scene_fixture, tmp_path):

@@ -56,6 +56,7 @@ class ResultTable:
         labels: column key -> header text (defaults to the key).
         meta: free-form run description stored in the JSON (detector, views, sensor, ...).
         decimals: digits shown in markdown and CSV.
+        column_decimals: per-column overrides of ``decimals`` (ratios, seconds).
         row_header: header of the first column ("Object"; "Solver" for comparisons).
         summary_row: append the ALL row (mean over rows); off when rows are alternatives
             (solvers, variants) rather than objects.
@@ -69,6 +70,7 @@ class ResultTable:
     decimals: int = 1
     row_header: str = "Object"
     summary_row: bool = True
+    column_decimals: dict[str, int] = field(default_factory=dict)
 
     def _rows_out(self) -> list[tuple[str, Mapping[str, float]]]:
         rows = list(self.rows.items())
@@ -80,8 +82,12 @@ class ResultTable:
             c: _nanmean([r.get(c, float("nan")) for r in self.rows.values()]) for c in self.columns
         }
 
-    def _fmt(self, v: float) -> str:
-        return "—" if v is None or math.isnan(v) else f"{v:.{self.decimals}f}"
+    def _decimals(self, column: str) -> int:
+        return int(self.column_decimals.get(column, self.decimals))
+
+    def _fmt(self, v: float, column: str | None = None) -> str:
+        d = self.decimals if column is None else self._decimals(column)
+        return "—" if v is None or math.isnan(v) else f"{v:.{d}f}"
 
     def to_markdown(self) -> str:
         head = [self.row_header] + [self.labels.get(c, c) for c in self.columns]
@@ -93,7 +99,7 @@ class ResultTable:
         ]
         for name, r in self._rows_out():
             cells = [f"**{name}**" if name == ALL_ROW else name]
-            cells += [self._fmt(r.get(c, float("nan"))) for c in self.columns]
+            cells += [self._fmt(r.get(c, float("nan")), c) for c in self.columns]
             lines.append("| " + " | ".join(cells) + " |")
         return "\n".join(lines) + "\n"
 
@@ -120,9 +126,8 @@ class ResultTable:
         w.writerow([self.row_header.lower()] + list(self.columns))
         for name, r in self._rows_out():
             vals = [r.get(c, float("nan")) for c in self.columns]
-            w.writerow(
-                [name] + ["" if math.isnan(v) else f"{v:.{self.decimals + 2}f}" for v in vals]
-            )
+            w.writerow([name] + ["" if math.isnan(v) else f"{v:.{self._decimals(c) + 2}f}"
+                                 for c, v in zip(self.columns, vals)])
         return buf.getvalue()
 
     def write(self, out_dir: str | os.PathLike, stem: str = "results") -> dict[str, Path]:
@@ -144,6 +149,7 @@ def table_from_accumulator(
     extra: Mapping[str, Mapping[str, float]] | None = None,
     extra_labels: Mapping[str, str] | None = None,
     meta: Mapping | None = None,
+    column_decimals: Mapping[str, int] | None = None,
 ) -> ResultTable:
     """A :class:`ResultTable` of recalls (%) per object from a :class:`RecallAccumulator`.
 
@@ -156,6 +162,7 @@ def table_from_accumulator(
             in %, seconds per scene); their keys are appended after the criteria.
         extra_labels: headers of the extra columns.
         meta: stored in the JSON.
+        column_decimals: digits of particular columns (default 1).
     """
     recalls = acc.recalls()
     names = list(objects) if objects is not None else list(recalls)
@@ -175,7 +182,8 @@ def table_from_accumulator(
     m.setdefault("n_valid", {n: acc.n_valid.get(n, 0) for n in names})
     m.setdefault("n_scenes", {n: acc.n_scenes.get(n, 0) for n in names})
     return ResultTable(
-        title=title, columns=crit_cols + extra_cols, rows=rows, labels=labels, meta=m
+        title=title, columns=crit_cols + extra_cols, rows=rows, labels=labels, meta=m,
+        column_decimals=dict(column_decimals or {}),
     )
 
 

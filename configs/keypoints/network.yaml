@@ -1,0 +1,7 @@
+# Keypoints from the trained KeypointNet-SAT checkpoint (checkpoint= / checkpoints_dir= of
+# the evaluation pick it). Schema dkpmv.oracle.NetworkKeypointsNode.
+defaults:
+  - network_schema
+  - _self_
+
+name: network
