@@ -9,11 +9,13 @@
 # Small on a CPU:   ... budget.max_steps=2000 budget.max_time_min=20
 # Where data is:    ... "extra_train=['data.root=/data/synth','model=full']" \
 #                       "extra_eval=['data.robi_root=/data/ROBI']"   (quote each override)
+# GT keypoints:     ... keypoints=oracle [keypoints.sigma_px=3 ...]   (no training at all)
 # Show the plan:    ... dry_run=true
 # All four:         python scripts/ablation.py -m ablation=sat,gnn,solver,views
 defaults:
   - ablations_schema
   - ablation: sat
+  - keypoints: null     # null = each evaluation's own (network); oracle = configs/keypoints/oracle.yaml
   - _self_
 
 budget:

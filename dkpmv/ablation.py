@@ -15,9 +15,11 @@ of override values (:func:`expand_variants`). For every variant the runner
    validation keypoint errors from the training run's ``metrics.json``,
 
 and writes ``<out>/results.{md,json,csv}`` (atomically, after every variant, so a killed
-run leaves the table of what it finished). Configs are composed with ``hydra.compose``;
-budget overrides (``budget.max_steps`` / ``budget.max_time_min``) are appended to every
-training so the same command runs small on a CPU and in full on a GPU.
+run leaves the table of what it finished). A variant whose evaluation uses the ground-truth
+keypoint oracle (``keypoints=oracle`` on the runner's command line, or in the variant's
+evaluation overrides) is not trained: it needs no checkpoint. Configs are composed with
+``hydra.compose``; budget overrides (``budget.max_steps`` / ``budget.max_time_min``) are
+appended to every training so the same command runs small on a CPU and in full on a GPU.
 
 Tables: ``ablation=sat`` (Table III), ``ablation=gnn`` (Table IV), ``ablation=solver``
 (Table V), ``ablation=views`` (4 vs 8 views).
@@ -54,6 +56,7 @@ __all__ = [
     "expand_variants",
     "train_key",
     "budget_overrides",
+    "keypoints_overrides",
     "read_training_metrics",
     "assemble_rows",
     "write_table",
@@ -66,12 +69,13 @@ __all__ = [
 CONFIG_DIR = Path(__file__).resolve().parents[1] / "configs"
 TARGETS = ("train", "eval")
 #: ALL-row columns of the evaluation tables that go into the ablation table.
-EVAL_COLUMNS = ("add", "rt_5_10", "rt_2_3", "match_p", "match_r")
+EVAL_COLUMNS = ("add", "rt_5_10", "rt_2_3", "match_p", "match_r", "est_per_gt")
 #: Validation metrics (``metrics.json`` "final") that go into the ablation table.
 VAL_COLUMNS = ("err_px_mean", "err_px_median", "sym_err_px_mean", "within_1_cell")
 LABELS = {
     "add": "ADD", "rt_5_10": "(5mm,10°)", "rt_2_3": "(2mm,3°)", "match_p": "match P",
-    "match_r": "match R", "err_px_mean": "val err px", "err_px_median": "val med px",
+    "match_r": "match R", "est_per_gt": "est/GT", "err_px_mean": "val err px",
+    "err_px_median": "val med px",
     "sym_err_px_mean": "val sym err px", "within_1_cell": "val ≤1 cell", "step": "steps",
 }
 
@@ -159,6 +163,9 @@ class AblationRunConfig:
         out_root: outputs go to ``<out_root>/<ablation.name>``.
         extra_train, extra_eval: overrides added to every training / evaluation (data
             roots, ``trainer.device``, ``workers`` ...), after the ablation's common ones.
+        keypoints: None, or a ``configs/keypoints`` node (``keypoints=oracle
+            keypoints.sigma_px=3``) given to every evaluation (after ``extra_eval``); with
+            the oracle no variant is trained.
         retrain: train again even where a finished run exists (into the same folder).
         reevaluate: evaluate again even where the tables exist.
         dry_run: only print the expanded variants and where they would go.
@@ -169,6 +176,7 @@ class AblationRunConfig:
     out_root: str = "outputs/ablation"
     extra_train: list[str] = field(default_factory=list)
     extra_eval: list[str] = field(default_factory=list)
+    keypoints: Any = None
     retrain: bool = False
     reevaluate: bool = False
     dry_run: bool = False
@@ -176,7 +184,7 @@ class AblationRunConfig:
 
 def register_configs() -> None:
     """Register the runner schema (``ablations_schema``) and ``ablation/schema``, plus the
-    train/eval/model schemas the composed configs need."""
+    train/eval/model/keypoints schemas the composed configs need."""
     from hydra.core.config_store import ConfigStore
 
     from dkpmv.evaluate import register_configs as register_eval
@@ -292,6 +300,26 @@ def budget_overrides(budget: Any) -> list[str]:
     return [f"{keys[k]}={b[k]}" for k in keys if b.get(k) is not None]
 
 
+def keypoints_overrides(node: Any) -> list[str]:
+    """Evaluation overrides selecting a ``configs/keypoints`` node: ``keypoints=<name>``
+    then ``keypoints.<key>=<value>`` for its other keys (none for a None node)."""
+    d = _plain(node)
+    if not d:
+        return []
+    name = str(d.get("name") or "")
+    if not name:
+        raise ValueError(f"keypoints: expected a configs/keypoints node with a name, got {d!r}")
+    return [f"keypoints={name}"] + [f"keypoints.{k}={_format_value(v)}"
+                                    for k, v in d.items() if k != "name"]
+
+
+def _uses_oracle(v: Variant) -> bool:
+    """Whether the variant's evaluation uses the keypoint oracle (then it is not trained)."""
+    from dkpmv.evaluate import is_oracle
+
+    return is_oracle(compose_config("eval_robi", v.eval).get("keypoints"))
+
+
 # -------------------------------------------------------------------------------- rows
 @dataclass
 class AblationRow:
@@ -373,7 +401,8 @@ def write_table(rows: Sequence[AblationRow], out_dir: str | Path, title: str, me
     for r in rows:
         cells = [r.label, r.solver]
         cells += [_fmt(r.metrics.get(c, float("nan")), 0 if c == "step" else
-                       (3 if c == "within_1_cell" else (2 if c in VAL_COLUMNS else 1)))
+                       (3 if c == "within_1_cell" else
+                        (2 if c in VAL_COLUMNS or c == "est_per_gt" else 1)))
                   for c in cols]
         md.append("| " + " | ".join(cells) + " |")
     paper = meta.get("paper")
@@ -441,13 +470,15 @@ def _train_variant(v: Variant, train_dir: Path, retrain: bool) -> None:
     train(cfg, run_dir=train_dir)
 
 
-def _evaluate_variant(v: Variant, train_dir: Path, eval_dir: Path, reevaluate: bool) -> None:
+def _evaluate_variant(v: Variant, train_dir: Path | None, eval_dir: Path, reevaluate: bool
+                      ) -> None:
+    """Evaluate a variant with its training's checkpoint (``train_dir`` None: the oracle)."""
     from dkpmv.evaluate import evaluate
 
-    overrides = [*v.eval, f"checkpoint={train_dir}"]
+    overrides = list(v.eval) if train_dir is None else [*v.eval, f"checkpoint={train_dir}"]
     stamp = eval_dir / "ablation_variant.json"
-    record = {"eval": overrides, "train_dir": str(train_dir),
-              "checkpoint_mtime": _checkpoint_mtime(train_dir)}
+    record = {"eval": overrides, "train_dir": None if train_dir is None else str(train_dir),
+              "checkpoint_mtime": None if train_dir is None else _checkpoint_mtime(train_dir)}
     if (not reevaluate and (eval_dir / "solvers.json").is_file() and stamp.is_file()
             and json.loads(stamp.read_text()) == record):
         log.info("%s: already evaluated in %s, skipping", v.name, eval_dir)
@@ -473,15 +504,25 @@ def run_ablation(cfg: Any, progress: bool = True) -> AblationResult:
         raise ValueError("ablation: expected an ablation config (ablation=sat|gnn|solver|views)")
     out_dir = Path(str(cfg.out_root)) / spec["name"]
     variants = expand_variants(spec, list(cfg.get("extra_train") or []),
-                               list(cfg.get("extra_eval") or []), budget_overrides(cfg.budget))
+                               [*(cfg.get("extra_eval") or []),
+                                *keypoints_overrides(cfg.get("keypoints"))],
+                               budget_overrides(cfg.budget))
+    oracle = {v.name: _uses_oracle(v) for v in variants}
     title = spec.get("title") or spec["name"]
+    if cfg.get("keypoints") is not None:
+        from dkpmv.evaluate import keypoints_label
+
+        title += f" — keypoints={keypoints_label(_plain(cfg.keypoints))}"
     meta = {"ablation": spec["name"], "object": spec.get("object"), "paper": spec.get("paper"),
+            "keypoints": _plain(cfg.get("keypoints")),
             "budget": _plain(cfg.budget),
             "variants": [{"name": v.name, "train": list(v.train), "eval": list(v.eval),
                           "train_dir": str(out_dir / "train" / v.train_key)} for v in variants]}
     if cfg.get("dry_run"):
         for v in variants:
-            print(f"{v.name}\n  train -> {out_dir / 'train' / v.train_key}: {' '.join(v.train)}"
+            train = ("(none: keypoints=oracle)" if oracle[v.name] else
+                     f"-> {out_dir / 'train' / v.train_key}: {' '.join(v.train)}")
+            print(f"{v.name}\n  train {train}"
                   f"\n  eval  -> {out_dir / 'eval' / v.name}: {' '.join(v.eval)}")
         return AblationResult([], {}, variants, out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -490,8 +531,8 @@ def run_ablation(cfg: Any, progress: bool = True) -> AblationResult:
     bar = tqdm(variants, desc=f"ablation {spec['name']}", unit="variant", disable=not progress)
     for v in bar:
         bar.set_postfix_str(v.name)
-        train_dir = out_dir / "train" / v.train_key
-        if v.train_key not in trained:  # a shared model is (re)trained once per run
+        train_dir = None if oracle[v.name] else out_dir / "train" / v.train_key
+        if train_dir is not None and v.train_key not in trained:  # shared models: once
             _train_variant(v, train_dir, bool(cfg.get("retrain")))
             trained.add(v.train_key)
         _evaluate_variant(v, train_dir, out_dir / "eval" / v.name, bool(cfg.get("reevaluate")))

@@ -113,6 +113,36 @@ def test_table_assembly(tmp_path):
     assert data["rows"][0]["metrics"]["rt_2_3"] is None and len(data["rows"]) == 3
 
 
+def test_oracle_keypoints_skip_training(tmp_path):
+    """``ablation=solver keypoints=oracle``: nothing is trained, every solver is evaluated
+    on the oracle's keypoints, a rerun re-evaluates nothing."""
+    from integration_helpers import make_scene, write_robi_scene
+
+    robi = tmp_path / "robi"
+    write_robi_scene(robi, "Gear", make_scene(3, 5, np.random.default_rng(2), scene_number=1))
+    overrides = ["ablation=solver", "keypoints=oracle", "keypoints.sigma_px=0.3",
+                 "keypoints.num_keypoints=64", f"out_root={tmp_path / 'out'}",
+                 f"extra_eval=['data.robi_root={robi}','workers=1']"]
+    dry = run_ablation(compose_runner(overrides + ["dry_run=true"]), progress=False)
+    v, = dry.variants
+    k = v.eval.index("keypoints=oracle")
+    assert v.eval[k + 1] == "keypoints.sat=true" and "keypoints.sigma_px=0.3" in v.eval
+    res = run_ablation(compose_runner(overrides), progress=False)
+    out = tmp_path / "out" / "solver"
+    assert not (out / "train").exists()
+    assert [r.solver for r in res.rows] == ["dkpmv", "dkpmv_no_refine", "min3p",
+                                            "min3p_refine", "pnp_fusion", "pnp_fusion_refine"]
+    assert res.rows[0].metrics["rt_5_10"] == 100.0 and np.isnan(res.rows[0].metrics["step"])
+    assert res.rows[0].metrics["est_per_gt"] == 1.0
+    assert "keypoints=oracle σ0.3px" in res.files["markdown"].read_text().splitlines()[0]
+    solvers = json.loads((out / "eval" / "all_solvers" / "solvers.json").read_text())
+    assert solvers["meta"]["keypoints"] == "oracle σ0.3px"
+    stamp = out / "eval" / "all_solvers" / "solvers.json"
+    before = stamp.stat().st_mtime_ns
+    run_ablation(compose_runner(overrides), progress=False)
+    assert stamp.stat().st_mtime_ns == before
+
+
 @pytest.mark.slow
 def test_tiny_budget_run_trains_evaluates_and_resumes(tmp_path):
     """ablation=views with 2 training steps: one shared training, two evaluations, a table;
