@@ -28,6 +28,7 @@ TOP_LEVEL = {
     "render_synthetic": "render_synthetic.py",
     "ablations": "ablation.py",
     "bench_solver": "bench_solver.py",
+    "ladder": "ladder.py",
 }
 
 
