@@ -12,7 +12,7 @@ import numpy as np
 from dkpmv.geometry.camera import check_intrinsics
 from dkpmv.geometry.transforms import check_transforms
 
-__all__ = ["skew", "fundamental_from_cameras", "sampson_distance"]
+__all__ = ["skew", "fundamental_from_cameras", "sampson_distance", "pairwise_sampson_distance"]
 
 
 def skew(v: np.ndarray) -> np.ndarray:
@@ -83,3 +83,34 @@ def sampson_distance(F: np.ndarray, x_a: np.ndarray, x_b: np.ndarray) -> np.ndar
     den = np.sqrt(Fxa[..., 0] ** 2 + Fxa[..., 1] ** 2 + Ftxb[..., 0] ** 2 + Ftxb[..., 1] ** 2)
     with np.errstate(divide="ignore", invalid="ignore"):
         return num / den
+
+
+def pairwise_sampson_distance(F: np.ndarray, x_a: np.ndarray, x_b: np.ndarray) -> np.ndarray:
+    """Sampson distances (A, B, N), px, between every pair of A keypoint sets in view a and
+    B keypoint sets in view b: entry (i, j, n) is :func:`sampson_distance` of x_a[i, n] and
+    x_b[j, n].
+
+    The epipolar lines are computed once per point (not once per pair), so the cost is
+    A·B·N multiply-adds; this is the all-pairs form the instance matcher needs.
+
+    Args:
+        F: (3, 3) fundamental matrix F_ba (x_b^T F x_a = 0).
+        x_a: (A, N, 2) and x_b: (B, N, 2) pixels.
+    """
+    F = np.asarray(F, dtype=np.float64)
+    x_a = np.asarray(x_a, dtype=np.float64)
+    x_b = np.asarray(x_b, dtype=np.float64)
+    if F.shape != (3, 3):
+        raise ValueError(f"F: expected shape (3, 3), got {F.shape}")
+    if x_a.ndim != 3 or x_a.shape[-1] != 2 or x_b.ndim != 3 or x_b.shape[1:] != x_a.shape[1:]:
+        raise ValueError(f"x_a, x_b: expected (A, N, 2) and (B, N, 2), got {x_a.shape} and "
+                         f"{x_b.shape}")
+    l_b = x_a @ F[:, :2].T + F[:, 2]  # (A, N, 3) epipolar lines in b of the points of a
+    l_a = x_b @ F[:2, :] + F[2, :]  # (B, N, 3) epipolar lines in a of the points of b
+    num = (l_b[:, None, :, 0] * x_b[None, :, :, 0] + l_b[:, None, :, 1] * x_b[None, :, :, 1]
+           + l_b[:, None, :, 2])
+    den = (l_b[..., 0] ** 2 + l_b[..., 1] ** 2)[:, None] + (l_a[..., 0] ** 2
+                                                            + l_a[..., 1] ** 2)[None]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.abs(num) / np.sqrt(den)
+

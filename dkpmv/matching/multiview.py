@@ -47,7 +47,7 @@ import numpy as np
 from scipy.optimize import linear_sum_assignment
 
 from dkpmv.geometry.camera import camera_centers, check_intrinsics, project_world_points
-from dkpmv.geometry.epipolar import fundamental_from_cameras, sampson_distance
+from dkpmv.geometry.epipolar import fundamental_from_cameras, pairwise_sampson_distance
 from dkpmv.geometry.transforms import check_transforms
 
 __all__ = [
@@ -111,6 +111,13 @@ class MatchingConfig:
             at a fixed pixel value. Off = the fixed values.
         adaptive_factor: gate in multiples of the noise scale.
         max_threshold_scale: the most the gates may widen.
+        candidate_elements: (symmetric objects, candidate scoring) how many of a
+            candidate's symmetry relabellings get the re-triangulated cost: those whose
+            keypoints best fit the track's current points by plain reprojection (the
+            others, up to 26 for the Gear, are not scored).
+        repair: after construction, eject members that disagree with the rest of their
+            track and offer every unmatched detection to the tracks that
+            lack its view, so wrong seeds and fragments are fixed (``_repair_tracks``).
     """
 
     sampson_threshold_px: float = 6.0
@@ -128,8 +135,13 @@ class MatchingConfig:
     adaptive_thresholds: bool = True
     adaptive_factor: float = 3.0
     max_threshold_scale: float = 4.0
+    candidate_elements: int = 2
+    repair: bool = True
 
     def __post_init__(self) -> None:
+        if self.candidate_elements < 1:
+            raise ValueError("MatchingConfig.candidate_elements: expected >= 1, got "
+                             f"{self.candidate_elements}")
         if self.adaptive_factor <= 0 or self.max_threshold_scale < 1.0:
             raise ValueError("MatchingConfig: expected adaptive_factor > 0 and "
                              f"max_threshold_scale >= 1, got {self.adaptive_factor}, "
@@ -257,11 +269,8 @@ def pair_sampson_distances(
         F_vu: (3, 3) with x_v^T F_vu x_u = 0.
         min_common: pairs with fewer co-visible keypoints get inf.
     """
-    A, B = kp_u.shape[0], kp_v.shape[0]
-    N = kp_u.shape[1]
-    xu = np.broadcast_to(kp_u[:, None], (A, B, N, 2))
-    xv = np.broadcast_to(kp_v[None], (A, B, N, 2))
-    d = sampson_distance(F_vu, xu, xv)  # (A, B, N)
+    d = pairwise_sampson_distance(F_vu, np.where(vis_u[..., None], kp_u, 0.0),
+                                  np.where(vis_v[..., None], kp_v, 0.0))  # (A, B, N)
     return _reduce(d, vis_u[:, None] & vis_v[None], statistic, min_common)
 
 
@@ -351,15 +360,16 @@ def _normal_matrices(
     return Q * vis[..., None, None]
 
 
-def _track_normals(member_rows, Qv, viss, N) -> tuple[np.ndarray, np.ndarray]:
+def _track_normals(member_rows, normals, viss, N) -> tuple[np.ndarray, np.ndarray]:
     """Summed normal matrices (T, N, 4, 4) and view counts (T, N) of tracks' members
-    ({view: row} each)."""
+    ({view: row} each); ``normals(w, rows)`` gives view w's rows' matrices."""
     Q = np.zeros((len(member_rows), N, 4, 4))
     n = np.zeros((len(member_rows), N), dtype=np.int64)
-    for a, r in enumerate(member_rows):
-        for w, row in r.items():
-            Q[a] += Qv[w][row]
-            n[a] += viss[w][row]
+    for w in sorted({w for r in member_rows for w in r}):
+        a = np.array([k for k, r in enumerate(member_rows) if w in r])
+        rows = np.array([member_rows[k][w] for k in a])
+        Q[a] += normals(w, rows)
+        n[a] += viss[w][rows]
     return Q, n
 
 
@@ -426,23 +436,36 @@ def candidate_reprojection_costs(
     """
     if Q_candidates is None:
         Q_candidates = _normal_matrices(kp_w, vis_w, K_w, T_w)
+    aligned = None
+    if members is not None:  # member arrays aligned with the (T, F) leading dims
+        kp_m, vis_m, K_m, T_m = members
+        aligned = (kp_m[:, None], vis_m[:, None], K_m, T_m)
+    err, ok = _retriangulated_errors(Q_track[:, None], n_track[:, None], kp_w[None],
+                                     vis_w[None], Q_candidates[None], K_w, T_w, aligned)
+    return _reduce(err, ok, statistic, min_common)
+
+
+def _retriangulated_errors(Q_track, n_track, kp_w, vis_w, Q_cand, K_w, T_w, members=None):
+    """Per-keypoint errors (..., N) of :func:`candidate_reprojection_costs` for broadcast
+    leading dims: Q_track (..., N, 4, 4), n_track (..., N), kp_w (..., N, 2), vis_w and
+    Q_cand likewise; ``members`` = (kp (..., W, N, 2), vis (..., W, N), K (W, 3, 3),
+    T (W, 4, 4)) or None. Returns ``(err, ok)``."""
     vis_w = vis_w & np.all(np.isfinite(kp_w), axis=-1)
     # Only the symmetric 3x3 block and the last column are needed (x_h = [X, 1]).
-    M = Q_track[:, None, :, :3, :3] + Q_candidates[None, :, :, :3, :3]  # (T, F, N, 3, 3)
-    b = -(Q_track[:, None, :, :3, 3] + Q_candidates[None, :, :, :3, 3])  # (T, F, N, 3)
-    ok = (n_track[:, None] >= 1) & vis_w[None]  # (T, F, N): two or more views
+    M = Q_track[..., :3, :3] + Q_cand[..., :3, :3]
+    b = -(Q_track[..., :3, 3] + Q_cand[..., :3, 3])
+    ok = (n_track >= 1) & vis_w  # two or more views
     X = _solve3(M, b)
-    Tn, Fn, N, _ = X.shape
     R, t = T_w[:3, :3], T_w[:3, 3]
     with np.errstate(divide="ignore", invalid="ignore"):
         xc = X @ R.T + t
         z = xc[..., 2]
         u = K_w[0, 0] * xc[..., 0] / z + K_w[0, 1] * xc[..., 1] / z + K_w[0, 2]
         v = K_w[1, 1] * xc[..., 1] / z + K_w[1, 2]
-        err = np.hypot(u - kp_w[None, ..., 0], v - kp_w[None, ..., 1])
+        err = np.hypot(u - kp_w[..., 0], v - kp_w[..., 1])
         if members is not None:
             kp_m, vis_m, K_m, T_m = members
-            for k in range(kp_m.shape[1]):
+            for k in range(kp_m.shape[-3]):
                 xm = X @ T_m[k, :3, :3].T + T_m[k, :3, 3]
                 um = (
                     K_m[k, 0, 0] * xm[..., 0] / xm[..., 2]
@@ -450,11 +473,10 @@ def candidate_reprojection_costs(
                     + K_m[k, 0, 2]
                 )
                 vm = K_m[k, 1, 1] * xm[..., 1] / xm[..., 2] + K_m[k, 1, 2]
-                em = np.hypot(um - kp_m[:, None, k, :, 0], vm - kp_m[:, None, k, :, 1])
-                em = np.where(vis_m[:, None, k], em, 0.0)
+                em = np.hypot(um - kp_m[..., k, :, 0], vm - kp_m[..., k, :, 1])
+                em = np.where(vis_m[..., k, :], em, 0.0)
                 err = np.maximum(err, np.where(np.isfinite(em), em, np.inf))
-    ok &= z > 0
-    return _reduce(err, ok, statistic, min_common)
+    return err, ok & (z > 0)
 
 
 def _assign(cost: np.ndarray, threshold: float, method: str) -> np.ndarray:
@@ -630,7 +652,23 @@ def match_instances(
         pairs = pairs[:1]
     N = kpR[active[0]].shape[1] if active else 0
     plain = not cfg.candidate_triangulation
-    Qv = [] if plain else [_normal_matrices(kpR[v], visR[v], K[v], T_cw[v]) for v in range(V)]
+    Q_cache = [np.zeros((0,)) for _ in range(V)]
+    Q_have = [np.zeros(len(kpR[v]), dtype=bool) for v in range(V)]
+
+    def normals(w: int, rows: np.ndarray) -> np.ndarray:
+        """DLT normal matrices (*rows.shape, N, 4, 4) of view w's relabelled rows (computed
+        once per row: members are scored against every further view)."""
+        if Q_cache[w].size == 0:
+            Q_cache[w] = np.zeros((len(kpR[w]), N, 4, 4))
+        todo = np.unique(rows[~Q_have[w][rows]])
+        if todo.size:
+            Q_cache[w][todo] = _normal_matrices(kpR[w][todo], visR[w][todo], K[w], T_cw[w])
+            Q_have[w][todo] = True
+        return Q_cache[w][rows]
+
+    extents = [_instance_extents(kps_all[v], viss_all[v]) for v in range(V)]
+    centres = [e[0] for e in extents]
+    radii = [e[1] for e in extents]
     seed_thr, join_thr = cfg.sampson_threshold_px, cfg.reprojection_threshold_px
     noise_px = None
 
@@ -687,24 +725,43 @@ def match_instances(
             free_w = np.flatnonzero(assignment[w] < 0)
             if free_w.size == 0:
                 continue
-            rows_w = (free_w[:, None] * M + np.arange(M)).reshape(-1)
+            rows_w = (free_w[:, None] * M + np.arange(M)).reshape(-1)  # (F * M,)
             member_rows = [rows(tracks[t].members, tracks[t].relabeling) for t in new]
             if not plain:
-                Q, n_seen = _track_normals(member_rows, Qv, visR, N)
-                CM = candidate_reprojection_costs(
-                    Q,
-                    n_seen,
-                    kpR[w][rows_w],
-                    visR[w][rows_w],
-                    K[w],
-                    T_cw[w],
-                    cfg.min_common_keypoints,
-                    cfg.reduction,
-                    Q_candidates=Qv[w][rows_w],
-                    members=_member_arrays(member_rows, kpR, visR, K, T_cw, N)
-                    if cfg.worst_view
-                    else None,
-                )
+                Q, n_seen = _track_normals(member_rows, normals, visR, N)
+                # The relabelling of each (track, candidate): the element whose keypoints
+                # best satisfy the epipolar constraints with the two seed members (cheap
+                # and depth-free); then one re-triangulated cost per pair, not M.
+                t_idx, f_idx = np.nonzero(_epipolar_candidates(
+                    tracks, new, (u, v), w, free_w, centres, radii, K, T_cw, join_thr))
+                # Relabellings worth the re-triangulated cost: the k that best fit the
+                # track's current points by plain reprojection (a poorly known depth shifts
+                # the pattern, it does not change which element fits it).
+                rows_all = free_w[f_idx, None] * M + np.arange(M)  # (P, M)
+                if M > cfg.candidate_elements:
+                    X = _solve3(Q[..., :3, :3], -Q[..., :3, 3])  # (T, N, 3) current points
+                    X[n_seen < 2] = np.nan
+                    plain_cost = _paired_reprojection(X[t_idx], kpR[w][rows_all],
+                                                      visR[w][rows_all], K[w], T_cw[w], cfg)
+                    k = cfg.candidate_elements
+                    top = np.argsort(plain_cost, axis=1, kind="stable")[:, :k]
+                    rows_p = np.take_along_axis(rows_all, top, axis=1)
+                else:
+                    rows_p = rows_all
+                aligned = None
+                if cfg.worst_view:
+                    kp_m, vis_m, K_m, T_m = _member_arrays(member_rows, kpR, visR, K, T_cw, N)
+                    aligned = (kp_m[t_idx, None], vis_m[t_idx, None], K_m, T_m)
+                err, ok = _retriangulated_errors(
+                    Q[t_idx, None], n_seen[t_idx, None], kpR[w][rows_p], visR[w][rows_p],
+                    normals(w, rows_p), K[w], T_cw[w], aligned)
+                CP = _reduce(err, ok, cfg.reduction, cfg.min_common_keypoints)  # (P, k)
+                C = np.full((len(new), free_w.size), np.inf)
+                elem_w = np.zeros((len(new), free_w.size), dtype=np.int64)
+                if len(t_idx):
+                    best = np.argmin(CP, axis=1)
+                    C[t_idx, f_idx] = CP[np.arange(len(t_idx)), best]
+                    elem_w[t_idx, f_idx] = rows_p[np.arange(len(t_idx)), best] % M
             else:
                 CM = reprojection_costs(
                     points,
@@ -714,10 +771,9 @@ def match_instances(
                     T_cw[w],
                     cfg.min_common_keypoints,
                     cfg.reduction,
-                )
-            CM = CM.reshape(len(new), free_w.size, M)
-            elem_w = np.argmin(CM, axis=2)
-            C = np.take_along_axis(CM, elem_w[..., None], axis=2)[..., 0]
+                ).reshape(len(new), free_w.size, M)
+                elem_w = np.argmin(CM, axis=2)
+                C = np.take_along_axis(CM, elem_w[..., None], axis=2)[..., 0]
             joined = _assign(C, join_thr, cfg.assignment)
             for r, c in joined:
                 tid = new[int(r)]
@@ -730,6 +786,9 @@ def match_instances(
                 points = _triangulate(
                     [rows(tracks[t].members, tracks[t].relabeling) for t in new],
                     kpR, visR, K, T_cw, N)
+    if cfg.repair and not plain and tracks:
+        tracks = _repair_tracks(tracks, assignment, M, kpR, visR, normals, K, T_cw, N,
+                                join_thr, cfg)
     if tracks:  # final points from every member of every track, one batched DLT
         full = [_relabel(kps_all[v], viss_all[v], perm, None) for v in range(V)]
         pts = _triangulate([rows(t.members, t.relabeling) for t in tracks],
@@ -739,6 +798,117 @@ def match_instances(
     timings = {"total": (time.perf_counter() - t0) * 1e3}
     return MatchResult(tracks, assignment, timings,
                        thresholds_px=(float(seed_thr), float(join_thr)), noise_px=noise_px)
+
+
+def _repair_tracks(tracks, assignment, M, kpR, visR, normals, K, T_cw, N, join_thr, cfg
+                   ) -> list[Track]:
+    """Fix what the greedy, seed-pair-first construction gets wrong (in place on
+    ``assignment``; returns the new track list):
+
+    1. every member of a track with 3+ members is checked against the track's points
+       (triangulated from all members, as a candidate is scored when it joins; the
+       configured statistic); members above ``join_thr`` are ejected (a wrong seed: a
+       neighbour on the same epipolar line of the closest view pair);
+    2. tracks left with two members are dissolved, and every detection in no track is
+       offered to every track that lacks its view (re-triangulated cost over all
+       relabellings, one-to-one per view under ``join_thr``), so a fragment of an object
+       joins the object's main track;
+    3. a dissolved pair whose two detections found no track is restored.
+    """
+    def rows_of(t: Track) -> dict[int, int]:
+        return {w: i * M + t.relabeling[w] for w, i in t.members.items()}
+
+    for t in tracks:
+        if len(t.members) < 3:
+            continue
+        r = rows_of(t)
+        views = sorted(r)
+        Q, n = _track_normals([r], normals, visR, N)
+        X = _solve3(Q[..., :3, :3], -Q[..., :3, 3])  # (1, N, 3) from every member
+        X[n < 2] = np.nan
+        for w in views:
+            err = _paired_reprojection(X, kpR[w][r[w]][None, None],
+                                       visR[w][r[w]][None, None], K[w], T_cw[w], cfg)
+            if not err[0, 0] <= join_thr:
+                assignment[w][t.members.pop(w)] = -1
+                t.relabeling.pop(w)
+                t.costs_px.pop(w, None)
+    pairs = [t for t in tracks if len(t.members) == 2]
+    for t in pairs:
+        for w, i in t.members.items():
+            assignment[w][i] = -1
+    tracks = [t for t in tracks if len(t.members) >= 3]
+    for w in range(len(assignment)):
+        free_w = np.flatnonzero(assignment[w] < 0)
+        open_t = [k for k, t in enumerate(tracks) if w not in t.members]
+        if free_w.size == 0 or not open_t:
+            continue
+        member_rows = [rows_of(tracks[k]) for k in open_t]
+        Q, n_seen = _track_normals(member_rows, normals, visR, N)
+        rows_w = free_w[:, None] * M + np.arange(M)  # (F, M)
+        err, ok = _retriangulated_errors(Q[:, None, None], n_seen[:, None, None],
+                                         kpR[w][rows_w][None], visR[w][rows_w][None],
+                                         normals(w, rows_w)[None], K[w], T_cw[w])
+        CM = _reduce(err, ok, cfg.reduction, cfg.min_common_keypoints)  # (T, F, M)
+        elem = np.argmin(CM, axis=2)
+        C = np.take_along_axis(CM, elem[..., None], axis=2)[..., 0]
+        for a, c in _assign(C, join_thr, cfg.assignment):
+            t = tracks[open_t[int(a)]]
+            inst = int(free_w[c])
+            t.members[w] = inst
+            t.relabeling[w] = int(elem[a, c])
+            t.costs_px[w] = float(C[a, c])
+            assignment[w][inst] = open_t[int(a)]
+    for t in pairs:
+        if all(assignment[w][i] < 0 for w, i in t.members.items()):
+            tracks.append(t)
+    # Renumber: the assignment is the tracks' membership.
+    for a in assignment:
+        a[:] = -1
+    for k, t in enumerate(tracks):
+        for w, i in t.members.items():
+            assignment[w][i] = k
+    return tracks
+
+
+def _paired_reprojection(X, kp, vis, K_w, T_w, cfg) -> np.ndarray:
+    """(P, M) reduced reprojection error (px) of P tracks' points X (P, N, 3) in view w
+    against their candidates' M relabellings kp (P, M, N, 2), vis (P, M, N)."""
+    uv, z = project_world_points(X.reshape(-1, 3), K_w[None], T_w[None])
+    uv = uv.reshape(X.shape[0], 1, X.shape[1], 2)
+    known = (np.all(np.isfinite(uv), axis=-1) & (z.reshape(uv.shape[:3]) > 0))
+    err = np.hypot(uv[..., 0] - kp[..., 0], uv[..., 1] - kp[..., 1])
+    return _reduce(err, known & vis, cfg.reduction, cfg.min_common_keypoints)
+
+
+def _instance_extents(kp: np.ndarray, vis: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Centre (I, 2) and radius (I,) px of each instance's visible keypoints (NaN, 0 when
+    none is visible): the object-level cue of :func:`_epipolar_candidates`."""
+    n = vis.sum(axis=1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        c = np.where(vis[..., None], kp, 0.0).sum(axis=1) / n[:, None]
+        r = np.where(vis, np.linalg.norm(kp - c[:, None], axis=-1), 0.0).max(axis=1,
+                                                                               initial=0.0)
+    return c, r
+
+
+def _epipolar_candidates(tracks, ids, seed_views, w, free_w, centres, radii, K, T_cw,
+                         margin_px: float) -> np.ndarray:
+    """(T, F) bool: the free instances of view w that may belong to each track seeded by
+    ``seed_views``: the epipolar (Sampson) distance between the instance's keypoint centre
+    and each seed member's is below the two parts' image radii plus ``margin_px``.
+
+    Label-free (a relabelling permutes keypoints, not their centre) and loose on purpose
+    (occlusion moves a visible centre by up to a radius); it only spares the
+    re-triangulated cost of instances that cannot be the object."""
+    ok = np.ones((len(ids), free_w.size), dtype=bool)
+    c_w, r_w = centres[w][free_w], radii[w][free_w]
+    for s in seed_views:
+        inst = np.array([tracks[t].members[s] for t in ids])
+        F_ws = fundamental_from_cameras(K[s], T_cw[s], K[w], T_cw[w])
+        d = pairwise_sampson_distance(F_ws, centres[s][inst, None], c_w[:, None])[..., 0]
+        ok &= ~(d > radii[s][inst, None] + r_w[None] + margin_px)  # NaN centres pass
+    return ok
 
 
 def _member_arrays(member_rows, kps, viss, K, T_cw, N):

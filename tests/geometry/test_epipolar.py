@@ -53,3 +53,18 @@ def test_fundamental_batched_and_shape_errors():
         fundamental_from_cameras(np.eye(2), T[0], K[1], T[1])
     with pytest.raises(ValueError, match="x_a, x_b"):
         sampson_distance(F[0], np.zeros((4, 2)), np.zeros((5, 2)))
+
+
+def test_pairwise_sampson_matches_the_elementwise_form():
+    from dkpmv.geometry.epipolar import pairwise_sampson_distance
+
+    rng = np.random.default_rng(3)
+    F = rng.normal(size=(3, 3))
+    xa = rng.uniform(0, 640, (4, 7, 2))
+    xb = rng.uniform(0, 640, (5, 7, 2))
+    D = pairwise_sampson_distance(F, xa, xb)
+    ref = sampson_distance(F, np.broadcast_to(xa[:, None], (4, 5, 7, 2)),
+                           np.broadcast_to(xb[None], (4, 5, 7, 2)))
+    np.testing.assert_allclose(D, ref, rtol=1e-10)
+    with pytest.raises(ValueError, match="x_a, x_b"):
+        pairwise_sampson_distance(F, xa, xb[:, :3])
