@@ -18,8 +18,8 @@ config:
   refine: true
   refine_tau_px: null
   refine_rounds: 2
-  refine_coarse_observations: 256
-  refine_coarse_steps: 2
+  refine_coarse_observations: 0
+  refine_coarse_steps: 0
   loss: huber
   f_scale_px: 2.0
   max_nfev: 30

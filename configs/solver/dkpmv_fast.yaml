@@ -1,4 +1,4 @@
-# DKPMV with a single stage-3 round (no tau1 re-gate): ~1.5 ms faster at 256 keypoints,
+# DKPMV with a single stage-3 round (no re-gate around the refined pose): faster,
 # slightly less accurate under structured errors (see docs/benchmarks.md).
 defaults:
   - dkpmv

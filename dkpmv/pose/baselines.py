@@ -107,12 +107,14 @@ def _finish(obs, P, G, T, cfg_refine: bool, stage3: SolverConfig, timings, t_sta
             sym = resolve_and_refine(obs, P, symmetric_model_points(P, G), T, stage3, cfg_refine)
             timings["stage3"] = 1e3 * (time.perf_counter() - t_start)
             return finalize_estimate(obs, sym.model_points, sym.T_world_obj, stage3.tau1_px,
-                                     None, timings, sym.view_symmetries)
+                                     None, timings, sym.view_symmetries,
+                                     stage3 if cfg_refine else None)
         if cfg_refine:
             T = run_stage3(obs, P, T, stage3).T_world_obj
             timings["stage3"] = 1e3 * (time.perf_counter() - t_start)
     view_sym = None if G is None else np.where(obs.usable().any(axis=1), 0, -1)
-    return finalize_estimate(obs, P, T, stage3.tau1_px, None, timings, view_sym)
+    return finalize_estimate(obs, P, T, stage3.tau1_px, None, timings, view_sym,
+                             stage3 if cfg_refine else None)
 
 
 class Min3PSolver:

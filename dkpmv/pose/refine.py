@@ -1,9 +1,20 @@
 """Stage 3: robust nonlinear refinement of the multi-view reprojection error.
 
-Minimises ``sum_l rho(w_l || pi(K_v, T_cam_world[v] T_world_obj P_n) - x_l ||^2)`` over
-the (point, view) observations l = (n, v) with ``scipy.optimize.least_squares`` and an
-analytic Jacobian. The pose is parametrised as R = exp([omega]) R0 (omega in radians,
-world frame) and t (mm); the exact derivative uses the SO(3) left Jacobian.
+Minimises the robust reprojection cost over the (point, view) observations l = (n, v),
+with residual ``r_l = sqrt(w_l) (pi(K_v, T_cam_world[v] T_world_obj P_n) - x_l)`` (px):
+
+* ``loss_on="coordinate"``: ``sum_l sum_{c in u,v} f² rho(r_lc² / f²)`` (scipy's convention);
+* ``loss_on="norm"``: ``sum_l f² rho(||r_l||² / f²)``, the paper's sigma(||e||).
+
+Solvers: a vectorised Levenberg-Marquardt with IRLS weights ``rho'`` (6 parameters,
+analytic Jacobian, one 6x6 solve per iteration; the default) or
+``scipy.optimize.least_squares`` (``refine_method="scipy"``, coordinate loss only); both
+reach the same optimum. The pose is parametrised as R = exp([omega]) R0 (omega in
+radians, world frame) and t (mm); the exact derivative uses the SO(3) left Jacobian.
+
+With ``noise_adaptive`` the gate and the loss scale f are multiples of the noise scale
+sigma (px per coordinate) estimated from the residuals at the current pose
+(:func:`dkpmv.pose.noise.residual_scale`), re-estimated every round.
 """
 
 from __future__ import annotations
@@ -14,6 +25,7 @@ import numpy as np
 from scipy.optimize import least_squares
 
 from dkpmv.geometry.epipolar import skew
+from dkpmv.pose.noise import residual_scale
 from dkpmv.pose.symmetry import model_point_errors
 from dkpmv.pose.types import MultiViewKeypoints, SolverConfig, check_model_points
 
@@ -24,6 +36,10 @@ __all__ = [
     "gate_observations",
     "refine_pose",
     "gauss_newton_steps",
+    "levenberg_marquardt",
+    "robust_cost",
+    "noise_scale",
+    "stage3_scales",
     "run_stage3",
 ]
 
@@ -38,6 +54,9 @@ class RefineResult:
         nfev: residual evaluations used.
         success: whether the optimiser ran and converged to a finite pose.
         message: the optimiser's or the gate's message.
+        sigma_px: the noise scale (px per coordinate) the last gate and loss scale were
+            derived from (NaN without ``noise_adaptive`` or when it could not be estimated).
+        tau_px: the last gate, px (the final inlier threshold the solvers report with).
     """
 
     T_world_obj: np.ndarray
@@ -45,6 +64,8 @@ class RefineResult:
     nfev: int
     success: bool
     message: str = ""
+    sigma_px: float = float("nan")
+    tau_px: float = float("nan")
 
 
 def so3_exp(omega: np.ndarray) -> np.ndarray:
@@ -78,6 +99,15 @@ def gate_observations(
     """
     model_points = check_model_points(model_points, obs.num_points, obs.num_views)
     return model_point_errors(obs, model_points, T_world_obj) < tau_px
+
+
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Row-wise cross product of (L, 3) arrays (np.cross without its axis handling)."""
+    out = np.empty_like(a)
+    out[:, 0] = a[:, 1] * b[:, 2] - a[:, 2] * b[:, 1]
+    out[:, 1] = a[:, 2] * b[:, 0] - a[:, 0] * b[:, 2]
+    out[:, 2] = a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]
+    return out
 
 
 class _Problem:
@@ -154,9 +184,184 @@ class _Problem:
         J[:, 1, 3:] = dv
         # d(world point)/d omega = -[q]_x J_l: row g -> -(g x q) J_l (g^T [q]_x = (g x q)^T).
         nJl = -so3_left_jacobian(params[:3])
-        J[:, 0, :3] = np.cross(du, self.q) @ nJl
-        J[:, 1, :3] = np.cross(dv, self.q) @ nJl
+        J[:, 0, :3] = _cross(du, self.q) @ nJl
+        J[:, 1, :3] = _cross(dv, self.q) @ nJl
         return J.reshape(-1, 6)
+
+
+def _pose_from_params(x: np.ndarray, R0: np.ndarray) -> np.ndarray:
+    T = np.eye(4)
+    T[:3, :3] = so3_exp(x[:3]) @ R0
+    T[:3, 3] = x[3:]
+    return T
+
+
+def _rho(z: np.ndarray, loss: str) -> np.ndarray:
+    """scipy's robust losses rho(z), z = (r / f)²."""
+    if loss == "huber":
+        return np.where(z <= 1.0, z, 2.0 * np.sqrt(np.maximum(z, 1.0)) - 1.0)
+    if loss == "soft_l1":
+        return 2.0 * (np.sqrt(1.0 + z) - 1.0)
+    if loss == "cauchy":
+        return np.log1p(z)
+    return z
+
+
+def _squares(r: np.ndarray, loss_on: str) -> np.ndarray:
+    """Squared residuals the loss acts on: per coordinate (2L,) or per observation (L,)."""
+    if loss_on == "norm":
+        r2 = r.reshape(-1, 2)
+        return r2[:, 0] ** 2 + r2[:, 1] ** 2
+    return r * r
+
+
+def robust_cost(r: np.ndarray, loss: str, f: float, loss_on: str = "coordinate") -> float:
+    """Robust cost of stacked residuals r (2L,) px: ``sum f² rho(s / f²)`` over the
+    squared coordinates (``loss_on="coordinate"``) or squared norms (``"norm"``)."""
+    return float(f * f * _rho(_squares(r, loss_on) / (f * f), loss).sum())
+
+
+def _rho_derivatives(z: np.ndarray, loss: str) -> tuple[np.ndarray, np.ndarray]:
+    """(rho'(z), rho''(z)) of scipy's robust losses, z = (r / f)²."""
+    if loss == "huber":
+        lin = z > 1.0
+        zs = np.where(lin, z, 1.0)
+        return np.where(lin, zs**-0.5, 1.0), np.where(lin, -0.5 * zs**-1.5, 0.0)
+    if loss == "soft_l1":
+        t = 1.0 / (1.0 + z)
+        st = np.sqrt(t)
+        return st, -0.5 * t * st
+    if loss == "cauchy":
+        t = 1.0 / (1.0 + z)
+        return t, -t * t
+    return np.ones_like(z), np.zeros_like(z)
+
+
+def _normal_equations(
+    J: np.ndarray, r: np.ndarray, loss: str, f: float, loss_on: str
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Gradient g (6,) and two Hessians (6, 6) of the (halved) robust cost.
+
+    ``H_irls = Jᵀ diag(rho') J`` is the reweighted (IRLS) one: for losses concave in z its
+    step is a majorise-minimise step, a descent step however far from the optimum.
+    ``H_newton`` keeps the second-order term of the loss along each residual,
+    ``rho' + 2 rho'' z`` clipped at a small positive value (as scipy's ``least_squares``
+    does, Triggs et al.), and converges like Newton near the optimum, where IRLS is only
+    linear (e.g. Huber's down-weighted residuals get no curvature along themselves).
+    """
+    eps = 1e-10
+    if loss_on == "norm":
+        rr = r.reshape(-1, 2)
+        s = rr[:, 0] ** 2 + rr[:, 1] ** 2
+        d1, d2 = _rho_derivatives(s / (f * f), loss)
+        Jl = J.reshape(-1, 2, 6)
+        a = Jl[:, 0] * rr[:, :1] + Jl[:, 1] * rr[:, 1:]  # (L, 6) J_l^T r_l
+        g = d1 @ a
+        kappa = np.maximum(d1 + 2.0 * d2 * s / (f * f), eps)
+        c = np.where(s > 0, (kappa - d1) / np.maximum(s, 1e-300), 0.0)
+        H_irls = (J * np.repeat(d1, 2)[:, None]).T @ J
+        return g, H_irls, H_irls + (a * c[:, None]).T @ a
+    z = r * r / (f * f)
+    d1, d2 = _rho_derivatives(z, loss)
+    kappa = np.maximum(d1 + 2.0 * d2 * z, eps)
+    return (d1 * r) @ J, (J * d1[:, None]).T @ J, (J * kappa[:, None]).T @ J
+
+
+def _damped_solve(H: np.ndarray, g: np.ndarray, lam: float) -> np.ndarray | None:
+    """Steps -(H_k + lam diag(H_k))^-1 g for stacked Hessians H (K, 6, 6), (K, 6); None
+    if singular."""
+    d = np.diagonal(H, axis1=1, axis2=2)
+    d = np.maximum(d, 1e-12 * max(float(d.max()), 1e-300))
+    A = H.copy()
+    idx = np.arange(6)
+    A[:, idx, idx] += lam * d + 1e-12
+    try:
+        return -np.linalg.solve(A, np.broadcast_to(g, (len(H), 6))[..., None])[..., 0]
+    except np.linalg.LinAlgError:
+        return None
+
+
+def levenberg_marquardt(
+    prob: _Problem,
+    x0: np.ndarray,
+    loss: str,
+    f_scale: float,
+    loss_on: str = "coordinate",
+    max_iter: int = 30,
+    tol: float = 1e-8,
+) -> tuple[np.ndarray, int, str]:
+    """Minimise the robust cost of ``prob`` from x0 (6,) by IRLS Levenberg-Marquardt.
+
+    Each iteration weights the residuals by the loss derivatives at the current point
+    (IRLS: gradient ``Jᵀ rho' r``, Hessian ``Jᵀ diag(rho' + 2 rho'' z) J`` with the
+    curvature clipped positive, see :func:`_normal_equations`), solves the damped 6x6
+    system ``(H + λ diag(H)) dx = -g`` and accepts the step only if the robust cost
+    decreases (λ /= 10, else λ *= 10 and re-solve with the same Jacobian). Every accepted
+    step lowers the cost, so the iteration converges to a stationary point of it, the one
+    ``least_squares`` finds from the same start.
+
+    Stops when the actual or the predicted (quadratic-model) cost decrease is below
+    ``0.01 tol`` times the cost (a criterion independent of the world frame's origin and
+    of the parameters' units), or after ``max_iter`` residual evaluations.
+
+    Returns:
+        ``(x, nfev, message)``.
+    """
+    x = np.asarray(x0, dtype=np.float64).copy()
+    r = prob.residuals(x).copy()
+    c = robust_cost(r, loss, f_scale, loss_on)
+    nfev, lam, msg = 1, 1e-4, "max iterations"
+    if not np.isfinite(c):
+        return x, nfev, "non-finite initial cost"
+    while nfev < max_iter:
+        J = prob.jacobian(x)
+        g, H_irls, H_newton = _normal_equations(J, r, loss, f_scale, loss_on)
+        if not (np.isfinite(H_newton.sum()) and np.isfinite(g.sum())):
+            msg = "non-finite Jacobian"
+            break
+        accepted = converged = False
+        Hs = np.stack([H_newton, H_irls])
+        while nfev < max_iter:
+            steps = _damped_solve(Hs, g, lam)
+            if steps is None or not np.all(np.isfinite(steps)):
+                lam *= 10.0
+                if lam > 1e8:
+                    break
+                continue
+            dx, H = steps[0], H_newton
+            if np.sqrt(dx @ dx) > 2.0 * np.sqrt(steps[1] @ steps[1]):
+                # Far from the optimum (many residuals in the loss' flat part) the Newton
+                # curvature vanishes and its step overshoots: take the IRLS step.
+                dx, H = steps[1], H_irls
+            # Reduction of the quadratic model; below 0.01 tol * cost the remaining
+            # decrease is negligible: converged without another evaluation.
+            pred = -(g @ dx) - 0.5 * (dx @ H @ dx)
+            if pred <= 0.01 * tol * c:
+                converged = True
+                break
+            x_new = x + dx
+            r_new = prob.residuals(x_new).copy()
+            nfev += 1
+            c_new = robust_cost(r_new, loss, f_scale, loss_on)
+            if np.isfinite(c_new) and c_new <= c:
+                accepted = True
+                break
+            lam *= 10.0
+            if lam > 1e8:
+                break
+        if converged:
+            msg = "converged"
+            break
+        if not accepted:
+            msg = "no further decrease"
+            break
+        drop = c - c_new
+        x, r, c = x_new, r_new, c_new
+        lam = max(lam / 10.0, 1e-12)
+        if drop <= 0.01 * tol * c:
+            msg = "converged"
+            break
+    return x, nfev, msg
 
 
 def refine_pose(
@@ -166,15 +371,20 @@ def refine_pose(
     config: SolverConfig,
     observations: np.ndarray | None = None,
     tol: float = 1e-8,
+    f_scale_px: float | None = None,
 ) -> RefineResult:
     """Refine T_init (4, 4) on ``observations`` (V, N) bool (default: gated at T_init).
 
     ``model_points``: (N, 3), or (V, N, 3) per-view model points (view v's keypoints are
     the projections of ``model_points[v]``, as with per-view symmetry elements).
 
-    The gate keeps usable observations within ``config.refine_tau_px`` (default 2 tau1)
-    of the initial pose's reprojection. Needs >= 3 observations (6 residuals); otherwise
-    T_init is returned with ``success=False``. ``tol`` is the optimiser's ftol/xtol/gtol.
+    The default gate keeps usable observations within ``config.refine_tau_px`` (default
+    2 tau1) of the initial pose's reprojection. Needs >= 3 observations (6 residuals);
+    otherwise T_init is returned with ``success=False``. ``tol`` is the optimiser's
+    tolerance (ftol/xtol/gtol for scipy). ``f_scale_px`` overrides ``config.f_scale_px``
+    (the noise-adaptive scale). The optimiser is ``config.refine_method`` ("lm": IRLS
+    Levenberg-Marquardt, "scipy": ``least_squares`` trf), the loss ``config.loss`` on
+    ``config.loss_on`` ("coordinate" or "norm").
     """
     model_points = check_model_points(model_points, obs.num_points, obs.num_views)
     if observations is None:
@@ -184,31 +394,22 @@ def refine_pose(
     if observations.sum() < 3:
         msg = "fewer than 3 observations to refine on"
         return RefineResult(T_init, observations, 0, False, msg)
+    f = float(config.f_scale_px if f_scale_px is None else f_scale_px)
     prob = _Problem(obs, model_points, observations, T_init[:3, :3])
     x0 = np.concatenate([np.zeros(3), T_init[:3, 3]])
-    sol = least_squares(
-        prob.residuals, x0, jac=prob.jacobian, method="trf", loss=config.loss,
-        f_scale=config.f_scale_px, max_nfev=config.max_nfev, x_scale="jac",
-        ftol=tol, xtol=tol, gtol=tol,
-    )
-    if not np.all(np.isfinite(sol.x)):
-        return RefineResult(T_init, observations, int(sol.nfev), False, "non-finite solution")
-    T = np.eye(4)
-    T[:3, :3] = so3_exp(sol.x[:3]) @ T_init[:3, :3]
-    T[:3, 3] = sol.x[3:]
-    return RefineResult(T, observations, int(sol.nfev), True, str(sol.message))
-
-
-def _irls_weights(r: np.ndarray, loss: str, f: float) -> np.ndarray:
-    """IRLS weights rho'(z), z = (r / f)^2, of scipy's robust losses, per residual."""
-    z = (r / f) ** 2
-    if loss == "huber":
-        return np.where(z <= 1.0, 1.0, 1.0 / np.sqrt(np.maximum(z, 1.0)))
-    if loss == "soft_l1":
-        return 1.0 / np.sqrt(1.0 + z)
-    if loss == "cauchy":
-        return 1.0 / (1.0 + z)
-    return np.ones_like(z)
+    if config.refine_method == "scipy":
+        sol = least_squares(
+            prob.residuals, x0, jac=prob.jacobian, method="trf", loss=config.loss,
+            f_scale=f, max_nfev=config.max_nfev, x_scale="jac",
+            ftol=tol, xtol=tol, gtol=tol,
+        )
+        x, nfev, msg = sol.x, int(sol.nfev), str(sol.message)
+    else:
+        x, nfev, msg = levenberg_marquardt(prob, x0, config.loss, f, config.loss_on,
+                                           config.max_nfev, tol)
+    if not np.all(np.isfinite(x)):
+        return RefineResult(T_init, observations, nfev, False, "non-finite solution")
+    return RefineResult(_pose_from_params(x, T_init[:3, :3]), observations, nfev, True, msg)
 
 
 def gauss_newton_steps(
@@ -218,52 +419,56 @@ def gauss_newton_steps(
     observations: np.ndarray,
     config: SolverConfig,
     steps: int,
+    f_scale_px: float | None = None,
 ) -> np.ndarray:
-    """A few damped IRLS Gauss-Newton steps of the stage-3 cost (coarse round), (4, 4).
+    """A few damped IRLS steps of the stage-3 cost (a coarse round), (4, 4).
 
-    Uses the same residuals and analytic Jacobian as :func:`refine_pose`; a step that
-    does not lower the robust cost is rejected and the iteration stops.
+    :func:`levenberg_marquardt` capped at ``steps`` + 1 residual evaluations.
     """
     observations = observations & obs.usable()
     if observations.sum() < 3 or steps < 1:
         return T_init
     prob = _Problem(obs, model_points, observations, T_init[:3, :3])
+    f = float(config.f_scale_px if f_scale_px is None else f_scale_px)
+    x0 = np.concatenate([np.zeros(3), T_init[:3, 3]])
+    x, _, _ = levenberg_marquardt(prob, x0, config.loss, f, config.loss_on, steps + 1, 1e-8)
+    return _pose_from_params(x, T_init[:3, :3])
+
+
+def noise_scale(
+    obs: MultiViewKeypoints, model_points: np.ndarray, T_world_obj: np.ndarray,
+    config: SolverConfig, errors: np.ndarray | None = None,
+) -> float:
+    """Noise scale sigma (px per coordinate) of the usable observations' reprojection
+    errors at T_world_obj (robust to outliers, :func:`~dkpmv.pose.noise.residual_scale`),
+    clipped to [sigma_min_px, sigma_max_px]; NaN if too few observations."""
+    e = model_point_errors(obs, model_points, T_world_obj) if errors is None else errors
+    s = residual_scale(e, dof=2, cut=config.sigma_cut)
+    if not np.isfinite(s):
+        return float("nan")
+    return float(np.clip(s, config.sigma_min_px, config.sigma_max_px))
+
+
+def stage3_scales(config: SolverConfig, sigma_px: float, first: bool) -> tuple[float, float]:
+    """(gate px, loss scale px) of a stage-3 round.
+
+    Fixed values: first round ``refine_tau_px`` (default 2 tau1), later rounds tau1, loss
+    scale ``f_scale_px``. With ``noise_adaptive`` and an estimate sigma_px: gate
+    ``gate_sigmas`` sigma (first round: ``first_gate_factor`` times that), loss scale
+    ``f_scale_sigmas`` sigma; with ``adaptive_floor`` neither goes below its fixed value.
+    """
+    if first:
+        tau = config.refine_tau_px if config.refine_tau_px is not None else 2 * config.tau1_px
+    else:
+        tau = config.tau1_px
     f = config.f_scale_px
-
-    def cost(r):
-        z = (r / f) ** 2
-        if config.loss == "huber":
-            rho = np.where(z <= 1, z, 2 * np.sqrt(z) - 1)
-        elif config.loss == "soft_l1":
-            rho = 2 * (np.sqrt(1 + z) - 1)
-        elif config.loss == "cauchy":
-            rho = np.log1p(z)
-        else:
-            rho = z
-        return float(rho.sum())
-
-    x = np.concatenate([np.zeros(3), T_init[:3, 3]])
-    r = prob.residuals(x).copy()
-    c = cost(r)
-    for _ in range(steps):
-        J = prob.jacobian(x)
-        w = _irls_weights(r, config.loss, f)
-        JW = J * w[:, None]
-        H = JW.T @ J + 1e-9 * np.eye(6)
-        try:
-            dx = -np.linalg.solve(H, JW.T @ r)
-        except np.linalg.LinAlgError:
-            break
-        x_new = x + dx
-        r_new = prob.residuals(x_new).copy()
-        c_new = cost(r_new)
-        if not np.isfinite(c_new) or c_new >= c:
-            break
-        x, r, c = x_new, r_new, c_new
-    T = np.eye(4)
-    T[:3, :3] = so3_exp(x[:3]) @ T_init[:3, :3]
-    T[:3, 3] = x[3:]
-    return T
+    if config.noise_adaptive and np.isfinite(sigma_px):
+        gate = config.gate_sigmas * sigma_px * (config.first_gate_factor if first else 1.0)
+        scale = config.f_scale_sigmas * sigma_px
+        if config.adaptive_floor:
+            return max(gate, tau), max(scale, f)
+        return gate, scale
+    return tau, f
 
 
 def run_stage3(
@@ -271,20 +476,26 @@ def run_stage3(
 ) -> RefineResult:
     """Stage 3 as the solvers run it: ``config.refine_rounds`` rounds of :func:`refine_pose`.
 
-    Round 1 gates the observations at ``refine_tau_px`` (default 2 tau1) around T_init
-    (with more than one round: a coarse round on a random subset of at most
-    ``refine_coarse_observations`` of them, by ``refine_coarse_steps`` IRLS Gauss-Newton
-    steps, or by a loose ``least_squares`` when that is 0); each later round re-gates at
-    tau1 around the previous round's pose and runs ``least_squares`` on all observations
-    within it, so those the coarse pose could not yet tell apart are decided by the
-    better one.
+    Round 1 gates the observations around T_init; each later round re-gates around the
+    previous round's pose and refines on every observation within the gate, so those the
+    first pose could not yet tell apart are decided by the better one. With
+    ``noise_adaptive`` each round's gate and loss scale are ``gate_sigmas`` and
+    ``f_scale_sigmas`` times the noise scale estimated at the round's start pose
+    (:func:`noise_scale`); otherwise the fixed ``refine_tau_px`` (default 2 tau1) /
+    ``tau1_px`` gates and ``f_scale_px``.
+
+    With more than one round and ``refine_coarse_observations`` > 0 the first round uses
+    a random subset of at most that many gated observations, and with
+    ``refine_coarse_steps`` > 0 it is capped at that many IRLS steps (it only has to
+    prepare the re-gate).
     """
     model_points = check_model_points(model_points, obs.num_points, obs.num_views)
-    tau = config.refine_tau_px if config.refine_tau_px is not None else 2 * config.tau1_px
+    sigma = noise_scale(obs, model_points, T_init, config) if config.noise_adaptive else np.nan
+    tau, f = stage3_scales(config, sigma, first=True)
     gate = gate_observations(obs, model_points, T_init, tau)
     coarse = config.refine_coarse_observations
     if config.refine_rounds > 1 and coarse and gate.sum() > coarse:
-        # The first round only has to bring the pose close enough for the tau1 re-gate:
+        # The first round only has to bring the pose close enough for the re-gate:
         # a random subset of the gated observations does that at a fraction of the cost.
         rng = np.random.default_rng(config.seed)
         keep = rng.choice(int(gate.sum()), size=coarse, replace=False)
@@ -292,21 +503,27 @@ def run_stage3(
         sub[np.flatnonzero(gate.reshape(-1))[keep]] = True
         gate = sub.reshape(gate.shape)
     if config.refine_rounds > 1 and config.refine_coarse_steps > 0:
-        # The coarse round only prepares the re-gate: a few IRLS Gauss-Newton steps.
         T1 = gauss_newton_steps(obs, model_points, T_init, gate, config,
-                                config.refine_coarse_steps)
+                                config.refine_coarse_steps, f_scale_px=f)
         res = RefineResult(T1, gate, config.refine_coarse_steps, True, "coarse IRLS")
     else:
         # A coarse first round (before a re-gate) needs no tight convergence.
         first_tol = 1e-5 if config.refine_rounds > 1 else 1e-8
-        res = refine_pose(obs, model_points, T_init, config, observations=gate, tol=first_tol)
+        res = refine_pose(obs, model_points, T_init, config, observations=gate, tol=first_tol,
+                          f_scale_px=f)
+    res.sigma_px, res.tau_px = sigma, tau
     for _ in range(config.refine_rounds - 1):
         if not res.success:
             break
-        gate = gate_observations(obs, model_points, res.T_world_obj, config.tau1_px)
-        nxt = refine_pose(obs, model_points, res.T_world_obj, config, observations=gate)
+        e = model_point_errors(obs, model_points, res.T_world_obj)
+        if config.noise_adaptive:
+            sigma = noise_scale(obs, model_points, res.T_world_obj, config, errors=e)
+        tau, f = stage3_scales(config, sigma, first=False)
+        gate = e < tau
+        nxt = refine_pose(obs, model_points, res.T_world_obj, config, observations=gate,
+                          f_scale_px=f)
         if not nxt.success:
             break
         res = RefineResult(nxt.T_world_obj, nxt.observations, res.nfev + nxt.nfev, True,
-                           nxt.message)
+                           nxt.message, sigma, tau)
     return res

@@ -14,7 +14,7 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 
-from dkpmv.pose.refine import gate_observations, refine_pose, run_stage3
+from dkpmv.pose.refine import noise_scale, refine_pose, run_stage3, stage3_scales
 from dkpmv.pose.stage1 import reconstruct_points
 from dkpmv.pose.stage2 import align_points
 from dkpmv.pose.symmetry import (
@@ -59,20 +59,27 @@ def finalize_estimate(
     points_3d: np.ndarray | None,
     timings_ms: dict[str, float],
     view_symmetries: np.ndarray | None = None,
+    config: SolverConfig | None = None,
 ) -> PoseEstimate:
     """A successful PoseEstimate: final inliers (error < tau_px) and their RMSE at the pose.
 
     ``model_points``: (N, 3), or (V, N, 3) per-view model points (the inliers are then
-    w.r.t. each view's own points); ``view_symmetries`` (V,) is stored as given.
+    w.r.t. each view's own points); ``view_symmetries`` (V,) is stored as given. With a
+    ``config`` that is ``noise_adaptive``, the noise scale is estimated at the final pose
+    (``sigma_px``) and the inliers use the gate ``gate_sigmas * sigma_px`` instead.
     """
     model_points = check_model_points(model_points, obs.num_points, obs.num_views)
     e = model_point_errors(obs, model_points, T_world_obj)
+    sigma = float("nan")
+    if config is not None and config.noise_adaptive:
+        sigma = noise_scale(obs, model_points, T_world_obj, config, errors=e)
+        tau_px = stage3_scales(config, sigma, first=False)[0] if np.isfinite(sigma) else tau_px
     inliers = e < tau_px
     rmse = float(np.sqrt(np.mean(e[inliers] ** 2))) if inliers.any() else float("nan")
     if points_3d is None:
         points_3d = np.full((obs.num_points, 3), np.nan)
     return PoseEstimate(True, T_world_obj, inliers, points_3d, rmse, timings_ms, "",
-                        view_symmetries)
+                        view_symmetries, sigma)
 
 
 @dataclass
@@ -108,11 +115,15 @@ def resolve_and_refine(
     Pv = per_view_model_points(model_points, sym_points, index)
     T = T_world_obj
     if refine:
-        T = run_stage3(obs, Pv, T, config).T_world_obj
+        s3 = run_stage3(obs, Pv, T, config)
+        T = s3.T_world_obj
         new, _ = resolve_view_symmetries(obs, sym_points, T, tau)
         if np.any(new != index):
             index, Pv = new, per_view_model_points(model_points, sym_points, new)
-            res = refine_pose(obs, Pv, T, config, observations=gate_observations(obs, Pv, T, tau))
+            e = model_point_errors(obs, Pv, T)
+            sigma = noise_scale(obs, Pv, T, config, errors=e) if config.noise_adaptive else np.nan
+            gate, f = stage3_scales(config, sigma, first=False)
+            res = refine_pose(obs, Pv, T, config, observations=e < gate, f_scale_px=f)
             if res.success:
                 T = res.T_world_obj
     return SymmetryResolution(T, Pv, index)
@@ -262,14 +273,16 @@ def estimate_pose(
             sym = resolve_and_refine(obs, P, Q, T, config, config.refine)
             timings["stage3"] = 1e3 * (time.perf_counter() - t2)
             return finalize_estimate(obs, sym.model_points, sym.T_world_obj, config.tau1_px,
-                                     s1.points, timings, sym.view_symmetries)
+                                     s1.points, timings, sym.view_symmetries,
+                                     config if config.refine else None)
         if config.refine:
             T = run_stage3(obs, P, T, config).T_world_obj
         timings["stage3"] = 1e3 * (time.perf_counter() - t2)
         view_sym = None
         if G is not None:  # the trivial group: every view that has usable keypoints uses it
             view_sym = np.where(obs.usable().any(axis=1), 0, -1)
-        return finalize_estimate(obs, P, T, config.tau1_px, s1.points, timings, view_sym)
+        return finalize_estimate(obs, P, T, config.tau1_px, s1.points, timings, view_sym,
+                                 config if config.refine else None)
 
 
 class DKPMVSolver:

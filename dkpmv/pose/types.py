@@ -6,6 +6,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from dkpmv.geometry.transforms import check_rigid_transforms
+
 __all__ = [
     "MultiViewKeypoints",
     "SolverConfig",
@@ -13,10 +15,20 @@ __all__ = [
     "check_model_points",
     "LOSSES",
     "PAIR_SCORES",
+    "REFINE_METHODS",
+    "LOSS_ON",
+    "SAMPSON",
 ]
 
 LOSSES = ("linear", "huber", "soft_l1", "cauchy")
+# Tolerance of the T_cam_world rigidity check (max |R R^T - I| and |last row - 0 0 0 1|):
+# loose enough for extrinsics stored with ~6 decimals, tight enough for any real scale
+# or shear (a 1e-4 scale error is 0.1 px at the image border).
+RIGID_ATOL = 1e-4
 PAIR_SCORES = ("paper", "msac")
+REFINE_METHODS = ("lm", "scipy")
+LOSS_ON = ("coordinate", "norm")
+SAMPSON = ("distance", "squared")
 
 
 def _finite_array(value, name: str, shape: tuple, dtype=np.float64) -> np.ndarray:
@@ -60,7 +72,9 @@ class MultiViewKeypoints:
             entries are treated as not visible.
         visible: (V, N) bool, predicted visibility / ROI bit.
         K: (V, 3, 3) intrinsics.
-        T_cam_world: (V, 4, 4) world -> camera extrinsics (mm).
+        T_cam_world: (V, 4, 4) world -> camera extrinsics (mm); each must be rigid
+            (orthonormal rotation block with det +1, last row 0 0 0 1, within
+            ``RIGID_ATOL``), else ValueError naming the view.
         weights: optional (V, N) per-keypoint confidences in [0, 1] (finite, >= 0); they
             weight the triangulation and the refinement.
     """
@@ -88,6 +102,7 @@ class MultiViewKeypoints:
         T = _finite_array(self.T_cam_world, "T_cam_world", (V, 4, 4))
         if not (np.all(np.isfinite(K)) and np.all(np.isfinite(T))):
             raise ValueError("K, T_cam_world: expected finite values")
+        check_rigid_transforms(T, "T_cam_world", atol=RIGID_ATOL, index_name="view")
         if np.any(K[:, 0, 0] <= 0) or np.any(K[:, 1, 1] <= 0):
             raise ValueError("K: expected positive focal lengths K[:, 0, 0] and K[:, 1, 1]")
         w = self.weights
@@ -155,8 +170,35 @@ class SolverConfig:
         refine_coarse_steps: with several rounds, > 0 replaces the first round's
             ``least_squares`` by this many IRLS Gauss-Newton steps (same cost, cheaper).
         loss: robust loss of stage 3: "linear", "huber", "soft_l1" or "cauchy".
-        f_scale_px: robust loss scale, px.
-        max_nfev: cap on residual evaluations in stage 3.
+        f_scale_px: robust loss scale, px (without ``noise_adaptive``, or as the fallback
+            when the noise scale cannot be estimated).
+        max_nfev: cap on residual evaluations in stage 3 (per round).
+        refine_method: stage-3 optimiser: "lm" (vectorised IRLS Levenberg-Marquardt) or
+            "scipy" (``scipy.optimize.least_squares``, trf; coordinate loss only).
+        loss_on: the robust loss acts on each residual "coordinate" (u and v separately)
+            or on the residual "norm" ||e|| of each observation (the paper's sigma(||e||)).
+        noise_adaptive: estimate the noise scale sigma (px per coordinate) from the
+            residuals at the current pose (robust truncated-moment estimate,
+            :mod:`dkpmv.pose.noise`) and derive stage 3's gates (``gate_sigmas`` sigma) and
+            loss scale (``f_scale_sigmas`` sigma) from it, re-estimated every round; False
+            uses the fixed ``refine_tau_px`` / ``tau1_px`` / ``f_scale_px``. The estimate is
+            reported as ``PoseEstimate.sigma_px``.
+        gate_sigmas: stage-3 gate in units of the estimated sigma (the first round,
+            around the stage-2 pose, uses ``first_gate_factor`` times that, as the fixed
+            gates use 2 tau1 there).
+        first_gate_factor: see ``gate_sigmas``.
+        adaptive_floor: the noise-adaptive gates and loss scale never go below the fixed
+            ones (the adaptation only loosens them).
+        f_scale_sigmas: stage-3 robust loss scale in units of the estimated sigma.
+        tau2_sigmas: with ``noise_adaptive``, stage 2's gate is max(tau2_mm, tau2_sigmas
+            sigma3), sigma3 the robust scale (mm per coordinate) of the best hypothesis'
+            3D residuals.
+        sigma_cut: rejection radius of the scale estimator, in sigmas.
+        sigma_min_px, sigma_max_px: clip of the estimated sigma (px).
+        sampson: form of the Sampson error where the solver uses one (the epipolar
+            score of :func:`dkpmv.pose.symmetry.relabel_to_reference`, symmetric objects
+            only): "distance" (px, MSAC with tau1) or "squared" (px², the paper's Eq. 11
+            form, MSAC with tau1²).
         symmetry_pair_hypotheses: with symmetries given and a stage-2 pose that leaves a
             view unexplained (under every symmetry element, < 30 % of its keypoints score),
             stages 1-2 are also run from the 2nd..k-th best view pairs, until one explains
@@ -183,17 +225,31 @@ class SolverConfig:
     refine: bool = True
     refine_tau_px: float | None = None
     refine_rounds: int = 2
-    refine_coarse_observations: int = 256
-    refine_coarse_steps: int = 2
+    refine_coarse_observations: int = 0
+    refine_coarse_steps: int = 0
     loss: str = "huber"
     f_scale_px: float = 2.0
     max_nfev: int = 30
     symmetry_pair_hypotheses: int = 3
     symmetry_relabel: bool = True
     seed: int = 0
+    refine_method: str = "lm"
+    loss_on: str = "coordinate"
+    noise_adaptive: bool = True
+    gate_sigmas: float = 4.0
+    f_scale_sigmas: float = 1.5
+    sigma_cut: float = 3.0
+    sigma_min_px: float = 0.5
+    sigma_max_px: float = 20.0
+    tau2_sigmas: float = 3.0
+    first_gate_factor: float = 2.0
+    adaptive_floor: bool = False
+    sampson: str = "distance"
 
     def __post_init__(self) -> None:
-        positive = ("tau1_px", "tau2_mm", "f_scale_px", "stage2_confidence")
+        positive = ("tau1_px", "tau2_mm", "f_scale_px", "stage2_confidence", "gate_sigmas",
+                    "f_scale_sigmas", "sigma_cut", "sigma_min_px", "sigma_max_px",
+                    "tau2_sigmas", "first_gate_factor")
         for name in positive:
             if not float(getattr(self, name)) > 0:
                 raise ValueError(f"SolverConfig.{name}: expected > 0, got {getattr(self, name)}")
@@ -220,6 +276,22 @@ class SolverConfig:
             raise ValueError(
                 f"SolverConfig.pair_score: expected one of {PAIR_SCORES}, got {self.pair_score!r}"
             )
+        for name, allowed in (("refine_method", REFINE_METHODS), ("loss_on", LOSS_ON),
+                              ("sampson", SAMPSON)):
+            if getattr(self, name) not in allowed:
+                raise ValueError(
+                    f"SolverConfig.{name}: expected one of {allowed}, got {getattr(self, name)!r}"
+                )
+        if self.sigma_max_px < self.sigma_min_px:
+            raise ValueError(
+                f"SolverConfig.sigma_max_px: expected >= sigma_min_px ({self.sigma_min_px}),"
+                f" got {self.sigma_max_px}"
+            )
+        if self.refine_method == "scipy" and self.loss_on == "norm":
+            raise ValueError(
+                "SolverConfig.loss_on: 'norm' needs refine_method='lm' (scipy's least_squares"
+                " applies its loss per residual coordinate)"
+            )
 
 
 @dataclass
@@ -239,6 +311,10 @@ class PoseEstimate:
         message: why it failed (empty on success).
         view_symmetries: (V,) int, with symmetries given: each view's element (index into
             the symmetries) the final inliers refer to, -1 for unused views; None without.
+        sigma_px: the observation noise scale estimated at the final pose, px per
+            coordinate (robust to outliers; NaN when not estimated, e.g. without
+            ``noise_adaptive`` or stage 3). ``inliers`` then use the gate
+            ``gate_sigmas * sigma_px``.
     """
 
     success: bool
@@ -249,6 +325,7 @@ class PoseEstimate:
     timings_ms: dict[str, float] = field(default_factory=dict)
     message: str = ""
     view_symmetries: np.ndarray | None = None
+    sigma_px: float = float("nan")
 
     @staticmethod
     def failure(num_views: int, num_points: int, message: str, timings_ms=None) -> PoseEstimate:

@@ -1,10 +1,18 @@
 import numpy as np
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from dkpmv.geometry.transforms import rotation_angle_deg
 from dkpmv.pose import SolverConfig, refine_pose
-from dkpmv.pose.refine import _Problem, run_stage3, so3_exp, so3_left_jacobian
+from dkpmv.pose.refine import (
+    _Problem,
+    levenberg_marquardt,
+    robust_cost,
+    run_stage3,
+    so3_exp,
+    so3_left_jacobian,
+)
 from dkpmv.pose.simulation import SimulationConfig, simulate_case
 
 
@@ -80,3 +88,86 @@ def test_gauss_newton_coarse_steps_descend():
                             SolverConfig(loss="huber"), steps=3)
     assert np.linalg.norm(T1[:3, 3] - case.T_world_obj[:3, 3]) < 0.1 * np.linalg.norm(
         T0[:3, 3] - case.T_world_obj[:3, 3])
+
+
+def _perturbed(case, rng, rot=0.02, trans=2.0):
+    T0 = case.T_world_obj.copy()
+    T0[:3, :3] = so3_exp(rng.normal(0, rot, 3)) @ T0[:3, :3]
+    T0[:3, 3] += rng.normal(0, trans, 3)
+    return T0
+
+
+@settings(max_examples=15, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.sampled_from(["linear", "huber", "soft_l1"]))
+def test_lm_and_scipy_reach_the_same_optimum(seed, loss):
+    rng = np.random.default_rng(seed)
+    case = simulate_case(SimulationConfig(num_views=4, num_points=64, noise_px=1.5,
+                                          outlier_ratio=0.2), rng)
+    T0 = _perturbed(case, rng)
+    gate = case.obs.usable()  # outliers included: the robust loss has to cope
+    out = {}
+    for method in ("lm", "scipy"):
+        cfg = SolverConfig(loss=loss, refine_method=method, max_nfev=200)
+        out[method] = refine_pose(case.obs, case.model_points, T0, cfg, observations=gate,
+                                  tol=1e-12)
+        assert out[method].success
+    a, b = out["lm"].T_world_obj, out["scipy"].T_world_obj
+    assert rotation_angle_deg(a[:3, :3], b[:3, :3]) < 1e-4
+    assert np.linalg.norm(a[:3, 3] - b[:3, 3]) < 1e-4
+
+
+@pytest.mark.parametrize("loss", ["huber", "soft_l1", "cauchy"])
+@pytest.mark.parametrize("loss_on", ["coordinate", "norm"])
+def test_lm_ends_at_a_stationary_point_of_the_robust_cost(loss, loss_on):
+    rng = np.random.default_rng(3)
+    case = simulate_case(SimulationConfig(num_views=3, num_points=48, noise_px=2.0,
+                                          outlier_ratio=0.2), rng)
+    T0 = _perturbed(case, rng)
+    obs = case.obs.usable()
+    prob = _Problem(case.obs, case.model_points, obs, T0[:3, :3])
+    x0 = np.concatenate([np.zeros(3), T0[:3, 3]])
+    x, nfev, msg = levenberg_marquardt(prob, x0, loss, 3.0, loss_on, max_iter=200, tol=1e-12)
+    assert msg == "converged" and nfev < 200
+
+    def cost(p):
+        return robust_cost(prob.residuals(p).copy(), loss, 3.0, loss_on)
+
+    c = cost(x)
+    assert c < cost(x0)
+    grad = np.array([(cost(x + d) - cost(x - d)) / 2e-7 for d in 1e-7 * np.eye(6)])
+    scale = np.array([(cost(x + d) + cost(x - d) - 2 * c) / 1e-6 for d in 1e-3 * np.eye(6)])
+    # Newton step left by the gradient: far below a micro-radian / micro-millimetre.
+    assert np.all(np.abs(grad) / np.maximum(scale, 1e-9) < 1e-5)
+
+
+def test_norm_loss_differs_from_coordinate_loss_only_through_the_loss():
+    case = simulate_case(SimulationConfig(num_views=3, num_points=32, noise_px=1.0),
+                         np.random.default_rng(0))
+    r = np.random.default_rng(1).normal(0, 4, 64)
+    assert robust_cost(r, "linear", 2.0, "norm") == pytest.approx(robust_cost(r, "linear", 2.0))
+    assert robust_cost(r, "huber", 2.0, "norm") != pytest.approx(robust_cost(r, "huber", 2.0))
+    cfg = SolverConfig(loss_on="norm")
+    res = refine_pose(case.obs, case.model_points, case.T_world_obj, cfg,
+                      observations=case.true_inliers)
+    assert res.success
+    assert np.linalg.norm(res.T_world_obj[:3, 3] - case.T_world_obj[:3, 3]) < 0.5
+
+
+def test_scipy_method_rejects_the_norm_loss():
+    with pytest.raises(ValueError, match="loss_on"):
+        SolverConfig(refine_method="scipy", loss_on="norm")
+    with pytest.raises(ValueError, match="refine_method"):
+        SolverConfig(refine_method="newton")
+
+
+def test_stage3_gates_follow_the_noise_scale():
+    for noise in (0.5, 3.0):
+        case = simulate_case(SimulationConfig(num_views=4, num_points=128, noise_px=noise,
+                                              outlier_ratio=0.3), np.random.default_rng(2))
+        res = run_stage3(case.obs, case.model_points, case.T_world_obj, SolverConfig())
+        assert res.success
+        assert 0.7 * noise < res.sigma_px < 1.3 * max(noise, SolverConfig().sigma_min_px)
+        assert res.tau_px == pytest.approx(SolverConfig().gate_sigmas * res.sigma_px)
+        fixed = run_stage3(case.obs, case.model_points, case.T_world_obj,
+                           SolverConfig(noise_adaptive=False))
+        assert np.isnan(fixed.sigma_px) and fixed.tau_px == SolverConfig().tau1_px

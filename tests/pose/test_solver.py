@@ -237,3 +237,19 @@ def test_refit_and_completion_options(s1, s2, complete):
     ok = ~np.isnan(est.points_3d[:, 0])
     X = case.model_points @ case.T_world_obj[:3, :3].T + case.T_world_obj[:3, 3]
     assert np.median(np.linalg.norm(est.points_3d[ok] - X[ok], axis=1)) < 2.0
+
+
+@pytest.mark.parametrize("kind", ["scale", "shear", "last_row"])
+def test_non_rigid_extrinsics_are_rejected_naming_the_view(kind):
+    o = _obs(V=3, N=10).obs
+    T = o.T_cam_world.copy()
+    if kind == "scale":
+        T[1, :3, :3] *= 1.05
+    elif kind == "shear":
+        T[1, :3, :3] = T[1, :3, :3] @ np.array([[1, 0.1, 0], [0, 1, 0], [0, 0, 1]])
+    else:
+        T[1, 3] = [0.0, 0.0, 0.0, 2.0]
+    with pytest.raises(ValueError, match=r"T_cam_world\[view=1\]"):
+        MultiViewKeypoints(o.keypoints, o.visible, o.K, T)
+    # Extrinsics stored with a few decimals are still accepted.
+    MultiViewKeypoints(o.keypoints, o.visible, o.K, np.round(o.T_cam_world, 6))

@@ -1,0 +1,102 @@
+"""Noise-scale estimation from residuals, robust to gross outliers (NumPy/SciPy only).
+
+The solver's inlier gates and robust-loss scale are multiples of the observation noise
+scale. Instead of fixed pixel values (tuned for ~1 px keypoints), the scale is estimated
+from the data: the residual norms of the (point, view) observations at the current pose
+are modelled as a chi distribution with ``dof`` degrees of freedom (2: pixel residuals,
+Rayleigh; 3: 3D alignment residuals, Maxwell) and scale sigma (per coordinate), mixed
+with a broad outlier population. The estimate is a truncated second moment iterated to
+its fixed point (an M-estimator of scale with hard rejection at ``cut`` sigma, corrected
+for the truncation), started low, from the lower quartile: the iteration then climbs to
+the smallest consistent scale (the inliers') and does not lock onto a broad mixture of
+inliers and outliers when the pose is poor. Residuals farther than ``cut`` sigma do not
+influence it, so more than half of the residuals may be outliers.
+"""
+
+from __future__ import annotations
+
+from functools import lru_cache
+
+import numpy as np
+from scipy.special import gammainc, gammaincinv
+
+__all__ = ["chi_quantile", "chi_median", "truncated_second_moment", "residual_scale"]
+
+
+@lru_cache(maxsize=64)
+def chi_quantile(dof: int, q: float) -> float:
+    """Quantile q of the chi distribution with ``dof`` degrees of freedom (unit scale)."""
+    return float(np.sqrt(2.0 * gammaincinv(dof / 2.0, q)))
+
+
+def chi_median(dof: int) -> float:
+    """Median of the chi distribution with ``dof`` degrees of freedom (unit scale)."""
+    return chi_quantile(dof, 0.5)
+
+
+@lru_cache(maxsize=64)
+def truncated_second_moment(dof: int, cut: float) -> float:
+    """E[r² | r < cut] / dof for r ~ chi(dof) (unit scale): the truncation correction."""
+    x = cut * cut / 2.0
+    return float(gammainc(dof / 2.0 + 1.0, x) / gammainc(dof / 2.0, x))
+
+
+def residual_scale(
+    residuals: np.ndarray,
+    dof: int = 2,
+    cut: float = 3.0,
+    weights: np.ndarray | None = None,
+    min_count: int = 6,
+    max_iter: int = 30,
+    start_quantile: float = 0.25,
+) -> float:
+    """Robust per-coordinate scale sigma of residual norms (any shape, NaN/inf ignored).
+
+    Args:
+        residuals: residual norms, e.g. (V, N) reprojection errors in px or (M,) 3D
+            alignment residuals in mm; non-finite entries (unusable observations) are
+            ignored.
+        dof: dimension of each residual vector (2 for pixels, 3 for 3D points).
+        cut: rejection radius in units of sigma (3: keeps 98.9 % of Rayleigh inliers).
+        weights: optional non-negative weights of the residuals (same shape).
+        min_count: fewer finite residuals (or fewer inside the cut) give NaN.
+        max_iter: fixed-point iterations (it stops earlier when sigma changes < 0.1 %).
+        start_quantile: the start is this quantile of the residuals over the chi
+            distribution's (all residuals assumed inliers).
+
+    Returns:
+        sigma in the residuals' unit (px or mm), NaN when it cannot be estimated.
+    """
+    e = np.asarray(residuals, dtype=np.float64).reshape(-1)
+    w = None if weights is None else np.asarray(weights, dtype=np.float64).reshape(-1)
+    ok = np.isfinite(e)
+    if w is not None:
+        ok &= np.isfinite(w) & (w > 0)
+        w = w[ok]
+    e = e[ok]
+    n = len(e)
+    if n < min_count:
+        return float("nan")
+    # Sorted once: every truncated moment is then a prefix sum (one searchsorted each).
+    order = np.argsort(e)
+    e = e[order]
+    w = np.ones(n) if w is None else w[order]
+    cw = np.cumsum(w)
+    cw2 = np.cumsum(w * e * e)
+    k = min(int(start_quantile * n), n - 1)
+    sigma = float(e[k]) / chi_quantile(dof, start_quantile)
+    if not sigma > 0:
+        sigma = float(np.sqrt(cw2[-1] / cw[-1] / dof))
+        if not sigma > 0:
+            return 0.0
+    kappa = truncated_second_moment(dof, cut) * dof
+    for _ in range(max_iter):
+        m = int(np.searchsorted(e, cut * sigma, side="left"))  # residuals < cut sigma
+        if m < min_count:
+            return float("nan")
+        new = float(np.sqrt(cw2[m - 1] / cw[m - 1] / kappa))
+        done = abs(new - sigma) <= 1e-3 * sigma
+        sigma = new
+        if done or not sigma > 0:
+            break
+    return sigma
