@@ -1,8 +1,15 @@
 """Baseline solvers behind the :class:`~dkpmv.pose.solver.Solver` protocol.
 
 * :class:`Min3PSolver` — the minimal 3-point generalized-camera solver (gP3P, the paper's
-  Min3P) in PoseLib's LO-RANSAC with its own bundle refinement, from all model keypoint
-  <-> 2D keypoint correspondences of every view; optionally followed by our stage 3.
+  Min3P) in RANSAC, from all model keypoint <-> 2D keypoint correspondences of every
+  view; optionally followed by our stage 3. ``Min3PConfig.refinement`` picks the variant:
+  "lo+bundle" (PoseLib's ``estimate_generalized_absolute_pose``: LO-RANSAC, i.e. a
+  non-linear refinement of every new best model and of the final one, then a Cauchy
+  bundle adjustment on the inliers), "lo" (the same without the final bundle
+  adjustment, ``bundle_opt max_iterations=0``) or "none" (the paper's Min3P "w/o NO":
+  ``poselib.gp3p`` on 3-correspondence samples in a plain MSAC RANSAC with PoseLib's
+  iteration rule, no local or final refinement; PoseLib's RANSAC always runs its LO
+  step, it has no option to turn it off, so this RANSAC is ours).
 * :class:`PnPFusionSolver` — per-view OpenCV ``solvePnPRansac``; the per-view pose with
   the best multi-view reprojection score wins (CosyPose-style pose-level fusion),
   optionally refined by our stage 3.
@@ -24,7 +31,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from dkpmv.geometry.ransac import ransac_iterations, sample_subsets
 from dkpmv.geometry.transforms import invert_transform, rotation_from_axis_angle
+from dkpmv.geometry.triangulation import viewing_rays
 from dkpmv.pose.refine import run_stage3
 from dkpmv.pose.solver import check_model_points, finalize_estimate, resolve_and_refine
 from dkpmv.pose.stage1 import reprojection_errors
@@ -54,14 +63,20 @@ def _import(module: str, baseline: str):
         ) from exc
 
 
+MIN3P_REFINEMENTS = ("lo+bundle", "lo", "none")
+
+
 @dataclass
 class Min3PConfig:
-    """PoseLib generalized absolute pose (gP3P LO-RANSAC + bundle refinement).
+    """gP3P RANSAC over all views (PoseLib), see the module docstring.
 
     Attributes:
         max_reproj_error_px: RANSAC inlier threshold, px.
         min_iterations, max_iterations, success_prob: PoseLib RANSAC settings
-            (PoseLib's defaults: 1000, 100000, 0.9999).
+            (PoseLib's defaults: 1000, 100000, 0.9999); "none" uses the same rule
+            (at least min_iterations samples, then PoseLib's adaptive count x 3).
+        refinement: "lo+bundle" (PoseLib default), "lo" (no final bundle adjustment) or
+            "none" (no LO, no refinement: the paper's Min3P w/o NO).
         refine: follow with our stage 3 (settings from ``stage3``).
         stage3: stage-3 settings (loss, scale, gate) when ``refine``; its tau1_px is also
             the threshold of the reported inliers.
@@ -75,6 +90,81 @@ class Min3PConfig:
     refine: bool = False
     stage3: SolverConfig = field(default_factory=SolverConfig)
     seed: int = 0
+    refinement: str = "lo+bundle"
+
+    def __post_init__(self) -> None:
+        if self.refinement not in MIN3P_REFINEMENTS:
+            raise ValueError(
+                f"Min3PConfig.refinement: expected one of {MIN3P_REFINEMENTS}, "
+                f"got {self.refinement!r}"
+            )
+        if not float(self.max_reproj_error_px) > 0:
+            raise ValueError(
+                f"Min3PConfig.max_reproj_error_px: expected > 0, got {self.max_reproj_error_px}"
+            )
+
+
+def gp3p_ransac(
+    poselib, obs: MultiViewKeypoints, P: np.ndarray, config: Min3PConfig,
+    rng: np.random.Generator, batch: int = 128,
+) -> tuple[np.ndarray | None, int]:
+    """Plain MSAC RANSAC with PoseLib's minimal gP3P solver: no LO, no refinement.
+
+    Correspondences are all usable (view, keypoint) pairs: the world ray through the
+    pixel from the view's centre and the model point. Samples are drawn in batches;
+    ``poselib.gp3p`` solves each (up to 4 poses; it has no batched entry point, so this
+    one call per sample is the only per-hypothesis Python step) and all hypotheses of a
+    batch are scored at once by MSAC, ``sum min(e², tau²)`` over every correspondence's
+    reprojection error e (px) in its own view. At least ``min_iterations`` samples are
+    drawn, then PoseLib's adaptive count (3 x the standard one) for the best inlier
+    ratio, capped at ``max_iterations``.
+
+    Returns:
+        ``(T_world_obj (4, 4) or None, number of inliers)``.
+    """
+    vi, ni = np.nonzero(obs.usable())
+    L = len(vi)
+    if L < 3:
+        return None, 0
+    centers, dirs = viewing_rays(obs.K[vi], obs.T_cam_world[vi], obs.keypoints[vi, ni][:, None])
+    dirs = dirs[:, 0] / np.linalg.norm(dirs[:, 0], axis=1, keepdims=True)
+    X = P[ni]
+    uv = obs.keypoints[vi, ni]
+    obs_P = obs.K @ obs.T_cam_world[:, :3, :]  # (V, 3, 4) camera matrices
+    starts = np.searchsorted(vi, np.arange(obs.num_views + 1))  # vi is sorted by view
+    views = [(v, slice(starts[v], starts[v + 1])) for v in range(obs.num_views)
+             if starts[v + 1] > starts[v]]
+    tau2 = config.max_reproj_error_px**2
+    best_cost, best_T, best_inl = np.inf, None, 0
+    drawn, needed = 0, config.max_iterations
+    while drawn < config.max_iterations and (drawn < config.min_iterations or drawn < needed):
+        idx = sample_subsets(rng, L, 3, min(batch, config.max_iterations - drawn))
+        drawn += len(idx)
+        poses = [pose for s in idx for pose in poselib.gp3p(centers[s], dirs[s], X[s])]
+        if not poses:
+            continue
+        R = np.stack([q.R for q in poses])  # (H, 3, 3)
+        t = np.stack([q.t for q in poses])  # (H, 3)
+        # Each view's camera composed with every hypothesis: one GEMM per view (V <= a
+        # few dozen) maps that view's model points for all H hypotheses at once.
+        e2 = np.empty((len(R), L))
+        for v, sl in views:
+            M = obs_P[v][:, :3] @ R  # (H, 3, 3): K_v R_cw,v R
+            m = obs_P[v][:, :3] @ t[..., None] + obs_P[v][:, 3:]  # (H, 3, 1)
+            h = np.matmul(M, X[sl].T) + m  # (H, 3, L_v)
+            z = h[:, 2]
+            with np.errstate(divide="ignore", invalid="ignore"):
+                d2 = (h[:, 0] / z - uv[sl, 0]) ** 2 + (h[:, 1] / z - uv[sl, 1]) ** 2
+            e2[:, sl] = np.where((z > 0) & np.isfinite(d2), d2, np.inf)
+        cost = np.minimum(e2, tau2).sum(axis=1)
+        k = int(np.argmin(cost))
+        if cost[k] < best_cost:
+            best_cost = float(cost[k])
+            best_T = np.eye(4)
+            best_T[:3, :3], best_T[:3, 3] = R[k], t[k]
+            best_inl = int((e2[k] < tau2).sum())
+            needed = 3 * ransac_iterations(best_inl / L, 3, config.success_prob)
+    return best_T, best_inl
 
 
 @dataclass
@@ -118,7 +208,7 @@ def _finish(obs, P, G, T, cfg_refine: bool, stage3: SolverConfig, timings, t_sta
 
 
 class Min3PSolver:
-    """gP3P LO-RANSAC over all views' 2D-3D correspondences (PoseLib), see module doc."""
+    """gP3P RANSAC over all views' 2D-3D correspondences (PoseLib), see module doc."""
 
     def __init__(self, config: Min3PConfig | None = None):
         self.config = config if config is not None else Min3PConfig()
@@ -138,6 +228,13 @@ class Min3PSolver:
         views = [v for v in range(V) if usable[v].any()]
         if len(views) < 1 or usable.sum() < 3:
             return PoseEstimate.failure(V, N, "min3p: fewer than 3 usable correspondences")
+        if cfg.refinement == "none":
+            T, n_inl = gp3p_ransac(pl, obs, P, cfg, np.random.default_rng(cfg.seed))
+            t1 = time.perf_counter()
+            timings = {"stage1": 1e3 * (t1 - t0), "stage2": 0.0, "stage3": 0.0}
+            if T is None or n_inl < 3:
+                return PoseEstimate.failure(V, N, "min3p: RANSAC found no pose", timings)
+            return _finish(obs, P, G, T, cfg.refine, cfg.stage3, timings, t1)
         pts2d, pts3d, exts, cams = [], [], [], []
         for v in views:
             m = usable[v]
@@ -157,7 +254,9 @@ class Min3PSolver:
             "max_iterations": cfg.max_iterations, "success_prob": cfg.success_prob,
             "seed": cfg.seed,
         }
-        pose, info = pl.estimate_generalized_absolute_pose(pts2d, pts3d, exts, cams, ransac, {})
+        bundle = {"max_iterations": 0} if cfg.refinement == "lo" else {}
+        pose, info = pl.estimate_generalized_absolute_pose(pts2d, pts3d, exts, cams, ransac,
+                                                           bundle)
         t1 = time.perf_counter()
         T = np.eye(4)
         T[:3, :3] = pose.R

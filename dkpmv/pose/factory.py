@@ -16,6 +16,8 @@ SOLVER_NAMES = (
     "dkpmv_no_refine",
     "min3p",
     "min3p_refine",
+    "min3p_plain",
+    "min3p_plain_refine",
     "pnp_fusion",
     "pnp_fusion_refine",
 )
@@ -36,7 +38,9 @@ def make_solver(
         if spec == "dkpmv_no_refine":
             return DKPMVSolver(SolverConfig(refine=False))
         if spec.startswith("min3p"):
-            return Min3PSolver(Min3PConfig(refine=spec.endswith("_refine")))
+            refinement = "none" if spec.startswith("min3p_plain") else "lo+bundle"
+            return Min3PSolver(Min3PConfig(refine=spec.endswith("_refine"),
+                                           refinement=refinement))
         return PnPFusionSolver(PnPFusionConfig(refine=spec.endswith("_refine")))
     if isinstance(spec, SolverConfig):
         return DKPMVSolver(replace(spec))

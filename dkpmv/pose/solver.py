@@ -142,7 +142,8 @@ def _symmetric_score(obs, Q, T, tau, explained_fraction=0.3):
 
 def _relabelled_pose(obs, P, G, config):
     """Stages 1-2 on the observations relabelled to one reference view (None if that fails)."""
-    sub = relabel_to_reference(obs, P, G, config.tau1_px, 0.5 * config.tau2_mm)
+    sub = relabel_to_reference(obs, P, G, config.tau1_px, 0.5 * config.tau2_mm,
+                               config.sampson)
     if sub is None:
         return None
     rng = np.random.default_rng(config.seed)

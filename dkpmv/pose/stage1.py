@@ -3,7 +3,7 @@
 RANSAC over view pairs: each pair triangulates every keypoint seen in both views (all
 pairs and points in one batched midpoint triangulation), the points are reprojected into
 every view and each (point, view) observation within tau1 px is an inlier. The best pair
-(score: the paper's inliers / (1 + summed inlier error), or MSAC) fixes the inlier mask;
+(score: MSAC, or the paper's Eq. 22 inliers / (1 + summed error)) fixes the inlier mask;
 each point is then re-triangulated by weighted multi-view DLT from its inlier views
 (>= 2), optionally re-gated and re-triangulated once more.
 """
@@ -79,7 +79,8 @@ def _pair_errors(K, T, kp, usable, pairs, shared):
 def _pair_scores(err, pairs, tau, kind, own_views):
     """Score (P,) of every view pair from its errors (P, V, N) (modified in place).
 
-    The paper's inliers / (1 + summed inlier error), or MSAC. Unless ``own_views``, the
+    "paper" (Eq. 22: inliers / (1 + summed error over all (point, view) pairs)),
+    "paper_inliers" (inliers / (1 + summed inlier error)) or "msac". Unless ``own_views``, the
     pair's own two views are left out (with >= 3 views): a two-view triangulation
     reprojects almost exactly into its own views whatever its depth error, so only the
     other views test it.
@@ -90,6 +91,11 @@ def _pair_scores(err, pairs, tau, kind, own_views):
         err[rows, pairs[:, 1]] = np.inf
     inl = err < tau
     if kind == "paper":
+        # Eq. 22: inliers / (1 + sum of the errors over all (point, view) pairs), every
+        # reprojected point in every (judging) view, outliers included.
+        total = np.where(np.isfinite(err), err, 0.0).sum(axis=(1, 2))
+        return inl.sum(axis=(1, 2)) / (1.0 + total)
+    if kind == "paper_inliers":
         return inl.sum(axis=(1, 2)) / (1.0 + np.where(inl, err, 0.0).sum(axis=(1, 2)))
     return np.where(inl, 1.0 - (err / tau) ** 2, 0.0).sum(axis=(1, 2))
 

@@ -172,7 +172,7 @@ def symmetry_permutations(
 
 def relabel_to_reference(
     obs: MultiViewKeypoints, model_points: np.ndarray, symmetries: np.ndarray, tau_px: float,
-    max_dist_mm: float,
+    max_dist_mm: float, sampson: str = "distance",
 ) -> MultiViewKeypoints | None:
     """Observations re-indexed so that every view (approximately) uses the labelling of
     one reference view: a pose-free hypothesis for stage 1 when no two views share an
@@ -185,6 +185,11 @@ def relabel_to_reference(
     ``index[E, n]`` (invisible where that keypoint is farther than max_dist_mm from
     E p_n). The reference is the view with most usable keypoints. None when fewer than
     2 views have usable keypoints.
+
+    ``sampson``: "distance" scores each keypoint by ``1 - (d / tau)²`` for Sampson
+    distances d < tau (px); "squared" uses the squared Sampson error e = d² (px², the
+    form of the paper's Eq. 11) in the same MSAC kernel with threshold tau²:
+    ``1 - (e / tau²)²``.
     """
     usable = obs.usable()
     counts = usable.sum(axis=1)
@@ -200,7 +205,11 @@ def relabel_to_reference(
     x_a = np.broadcast_to(np.where(usable[ref, :, None], obs.keypoints[ref], 0.0), kp_b.shape)
     with np.errstate(all="ignore"):
         d = sampson_distance(F[:, None], x_a, np.where(ok[..., None], kp_b, 0.0))
-    s = np.where(ok & (d < tau_px), 1.0 - (d / tau_px) ** 2, 0.0).sum(axis=2)  # (B, M)
+    if sampson == "squared":
+        e, tau = d * d, tau_px * tau_px
+    else:
+        e, tau = d, tau_px
+    s = np.where(ok & (e < tau), 1.0 - (e / tau) ** 2, 0.0).sum(axis=2)  # (B, M)
     best = np.argmax(s, axis=1)
     rows = np.arange(len(others))
     kp = obs.keypoints.copy()

@@ -25,7 +25,7 @@ LOSSES = ("linear", "huber", "soft_l1", "cauchy")
 # loose enough for extrinsics stored with ~6 decimals, tight enough for any real scale
 # or shear (a 1e-4 scale error is 0.1 px at the image border).
 RIGID_ATOL = 1e-4
-PAIR_SCORES = ("paper", "msac")
+PAIR_SCORES = ("paper", "paper_inliers", "msac")
 REFINE_METHODS = ("lm", "scipy")
 LOSS_ON = ("coordinate", "norm")
 SAMPSON = ("distance", "squared")
@@ -144,8 +144,11 @@ class SolverConfig:
 
     Attributes:
         tau1_px: stage-1 (point, view) inlier threshold on the reprojection error, px.
-        pair_score: stage-1 view-pair score: "paper" (inliers / (1 + summed inlier
-            error), the paper's) or "msac" (sum over observations of max(0, 1 - e²/tau1²)).
+        pair_score: stage-1 view-pair score: "paper" (the paper's Eq. 22: inliers /
+            (1 + sum of the reprojection errors over all (point, view) pairs)),
+            "paper_inliers" (inliers / (1 + summed inlier error), the earlier reading) or
+            "msac" (sum over observations of max(0, 1 - e²/tau1²), the default: it
+            measures better, docs/benchmarks.md).
         pair_score_own_views: also score a pair on its own two views (the paper's rule);
             by default, with >= 3 views, only the other views judge a pair's points.
         max_view_pairs: pairs evaluated when V > 8 (sampled); with V <= 8 every pair is.

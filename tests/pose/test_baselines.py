@@ -89,3 +89,28 @@ def test_hydra_solver_configs_instantiate(name, case):
         assert solver.config == SolverConfig()  # the YAML mirrors the dataclass defaults
     if name in ("dkpmv_fast", "dkpmv_no_refine"):
         assert solver.config == make_solver(name).config  # YAML and factory agree
+
+
+def test_min3p_variants_and_their_refinement_option(case):
+    pytest.importorskip("poselib")
+    with pytest.raises(ValueError, match="refinement"):
+        Min3PConfig(refinement="bundle")
+    for refinement in ("lo", "none"):
+        est = make_solver(Min3PConfig(refinement=refinement)).estimate(case.obs, case.model_points)
+        assert est.success, est.message
+        assert rotation_angle_deg(est.T_world_obj[:3, :3], case.T_world_obj[:3, :3]) < 3
+        assert np.linalg.norm(est.T_world_obj[:3, 3] - case.T_world_obj[:3, 3]) < 3
+    assert make_solver("min3p_plain").config.refinement == "none"
+    assert make_solver("min3p_plain_refine").config.refine
+
+
+def test_plain_gp3p_ransac_is_exact_without_noise():
+    poselib = pytest.importorskip("poselib")
+    from dkpmv.pose.baselines import gp3p_ransac
+
+    c = simulate_case(SimulationConfig(num_views=3, num_points=40, noise_px=0.0,
+                                       outlier_ratio=0.3), np.random.default_rng(4))
+    T, n_inl = gp3p_ransac(poselib, c.obs, c.model_points, Min3PConfig(min_iterations=200),
+                           np.random.default_rng(0))
+    assert n_inl >= c.true_inliers.sum()
+    np.testing.assert_allclose(T, c.T_world_obj, atol=1e-6)

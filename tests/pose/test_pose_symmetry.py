@@ -214,7 +214,7 @@ def test_every_solver_takes_symmetries(name):
     est = make_solver(name).estimate(case.obs, case.model_points, symmetries=case.symmetries)
     assert est.success, est.message
     rot, trans = _sym_errors(est.T_world_obj, case.T_world_obj, case.symmetries)
-    tol = 3.0 if name in ("dkpmv_no_refine", "min3p", "pnp_fusion") else 1.5  # no stage 3
+    tol = 3.0 if name in ("dkpmv_no_refine", "min3p", "min3p_plain", "pnp_fusion") else 1.5
     assert rot < tol and trans < tol
     _check_view_symmetries(est, case)
     assert est.inliers[case.true_inliers].mean() > 0.9
@@ -240,3 +240,20 @@ def test_no_two_views_share_an_element_relabelled_hypothesis():
         if found == 4:
             break
     assert found == 4 and plain_ok < found
+
+
+@pytest.mark.parametrize("sampson", ["distance", "squared"])
+def test_relabelling_with_either_sampson_form(sampson):
+    from dkpmv.pose.symmetry import relabel_to_reference
+
+    for seed in range(40):
+        case = _case(seed, V=4, k=6, N=128, noise_px=0.5)
+        if not _has_consistent_pair(case) and (case.obs.usable().sum(axis=1) >= 3).all():
+            break
+    sub = relabel_to_reference(case.obs, case.model_points, case.symmetries, 8.0, 2.0,
+                               sampson=sampson)
+    assert sub is not None
+    est = estimate_pose(case.obs, case.model_points, SolverConfig(sampson=sampson),
+                        symmetries=case.symmetries)
+    rot, trans = _sym_errors(est.T_world_obj, case.T_world_obj, case.symmetries)
+    assert est.success and rot < 1.5 and trans < 1.5

@@ -253,3 +253,15 @@ def test_non_rigid_extrinsics_are_rejected_naming_the_view(kind):
         MultiViewKeypoints(o.keypoints, o.visible, o.K, T)
     # Extrinsics stored with a few decimals are still accepted.
     MultiViewKeypoints(o.keypoints, o.visible, o.K, np.round(o.T_cam_world, 6))
+
+
+def test_paper_pair_score_is_eq22_over_all_pairs():
+    from dkpmv.pose.stage1 import _pair_scores
+
+    err = np.array([[[1.0, 2.0, 30.0, np.inf]]])  # one pair, one judging view, 4 points
+    pairs = np.array([[0, 1]])
+    tau = 8.0
+    assert _pair_scores(err.copy(), pairs, tau, "paper", True)[0] == pytest.approx(2 / 34)
+    assert _pair_scores(err.copy(), pairs, tau, "paper_inliers", True)[0] == pytest.approx(2 / 4)
+    msac = _pair_scores(err.copy(), pairs, tau, "msac", True)[0]
+    assert msac == pytest.approx((1 - 1 / 64) + (1 - 4 / 64))
