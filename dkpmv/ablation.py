@@ -126,6 +126,8 @@ class AblationSpec:
         train, eval: overrides common to every variant (before the variant's own).
         variants: the variants (:class:`VariantConfig`).
         grid: sweeps crossed with the variants (:class:`GridAxis`), in order.
+        solver_notes: solver name -> what that row is (e.g. which paper variant); written
+            as a legend under the table and into its JSON (the solver ablation uses it).
     """
 
     name: str = ""
@@ -136,6 +138,7 @@ class AblationSpec:
     eval: list[str] = field(default_factory=list)
     variants: list[VariantConfig] = field(default_factory=list)
     grid: list[GridAxis] = field(default_factory=list)
+    solver_notes: dict[str, str] = field(default_factory=dict)
 
 
 @dataclass
@@ -405,6 +408,10 @@ def write_table(rows: Sequence[AblationRow], out_dir: str | Path, title: str, me
                         (2 if c in VAL_COLUMNS or c == "est_per_gt" else 1)))
                   for c in cols]
         md.append("| " + " | ".join(cells) + " |")
+    notes = meta.get("solver_notes") or {}
+    shown = [s for s in dict.fromkeys(r.solver for r in rows) if s in notes]
+    if shown:
+        md += ["", "Solvers:"] + [f"- `{s}`: {notes[s]}" for s in shown]
     paper = meta.get("paper")
     if paper:
         md += ["", f"Paper: {paper}"]
@@ -514,6 +521,7 @@ def run_ablation(cfg: Any, progress: bool = True) -> AblationResult:
 
         title += f" — keypoints={keypoints_label(_plain(cfg.keypoints))}"
     meta = {"ablation": spec["name"], "object": spec.get("object"), "paper": spec.get("paper"),
+            "solver_notes": dict(spec.get("solver_notes") or {}),
             "keypoints": _plain(cfg.get("keypoints")),
             "budget": _plain(cfg.budget),
             "variants": [{"name": v.name, "train": list(v.train), "eval": list(v.eval),

@@ -130,8 +130,13 @@ def test_oracle_keypoints_skip_training(tmp_path):
     res = run_ablation(compose_runner(overrides), progress=False)
     out = tmp_path / "out" / "solver"
     assert not (out / "train").exists()
-    assert [r.solver for r in res.rows] == ["dkpmv", "dkpmv_no_refine", "min3p",
-                                            "min3p_refine", "pnp_fusion", "pnp_fusion_refine"]
+    assert [r.solver for r in res.rows] == ["dkpmv", "dkpmv_no_refine", "min3p_plain",
+                                            "min3p_plain_refine", "min3p", "min3p_refine",
+                                            "pnp_fusion", "pnp_fusion_refine"]
+    md = res.files["markdown"].read_text()
+    # The legend says which paper variant each row is.
+    assert "- `min3p_plain`: Min3P w/o NO" in md and "- `dkpmv_no_refine`: Ours w/o NO" in md
+    assert json.loads(res.files["json"].read_text())["meta"]["solver_notes"]["min3p"]
     assert res.rows[0].metrics["rt_5_10"] == 100.0 and np.isnan(res.rows[0].metrics["step"])
     assert res.rows[0].metrics["est_per_gt"] == 1.0
     assert "keypoints=oracle σ0.3px" in res.files["markdown"].read_text().splitlines()[0]
