@@ -105,16 +105,23 @@ class MatchingConfig:
         adaptive_thresholds: scale both thresholds with the observed keypoint noise: the
             robust scale s of the first seed pair's distances (median of its mutual-nearest
             distances below ``max_threshold_scale`` x ``sampson_threshold_px``) gives the
-            factor clip(``adaptive_factor`` s / ``sampson_threshold_px``, 1,
-            ``max_threshold_scale``). Accurate keypoints keep the fixed values; a weaker
-            network widens the gates (losing precision gradually) instead of losing recall
-            at a fixed pixel value. Off = the fixed values.
+            factor clip(``adaptive_factor`` s / ``sampson_threshold_px``,
+            ``min_threshold_scale``, ``max_threshold_scale``). Accurate keypoints tighten
+            the gates (a neighbouring part under some symmetry relabelling no longer fits
+            within the fixed pixels); a weaker network widens them (losing precision
+            gradually) instead of losing recall at a fixed pixel value. Off = the fixed
+            values.
         adaptive_factor: gate in multiples of the noise scale.
-        max_threshold_scale: the most the gates may widen.
+        max_threshold_scale, min_threshold_scale: the most the gates may widen / tighten.
         candidate_elements: (symmetric objects, candidate scoring) how many of a
             candidate's symmetry relabellings get the re-triangulated cost: those whose
             keypoints best fit the track's current points by plain reprojection (the
             others, up to 26 for the Gear, are not scored).
+        view_order: ``"nearest"`` (default) or ``"farthest"``: the order in which the
+            further views are offered to the tracks of a seed pair, by distance to the pair.
+        ambiguity_ratio: > 0 defers a join whose cost is not below 1 / ratio of the next
+            best (for its track or its candidate) to the repair pass, when more views pin
+            the depth; 0 = off (on the embedded Gear set it did not help on average).
         repair: after construction, eject members that disagree with the rest of their
             track and offer every unmatched detection to the tracks that
             lack its view, so wrong seeds and fragments are fixed (``_repair_tracks``).
@@ -135,17 +142,28 @@ class MatchingConfig:
     adaptive_thresholds: bool = True
     adaptive_factor: float = 3.0
     max_threshold_scale: float = 4.0
-    candidate_elements: int = 2
+    min_threshold_scale: float = 1.0
+    candidate_elements: int = 4
+    view_order: str = "nearest"
+    ambiguity_ratio: float = 0.0
     repair: bool = True
 
     def __post_init__(self) -> None:
+        if self.view_order not in ("nearest", "farthest"):
+            raise ValueError("MatchingConfig.view_order: expected 'nearest' or 'farthest', "
+                             f"got {self.view_order!r}")
+        if self.ambiguity_ratio < 0:
+            raise ValueError(f"MatchingConfig.ambiguity_ratio: expected >= 0, got "
+                             f"{self.ambiguity_ratio}")
         if self.candidate_elements < 1:
             raise ValueError("MatchingConfig.candidate_elements: expected >= 1, got "
                              f"{self.candidate_elements}")
-        if self.adaptive_factor <= 0 or self.max_threshold_scale < 1.0:
-            raise ValueError("MatchingConfig: expected adaptive_factor > 0 and "
-                             f"max_threshold_scale >= 1, got {self.adaptive_factor}, "
-                             f"{self.max_threshold_scale}")
+        if (self.adaptive_factor <= 0 or self.max_threshold_scale < 1.0
+                or not 0.0 < self.min_threshold_scale <= 1.0):
+            raise ValueError("MatchingConfig: expected adaptive_factor > 0, "
+                             "max_threshold_scale >= 1 and 0 < min_threshold_scale <= 1, got "
+                             f"{self.adaptive_factor}, {self.max_threshold_scale}, "
+                             f"{self.min_threshold_scale}")
         if self.sampson_threshold_px <= 0 or self.reprojection_threshold_px <= 0:
             raise ValueError("MatchingConfig: thresholds must be > 0 px")
         if self.min_common_keypoints < 1:
@@ -697,7 +715,7 @@ def match_instances(
             noise_px = _noise_scale(D, cfg.sampson_threshold_px * cfg.max_threshold_scale)
             if noise_px is not None:
                 scale = np.clip(cfg.adaptive_factor * noise_px / cfg.sampson_threshold_px,
-                                1.0, cfg.max_threshold_scale)
+                                cfg.min_threshold_scale, cfg.max_threshold_scale)
                 seed_thr = cfg.sampson_threshold_px * scale
                 join_thr = cfg.reprojection_threshold_px * scale
         seeds = mutual_nearest_pairs(D, seed_thr)
@@ -721,7 +739,10 @@ def match_instances(
             min(np.linalg.norm(centers[w] - centers[u]), np.linalg.norm(centers[w] - centers[v]))
             for w in others
         ]
-        for w in [others[k] for k in np.argsort(dist, kind="stable")]:
+        order = np.argsort(dist, kind="stable")
+        if cfg.view_order == "farthest":
+            order = order[::-1]
+        for w in [others[k] for k in order]:
             free_w = np.flatnonzero(assignment[w] < 0)
             if free_w.size == 0:
                 continue
@@ -741,8 +762,10 @@ def match_instances(
                 if M > cfg.candidate_elements:
                     X = _solve3(Q[..., :3, :3], -Q[..., :3, 3])  # (T, N, 3) current points
                     X[n_seen < 2] = np.nan
-                    plain_cost = _paired_reprojection(X[t_idx], kpR[w][rows_all],
-                                                      visR[w][rows_all], K[w], T_cw[w], cfg)
+                    few = slice(None, None, max(1, N // 32))  # 32 keypoints rank elements
+                    plain_cost = _paired_reprojection(
+                        X[t_idx][:, few], kpR[w][rows_all][..., few, :],
+                        visR[w][rows_all][..., few], K[w], T_cw[w], cfg)
                     k = cfg.candidate_elements
                     top = np.argsort(plain_cost, axis=1, kind="stable")[:, :k]
                     rows_p = np.take_along_axis(rows_all, top, axis=1)
@@ -775,6 +798,8 @@ def match_instances(
                 elem_w = np.argmin(CM, axis=2)
                 C = np.take_along_axis(CM, elem_w[..., None], axis=2)[..., 0]
             joined = _assign(C, join_thr, cfg.assignment)
+            if cfg.ambiguity_ratio > 0 and len(joined):
+                joined = joined[_unambiguous(C, joined, cfg.ambiguity_ratio)]
             for r, c in joined:
                 tid = new[int(r)]
                 inst = int(free_w[c])
@@ -800,6 +825,20 @@ def match_instances(
                        thresholds_px=(float(seed_thr), float(join_thr)), noise_px=noise_px)
 
 
+def _unambiguous(C: np.ndarray, pairs: np.ndarray, ratio: float) -> np.ndarray:
+    """(P,) bool: assigned (track, candidate) pairs whose cost is below ``ratio`` x the
+    next-best cost of both their track (other candidates) and their candidate (other
+    tracks); the others wait for the repair pass, when more views pin the depth."""
+    r, c = pairs[:, 0], pairs[:, 1]
+    cost = C[r, c]
+    Cr = C[r].copy()
+    Cr[np.arange(len(r)), c] = np.inf
+    Cc = C[:, c].T.copy()
+    Cc[np.arange(len(c)), r] = np.inf
+    second = np.minimum(Cr.min(axis=1, initial=np.inf), Cc.min(axis=1, initial=np.inf))
+    return cost * ratio < second
+
+
 def _repair_tracks(tracks, assignment, M, kpR, visR, normals, K, T_cw, N, join_thr, cfg
                    ) -> list[Track]:
     """Fix what the greedy, seed-pair-first construction gets wrong (in place on
@@ -818,18 +857,21 @@ def _repair_tracks(tracks, assignment, M, kpR, visR, normals, K, T_cw, N, join_t
     def rows_of(t: Track) -> dict[int, int]:
         return {w: i * M + t.relabeling[w] for w, i in t.members.items()}
 
-    for t in tracks:
-        if len(t.members) < 3:
-            continue
-        r = rows_of(t)
-        views = sorted(r)
-        Q, n = _track_normals([r], normals, visR, N)
-        X = _solve3(Q[..., :3, :3], -Q[..., :3, 3])  # (1, N, 3) from every member
+    big = [t for t in tracks if len(t.members) >= 3]
+    if big:
+        member_rows = [rows_of(t) for t in big]
+        Q, n = _track_normals(member_rows, normals, visR, N)
+        X = _solve3(Q[..., :3, :3], -Q[..., :3, 3])  # (T, N, 3) from every member
         X[n < 2] = np.nan
-        for w in views:
-            err = _paired_reprojection(X, kpR[w][r[w]][None, None],
-                                       visR[w][r[w]][None, None], K[w], T_cw[w], cfg)
-            if not err[0, 0] <= join_thr:
+        for w in range(len(assignment)):  # one batch per view: its members of all tracks
+            a = np.array([k for k, r in enumerate(member_rows) if w in r], dtype=np.int64)
+            if a.size == 0:
+                continue
+            rows = np.array([member_rows[k][w] for k in a])
+            err = _paired_reprojection(X[a], kpR[w][rows][:, None], visR[w][rows][:, None],
+                                       K[w], T_cw[w], cfg)[:, 0]
+            for k in a[~(err <= join_thr)]:
+                t = big[int(k)]
                 assignment[w][t.members.pop(w)] = -1
                 t.relabeling.pop(w)
                 t.costs_px.pop(w, None)
