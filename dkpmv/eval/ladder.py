@@ -317,7 +317,8 @@ def _fmt(v: float, key: str) -> str:
 def write_ladder(entries: Sequence[LadderEntry], out_dir: str | Path, meta: dict
                  ) -> dict[str, Path]:
     """``ladder.{md,json,csv}`` in ``out_dir`` (atomic). ``entries`` include the ALL rows
-    (:func:`summarize_entries`); ``meta["main_solver"]`` picks the per-object table."""
+    (:func:`summarize_entries`); ``meta["main_solver"]`` picks the per-object table, in
+    which a cell with no result at all shows only its ALL row (with the reason)."""
     out_dir = Path(out_dir)
     cols = list(METRICS)
     main = meta.get("main_solver") or (entries[0].solver if entries else "")
@@ -329,8 +330,12 @@ def write_ladder(entries: Sequence[LadderEntry], out_dir: str | Path, meta: dict
 
     md = [f"**{meta.get('title', 'Ladder')} — solver {main} per object**", "",
           "| Rung | Sensor | Views | Object " + head, "|---|---|---:|---" + rule]
+    cell = lambda e: (e.rung, e.sensor, e.views)  # noqa: E731
+    # a cell without any result (no checkpoint, no scenes) gets its ALL row only
+    empty = {cell(e) for e in entries if e.object == ALL_ROW
+             and all(math.isnan(v) for v in e.metrics.values())}
     for e in entries:
-        if e.solver == main:
+        if e.solver == main and (e.object == ALL_ROW or cell(e) not in empty):
             name = f"**{e.object}**" if e.object == ALL_ROW else e.object
             md.append(f"| {e.label} | {e.sensor} | {e.views} | {name} | {cells(e)} |")
     md += ["", f"**{meta.get('title', 'Ladder')} — every solver on the same tracks "

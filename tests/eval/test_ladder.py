@@ -112,7 +112,9 @@ def test_tiny_ladder_one_object_one_scene(tmp_path):
 
     md = (out / "ladder.md").read_text()
     assert "| oracle clean (1 px) | ensenso | 4 | **ALL** | 100.0 | 100.0 |" in md
-    assert "| trained full | ensenso | 4 | gear |" in md and "no checkpoint" in md
+    assert "| trained tiny | ensenso | 4 | gear |" in md
+    assert "| trained full | ensenso | 4 | gear |" not in md  # an empty cell: its ALL row
+    assert "| trained full | ensenso | 4 | **ALL** |" in md and "no checkpoint" in md
     assert "detector=gt" in md.splitlines()[0]
     data = json.loads((out / "ladder.json").read_text())
     assert len(data["rows"]) == len(res.entries) and data["meta"]["main_solver"] == "dkpmv"
