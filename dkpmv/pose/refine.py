@@ -267,16 +267,17 @@ def _normal_equations(
     return (d1 * r) @ J, (J * d1[:, None]).T @ J, (J * kappa[:, None]).T @ J
 
 
-def _damped_solve(H: np.ndarray, g: np.ndarray, lam: float) -> np.ndarray | None:
-    """Steps -(H_k + lam diag(H_k))^-1 g for stacked Hessians H (K, 6, 6), (K, 6); None
-    if singular."""
-    d = np.diagonal(H, axis1=1, axis2=2)
-    d = np.maximum(d, 1e-12 * max(float(d.max()), 1e-300))
-    A = H.copy()
-    idx = np.arange(6)
-    A[:, idx, idx] += lam * d + 1e-12
+_DIAG = (np.arange(6), np.arange(6))
+
+
+def _damped_solve(Hs: np.ndarray, g: np.ndarray, lam: float) -> np.ndarray | None:
+    """Steps -(H_k + lam diag(H_k))^-1 g (K, 6) for stacked Hessians Hs (K, 6, 6), in one
+    LAPACK call; None if one is singular."""
+    A = Hs.copy()
+    d = A[:, _DIAG[0], _DIAG[1]]
+    A[:, _DIAG[0], _DIAG[1]] = d + lam * np.maximum(d, 1e-12 * max(float(d.max()), 1e-300)) + 1e-12
     try:
-        return -np.linalg.solve(A, np.broadcast_to(g, (len(H), 6))[..., None])[..., 0]
+        return -np.linalg.solve(A, np.repeat(g[None, :, None], len(A), axis=0))[..., 0]
     except np.linalg.LinAlgError:
         return None
 
@@ -323,13 +324,13 @@ def levenberg_marquardt(
         Hs = np.stack([H_newton, H_irls])
         while nfev < max_iter:
             steps = _damped_solve(Hs, g, lam)
-            if steps is None or not np.all(np.isfinite(steps)):
+            if steps is None or not np.isfinite(steps.sum()):
                 lam *= 10.0
                 if lam > 1e8:
                     break
                 continue
             dx, H = steps[0], H_newton
-            if np.sqrt(dx @ dx) > 2.0 * np.sqrt(steps[1] @ steps[1]):
+            if dx @ dx > 4.0 * (steps[1] @ steps[1]):
                 # Far from the optimum (many residuals in the loss' flat part) the Newton
                 # curvature vanishes and its step overshoots: take the IRLS step.
                 dx, H = steps[1], H_irls

@@ -147,7 +147,14 @@ def align_points(
         if inliers.sum() < 3:
             break
         T_new = umeyama(model_points[inliers], points[inliers], weights[inliers])
-        new_inliers = _residuals(T_new, model_points, points) < tau2
+        r2 = _residuals(T_new, model_points, points)
+        if config.noise_adaptive:
+            # Re-estimated at the refit, which no longer carries the 3-point sample's error.
+            s_new = residual_scale(np.sqrt(r2), dof=3, cut=config.sigma_cut)
+            if np.isfinite(s_new):
+                sigma = s_new
+                tau2 = max(config.tau2_mm, config.tau2_sigmas * sigma) ** 2
+        new_inliers = r2 < tau2
         if k > 0 and new_inliers.sum() < inliers.sum():
             break  # the re-gate shrank the set: keep the previous refit
         T_best, inliers = T_new, new_inliers

@@ -125,11 +125,16 @@ class MultiViewKeypoints:
         return self.keypoints.shape[1]
 
     def usable(self) -> np.ndarray:
-        """(V, N) bool: visible, finite, and (when weighted) of positive weight."""
-        ok = self.visible & np.all(np.isfinite(self.keypoints), axis=-1)
-        if self.weights is not None:
-            ok &= self.weights > 0
-        return ok
+        """(V, N) bool: visible, finite, and (when weighted) of positive weight (a fresh
+        copy; computed once per instance)."""
+        ok = self.__dict__.get("_usable")
+        if ok is None:
+            ok = self.visible & np.isfinite(self.keypoints[..., 0]) & np.isfinite(
+                self.keypoints[..., 1])
+            if self.weights is not None:
+                ok &= self.weights > 0
+            object.__setattr__(self, "_usable", ok)
+        return ok.copy()
 
     def weight_array(self) -> np.ndarray:
         """(V, N) weights, ones when none were given."""
