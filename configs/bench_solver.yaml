@@ -1,13 +1,20 @@
 # Solver benchmark (scripts/bench_solver.py): simulated ROBI-like multi-view keypoints.
 #   python scripts/bench_solver.py               # full setting (make bench)
 #   python scripts/bench_solver.py quick=true    # quick setting (make demo)
+#   python scripts/bench_solver.py fig4=true     # Fig. 4: accuracy and time vs N keypoints
 defaults:
   - bench_solver_schema
   - /solver@solvers.dkpmv: dkpmv
   - /solver@solvers.dkpmv_fast: dkpmv_fast
   - /solver@solvers.dkpmv_no_refine: dkpmv_no_refine
+  - /solver@solvers.dkpmv_fixed: dkpmv_fixed
+  - /solver@solvers.dkpmv_norm: dkpmv_norm
+  - /solver@solvers.dkpmv_scipy: dkpmv_scipy
+  - /solver@solvers.dkpmv_paper_score: dkpmv_paper_score
   - /solver@solvers.min3p: min3p
   - /solver@solvers.min3p_refine: min3p_refine
+  - /solver@solvers.min3p_plain: min3p_plain
+  - /solver@solvers.min3p_plain_refine: min3p_plain_refine
   - /solver@solvers.pnp_fusion: pnp_fusion
   - /solver@solvers.pnp_fusion_refine: pnp_fusion_refine
   - _self_
@@ -24,6 +31,14 @@ quick_settings: [outliers, hard]
 oracle: true
 symmetry_unaware: [dkpmv]     # in symmetric settings also run these without the group (<name>_nosym)
 output_dir: outputs/bench_solver
+
+# Fig. 4 of the paper (fig4=true): recall and time vs the number of keypoints, per view
+# count, for these settings and solvers (+ the oracle); fig4.{md,json,png} in output_dir.
+fig4: false
+fig4_num_points: [32, 64, 128, 256, 512]
+fig4_settings: [noisy]
+fig4_solvers: [dkpmv, dkpmv_no_refine, min3p, min3p_plain, min3p_plain_refine]
+fig4_instances: 100
 
 # Corruptions per setting: fields of dkpmv.pose.simulation.SimulationConfig.
 settings:
@@ -51,6 +66,18 @@ settings:
     structured_rot_deg: 1.0
     structured_trans_mm: 1.0
     occlusion_prob: 0.5
+  noisy:                 # issue 10's "within reach" regime: network-like keypoints
+    noise_px: 3.0
+    outlier_ratio: 0.2
+    dropout: 0.1
+    structured_rot_deg: 3.0
+    structured_trans_mm: 3.0
+  harsh:                 # issue 10's harsh regime
+    noise_px: 4.0
+    outlier_ratio: 0.3
+    dropout: 0.1
+    structured_rot_deg: 5.0
+    structured_trans_mm: 5.0
 
 hydra:
   run:

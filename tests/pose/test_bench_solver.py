@@ -57,3 +57,48 @@ def test_bench_solver_symmetric_setting(tmp_path):
     # Errors are up to symmetry: the oracle (true per-view labels) is exact within noise.
     assert rows["oracle"]["recall_5mm_10deg"] == 100.0
     assert rows["dkpmv"]["recall_5mm_10deg"] >= rows["dkpmv_nosym"]["recall_5mm_10deg"]
+
+
+def _bench_module():
+    spec = importlib.util.spec_from_file_location("bench_solver", ROOT / "scripts/bench_solver.py")
+    bench = importlib.util.module_from_spec(spec)
+    sys.modules["bench_solver"] = bench
+    spec.loader.exec_module(bench)
+    return bench
+
+
+def test_bench_solver_fig4_writes_table_json_and_plot(tmp_path):
+    pytest.importorskip("hydra")
+    bench = _bench_module()
+    from hydra import compose, initialize_config_dir
+
+    with initialize_config_dir(config_dir=str(ROOT / "configs"), version_base="1.3"):
+        cfg = compose(config_name="bench_solver", overrides=[
+            "fig4=true", "fig4_instances=2", "fig4_num_points=[24,48]", "views=[3]",
+            "fig4_solvers=[dkpmv,dkpmv_no_refine]", f"output_dir={tmp_path}",
+        ])
+    results, table = bench.run_fig4(cfg)
+    rows = results["rows"]["noisy"][3]
+    assert set(rows) == {"dkpmv", "dkpmv_no_refine", "oracle"}
+    assert set(rows["dkpmv"]) == {"24", "48"} and rows["dkpmv"]["48"]["median_cpu_ms"] > 0
+    assert "| noisy | 3 | dkpmv |" in table
+    saved = json.loads((tmp_path / "fig4.json").read_text())
+    assert saved["num_points"] == [24, 48] and "dkpmv" in saved["rows"]["noisy"]["3"]
+    assert "N=48" in (tmp_path / "fig4.md").read_text()
+    if importlib.util.find_spec("matplotlib") is not None:
+        assert (tmp_path / "fig4.png").stat().st_size > 1000
+
+
+def test_bench_solver_harsh_settings_exist():
+    pytest.importorskip("hydra")
+    from hydra import compose, initialize_config_dir
+
+    with initialize_config_dir(config_dir=str(ROOT / "configs"), version_base="1.3"):
+        cfg = compose(config_name="bench_solver")
+    harsh = cfg.settings.harsh
+    assert (harsh.noise_px, harsh.outlier_ratio, harsh.structured_rot_deg,
+            harsh.structured_trans_mm) == (4.0, 0.3, 5.0, 5.0)
+    noisy = cfg.settings.noisy
+    assert (noisy.noise_px, noisy.outlier_ratio, noisy.structured_rot_deg) == (3.0, 0.2, 3.0)
+    assert {"clean", "outliers", "structured", "symmetric", "hard"} <= set(cfg.settings)
+    assert {"min3p_plain", "dkpmv_fixed", "dkpmv_norm", "dkpmv_scipy"} <= set(cfg.solvers)
