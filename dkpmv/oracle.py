@@ -40,7 +40,9 @@ False detections (``gt_instance_id`` None): keypoints uniform in the crop window
 visible, like a network on a false box. Confidence is 1 for every keypoint.
 
 Frames and units: ``T_cam_world`` world -> camera, ``T_world_obj`` object -> world, mm;
-OpenCV cameras, image pixels with integer pixel centres. Torch-free.
+OpenCV cameras, image pixels with integer pixel centres. The module does not need the
+network (no ``dkpmv.models``); SAT labels of a symmetric object import
+``dkpmv.data.crops`` (and with it torch) for the training labels' own canonicalisation.
 """
 
 from __future__ import annotations
