@@ -696,6 +696,10 @@ class EvalPipelineConfig:
     use_confidence_weights: bool = True
     min_confidence: float = 0.0
     score: str = "inlier_fraction"
+    dedup: str = "merge"
+    dedup_fraction: float = 0.1
+    relabel_tracks: bool = True
+    relabel_min_score: float = 0.9
 
 
 @dataclass

@@ -78,8 +78,9 @@ class PipelineConfig:
             weights (the paper's future work); off = every visible keypoint weighs 1.
         min_confidence: keypoints with lower confidence are treated as not visible.
         score: how an estimate is scored for ranking: ``inlier_fraction`` (inlier (point,
-            view) observations / visible ones, times the fraction of keypoints with >= 2
-            inlier views) or ``inlier_count`` (inlier observations / N).
+            view) observations / visible ones, times the fraction of the keypoints seen in
+            >= 2 views that have >= 2 inlier views) or ``inlier_count`` (inlier
+            observations / N).
         dedup: one estimate per physical object. Two estimates are one object when their
             poses agree up to symmetry: the mean distance between the model keypoints at
             one pose and at the other (minimum over the symmetry group) is below
@@ -89,6 +90,15 @@ class PipelineConfig:
             where both use one view) and the re-solved pose kept when it scores at least
             as well; ``suppress``: the lower-scored one is dropped; ``none``: keep all.
         dedup_fraction: the agreement threshold, a fraction of the diameter.
+        relabel_tracks: for SAT keypoints of a symmetric object (a symmetry group given),
+            relabel every member view of a track into the track's one labelling with the
+            matcher's per-member relabelling (exact for orbit keypoints), and solve without
+            the group: the views' elements are then fixed jointly by the matching over all
+            views instead of per view at the solver's intermediate pose, which locks in
+            inconsistent elements near a half-tooth rotation of the Gear. False: per-view
+            labels and the group go to the solver, which resolves each view's element.
+        relabel_min_score: a relabelled track whose estimate scores below this is also
+            solved with per-view labels and the group; the better-scored estimate is kept.
     """
 
     min_track_views: int = 2
@@ -97,6 +107,8 @@ class PipelineConfig:
     score: str = "inlier_fraction"
     dedup: str = "merge"
     dedup_fraction: float = 0.1
+    relabel_tracks: bool = True
+    relabel_min_score: float = 0.9
 
     def __post_init__(self) -> None:
         if self.min_track_views < 2:
@@ -323,9 +335,15 @@ class MultiViewPoseEstimator:
         )
 
     # -- the solver part ---------------------------------------------------------------
-    def track_keypoints(self, obs: SceneObservations, members: Mapping[int, int]
-                        ) -> MultiViewKeypoints:
-        """The solver input of one track: (V, N) arrays, views outside the track invisible."""
+    def track_keypoints(self, obs: SceneObservations, members: Mapping[int, int],
+                        relabeling: Mapping[int, int] | None = None) -> MultiViewKeypoints:
+        """The solver input of one track: (V, N) arrays, views outside the track invisible.
+
+        ``relabeling`` (view -> row of ``self.relabelings``, :attr:`Track.relabeling`)
+        re-indexes each member's keypoints into the track's one labelling: keypoint n of
+        view v becomes its keypoint ``relabelings[relabeling[v], n]`` (invisible where that
+        has no exact partner).
+        """
         V = obs.num_views
         N = self.model_points.shape[0]
         kp = np.zeros((V, N, 2))
@@ -333,12 +351,27 @@ class MultiViewPoseEstimator:
         w = np.zeros((V, N))
         for v, i in members.items():
             vk = obs.keypoints[v]
-            kp[v] = vk.keypoints[i]
-            vis[v] = vk.visible[i]
-            w[v] = vk.confidence[i]
+            idx = np.arange(N)
+            if relabeling is not None and self.relabelings is not None:
+                idx = self.relabelings[relabeling.get(v, 0)]
+            ok = idx >= 0
+            idx = np.maximum(idx, 0)
+            kp[v] = vk.keypoints[i][idx]
+            vis[v] = vk.visible[i][idx] & ok
+            w[v] = vk.confidence[i][idx]
         weights = np.clip(w, 0.0, 1.0) if self.config.use_confidence_weights else None
         return MultiViewKeypoints(keypoints=kp, visible=vis, K=obs.K,
                                   T_cam_world=obs.T_cam_world, weights=weights)
+
+    def track_input(self, obs: SceneObservations, track) -> tuple[MultiViewKeypoints,
+                                                                    np.ndarray | None]:
+        """The solver's observations and symmetry group for one track: with
+        ``relabel_tracks`` and a symmetry group, the keypoints relabelled into the track's
+        one labelling and no group (the matcher resolved the views' elements jointly);
+        otherwise the per-view labels and the group (the solver resolves each view)."""
+        if self.config.relabel_tracks and self.relabelings is not None and track.relabeling:
+            return self.track_keypoints(obs, track.members, track.relabeling), None
+        return self.track_keypoints(obs, track.members), self.symmetries
 
     def _score(self, est: PoseEstimate, track_obs: MultiViewKeypoints) -> float:
         n_visible = int(track_obs.visible.sum())
@@ -347,7 +380,10 @@ class MultiViewPoseEstimator:
         n_inlier = int(est.inliers.sum())
         if self.config.score == "inlier_count":
             return n_inlier / float(self.model_points.shape[0] * obs_views(track_obs))
-        covered = float(np.mean(est.inliers.sum(axis=0) >= 2))
+        # Coverage among the keypoints the track sees in two or more views (relabelled
+        # tracks hide the few keypoints without an exact symmetric partner).
+        seen = track_obs.visible.sum(axis=0) >= 2
+        covered = float(np.mean(est.inliers.sum(axis=0)[seen] >= 2)) if seen.any() else 0.0
         return (n_inlier / n_visible) * covered
 
     def solve(self, obs: SceneObservations, solver: Solver | None = None) -> SceneEstimate:
@@ -359,13 +395,21 @@ class MultiViewPoseEstimator:
         for track in obs.matches.tracks:
             if len(track.members) < self.config.min_track_views:
                 continue
-            track_obs = self.track_keypoints(obs, track.members)
-            est = solver.estimate(track_obs, self.model_points, symmetries=self.symmetries)
+            track_obs, group = self.track_input(obs, track)
+            est = solver.estimate(track_obs, self.model_points, symmetries=group)
+            score = self._score(est, track_obs) if est.success else 0.0
+            if group is None and self.symmetries is not None and score < self.config.relabel_min_score:
+                # A member relabelled with a wrong element: let the solver resolve every
+                # view's element itself, and keep the better-scored estimate.
+                raw_obs = self.track_keypoints(obs, track.members)
+                alt = solver.estimate(raw_obs, self.model_points, symmetries=self.symmetries)
+                alt_score = self._score(alt, raw_obs) if alt.success else 0.0
+                if alt_score > score:
+                    est, score = alt, alt_score
             if not est.success:
                 failures.append(est.message)
                 continue
-            objects.append(ObjectPose(T_world_obj=est.T_world_obj,
-                                      score=self._score(est, track_obs),
+            objects.append(ObjectPose(T_world_obj=est.T_world_obj, score=score,
                                       support=dict(track.members), estimate=est))
         n_before = len(objects)
         if self.config.dedup != "none":
