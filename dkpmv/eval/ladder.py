@@ -23,6 +23,7 @@ object and every solver's ALL row, the JSON and CSV hold every (object, solver).
 from __future__ import annotations
 
 import csv
+import functools
 import io
 import json
 import logging
@@ -196,7 +197,14 @@ def _model_arch(kind: str) -> dict:
 
 def checkpoint_model_kind(path: str | Path, kinds: Sequence[str] = ("tiny", "full")
                           ) -> str | None:
-    """Which ``configs/model/<kind>.yaml`` architecture a checkpoint has (None: another)."""
+    """Which ``configs/model/<kind>.yaml`` architecture a checkpoint has (None: another);
+    each file is read once per (path, modification time)."""
+    p = Path(path)
+    return _model_kind(str(p.resolve()), p.stat().st_mtime_ns, tuple(kinds))
+
+
+@functools.lru_cache(maxsize=256)
+def _model_kind(path: str, mtime_ns: int, kinds: tuple[str, ...]) -> str | None:
     from dkpmv.models import load_checkpoint
 
     cfg = dict(load_checkpoint(path)["model_config"])
@@ -416,9 +424,9 @@ def run_ladder(cfg: Any, progress: bool = True) -> LadderResult:
                                         {k: float("nan") for k in METRICS}, note)
                             for s in c["solvers"]]
             else:
-                per_solver, meta = _read_cell(eval_dir, o)
-                sources.add(str(meta.get("data_source")))
-                detectors.add(str(meta.get("detector")))
+                per_solver, cell_meta = _read_cell(eval_dir, o)
+                sources.add(str(cell_meta.get("data_source")))
+                detectors.add(str(cell_meta.get("detector")))
                 entries += [LadderEntry(cell.rung, label, cell.sensor, cell.views, o, s, m,
                                         "", str(eval_dir)) for s, m in per_solver.items()]
             bar.update()
