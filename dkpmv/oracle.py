@@ -47,8 +47,9 @@ network (no ``dkpmv.models``); SAT labels of a symmetric object import
 
 from __future__ import annotations
 
+import typing
 from collections.abc import Sequence
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, field, fields, make_dataclass
 
 import numpy as np
 
@@ -182,25 +183,22 @@ def oracle_label(cfg: OracleConfig) -> str:
 
 
 # ------------------------------------------------------------------------ Hydra nodes
-@dataclass
-class OracleKeypointsNode:
-    """Schema of ``configs/keypoints/oracle.yaml``: ``name`` plus :class:`OracleConfig`'s
-    fields (a typo fails at composition; values are validated by :class:`OracleConfig`)."""
+def _node_schema() -> type:
+    """``name`` plus :class:`OracleConfig`'s fields and defaults, as a plain (mutable)
+    dataclass for Hydra (one source of truth for the fields)."""
+    hints = typing.get_type_hints(OracleConfig)
+    node = make_dataclass(
+        "OracleKeypointsNode",
+        [("name", str, field(default="oracle"))]
+        + [(f.name, hints[f.name], field(default=f.default)) for f in fields(OracleConfig)],
+        namespace={"__module__": __name__})
+    node.__doc__ = ("Schema of ``configs/keypoints/oracle.yaml``: ``name`` plus "
+                    ":class:`OracleConfig`'s fields (a typo fails at composition; values "
+                    "are validated by :class:`OracleConfig`).")
+    return node
 
-    name: str = "oracle"
-    sat: bool = True
-    num_keypoints: int = 256
-    sigma_px: float = 1.0
-    outlier_fraction: float = 0.0
-    dropout: float = 0.0
-    rot_deg: float = 0.0
-    trans_mm: float = 0.0
-    visibility: str = "occlusion"
-    seed: int = 0
-    enlarge: float = 1.5
-    mask_tolerance_px: int = 1
-    depth_tolerance_mm: float = 2.0
-    n_continuous: int = 360
+
+OracleKeypointsNode = _node_schema()
 
 
 @dataclass
