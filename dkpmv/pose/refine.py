@@ -24,7 +24,6 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.optimize import least_squares
 
-from dkpmv.geometry.epipolar import skew
 from dkpmv.pose.noise import residual_scale
 from dkpmv.pose.symmetry import model_point_errors
 from dkpmv.pose.types import MultiViewKeypoints, SolverConfig, check_model_points
@@ -70,24 +69,36 @@ class RefineResult:
 
 def so3_exp(omega: np.ndarray) -> np.ndarray:
     """Rodrigues: rotation (3, 3) of the axis-angle vector omega (3,), radians."""
-    theta = float(np.linalg.norm(omega))
-    W = skew(omega)
-    if theta < 1e-8:
-        return np.eye(3) + W + 0.5 * W @ W
-    return np.eye(3) + (np.sin(theta) / theta) * W + ((1 - np.cos(theta)) / theta**2) * (W @ W)
+    x, y, z = (float(v) for v in omega)
+    th2 = x * x + y * y + z * z
+    if th2 < 1e-16:
+        a, b = 1.0 - th2 / 6.0, 0.5 - th2 / 24.0
+    else:
+        th = th2**0.5
+        a, b = np.sin(th) / th, (1.0 - np.cos(th)) / th2
+    # I + a W + b W², W = [omega]_x, written out.
+    return np.array([
+        [1.0 - b * (y * y + z * z), -a * z + b * x * y, a * y + b * x * z],
+        [a * z + b * x * y, 1.0 - b * (x * x + z * z), -a * x + b * y * z],
+        [-a * y + b * x * z, a * x + b * y * z, 1.0 - b * (x * x + y * y)],
+    ])
 
 
 def so3_left_jacobian(omega: np.ndarray) -> np.ndarray:
     """Left Jacobian J_l(omega) (3, 3): d(exp(omega) q)/d omega = -[exp(omega) q]_x J_l."""
-    theta = float(np.linalg.norm(omega))
-    W = skew(omega)
-    if theta < 1e-6:
-        return np.eye(3) + 0.5 * W + (W @ W) / 6.0
-    return (
-        np.eye(3)
-        + ((1 - np.cos(theta)) / theta**2) * W
-        + ((theta - np.sin(theta)) / theta**3) * (W @ W)
-    )
+    x, y, z = (float(v) for v in omega)
+    th2 = x * x + y * y + z * z
+    if th2 < 1e-12:
+        a, b = 0.5 - th2 / 24.0, 1.0 / 6.0 - th2 / 120.0
+    else:
+        th = th2**0.5
+        a, b = (1.0 - np.cos(th)) / th2, (th - np.sin(th)) / (th2 * th)
+    # I + a W + b W².
+    return np.array([
+        [1.0 - b * (y * y + z * z), -a * z + b * x * y, a * y + b * x * z],
+        [a * z + b * x * y, 1.0 - b * (x * x + z * z), -a * x + b * y * z],
+        [-a * y + b * x * z, a * x + b * y * z, 1.0 - b * (x * x + y * y)],
+    ])
 
 
 def gate_observations(
@@ -455,7 +466,7 @@ def stage3_scales(config: SolverConfig, sigma_px: float, first: bool) -> tuple[f
 
     Fixed values: first round ``refine_tau_px`` (default 2 tau1), later rounds tau1, loss
     scale ``f_scale_px``. With ``noise_adaptive`` and an estimate sigma_px: gate
-    ``gate_sigmas`` sigma (first round: ``first_gate_factor`` times that), loss scale
+    ``gate_sigmas`` sigma (first of several rounds: ``first_gate_factor`` times that), loss scale
     ``f_scale_sigmas`` sigma; with ``adaptive_floor`` neither goes below its fixed value.
     """
     if first:
@@ -464,7 +475,8 @@ def stage3_scales(config: SolverConfig, sigma_px: float, first: bool) -> tuple[f
         tau = config.tau1_px
     f = config.f_scale_px
     if config.noise_adaptive and np.isfinite(sigma_px):
-        gate = config.gate_sigmas * sigma_px * (config.first_gate_factor if first else 1.0)
+        factor = config.first_gate_factor if first and config.refine_rounds > 1 else 1.0
+        gate = config.gate_sigmas * sigma_px * factor
         scale = config.f_scale_sigmas * sigma_px
         if config.adaptive_floor:
             return max(gate, tau), max(scale, f)
@@ -491,9 +503,10 @@ def run_stage3(
     prepare the re-gate).
     """
     model_points = check_model_points(model_points, obs.num_points, obs.num_views)
-    sigma = noise_scale(obs, model_points, T_init, config) if config.noise_adaptive else np.nan
+    e = model_point_errors(obs, model_points, T_init)
+    sigma = noise_scale(obs, model_points, T_init, config, e) if config.noise_adaptive else np.nan
     tau, f = stage3_scales(config, sigma, first=True)
-    gate = gate_observations(obs, model_points, T_init, tau)
+    gate = e < tau
     coarse = config.refine_coarse_observations
     if config.refine_rounds > 1 and coarse and gate.sum() > coarse:
         # The first round only has to bring the pose close enough for the re-gate:

@@ -191,9 +191,9 @@ class SolverConfig:
             loss scale (``f_scale_sigmas`` sigma) from it, re-estimated every round; False
             uses the fixed ``refine_tau_px`` / ``tau1_px`` / ``f_scale_px``. The estimate is
             reported as ``PoseEstimate.sigma_px``.
-        gate_sigmas: stage-3 gate in units of the estimated sigma (the first round,
-            around the stage-2 pose, uses ``first_gate_factor`` times that, as the fixed
-            gates use 2 tau1 there).
+        gate_sigmas: stage-3 gate in units of the estimated sigma (the first of several
+            rounds, around the stage-2 pose, uses ``first_gate_factor`` times that, as the
+            fixed gates use 2 tau1 there).
         first_gate_factor: see ``gate_sigmas``.
         adaptive_floor: the noise-adaptive gates and loss scale never go below the fixed
             ones (the adaptation only loosens them).
