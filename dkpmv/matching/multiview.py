@@ -125,6 +125,8 @@ class MatchingConfig:
         repair: after construction, eject members that disagree with the rest of their
             track and offer every unmatched detection to the tracks that
             lack its view, so wrong seeds and fragments are fixed (``_repair_tracks``).
+        relabel_rounds: (symmetric objects, with ``repair``) rounds of re-choosing each
+            member's relabelling against its track's other members (2D reprojection).
     """
 
     sampson_threshold_px: float = 6.0
@@ -147,6 +149,7 @@ class MatchingConfig:
     view_order: str = "nearest"
     ambiguity_ratio: float = 0.0
     repair: bool = True
+    relabel_rounds: int = 2
 
     def __post_init__(self) -> None:
         if self.view_order not in ("nearest", "farthest"):
@@ -839,6 +842,37 @@ def _unambiguous(C: np.ndarray, pairs: np.ndarray, ratio: float) -> np.ndarray:
     return cost * ratio < second
 
 
+def _relabel_members(tracks, M, kpR, visR, normals, K, T_cw, N, cfg) -> None:
+    """Re-choose every member's relabelling against the rest of its track (in place): the
+    element whose keypoints best fit, by 2D reprojection error, the points triangulated
+    from the track's other members. Seeds and joins chose it with one or two views and a
+    1D (epipolar) or depth-free cue; with the whole track a wrong element stands out."""
+    rows = [{w: i * M + t.relabeling[w] for w, i in t.members.items()} for t in tracks]
+    Q, n = _track_normals(rows, normals, visR, N)
+    for w in range(len(kpR)):
+        a = np.array([k for k, r in enumerate(rows) if w in r], dtype=np.int64)
+        if a.size == 0:
+            continue
+        own = np.array([rows[k][w] for k in a])
+        Qo = Q[a] - normals(w, own)  # leave the member out
+        no = n[a] - visR[w][own]
+        X = _solve3(Qo[..., :3, :3], -Qo[..., :3, 3])
+        X[no < 2] = np.nan
+        inst = own // M
+        cand = inst[:, None] * M + np.arange(M)  # (P, M) every relabelling of the member
+        cost = _paired_reprojection(X, kpR[w][cand], visR[w][cand], K[w], T_cw[w], cfg,
+                                    msac_px=cfg.reprojection_threshold_px)
+        best = np.argmin(cost, axis=1)
+        rows_ = np.arange(len(a))
+        current = cost[rows_, own % M]
+        # Switch only for a clear improvement: a member with few keypoints left has noisy
+        # costs, and its seed/join choice was made with the re-triangulated cost.
+        keep = ~(cost[rows_, best] < 0.8 * current)
+        best[keep] = (own % M)[keep]
+        for k, e in zip(a, best):
+            tracks[int(k)].relabeling[w] = int(e)
+
+
 def _repair_tracks(tracks, assignment, M, kpR, visR, normals, K, T_cw, N, join_thr, cfg
                    ) -> list[Track]:
     """Fix what the greedy, seed-pair-first construction gets wrong (in place on
@@ -853,11 +887,18 @@ def _repair_tracks(tracks, assignment, M, kpR, visR, normals, K, T_cw, N, join_t
        relabellings, one-to-one per view under ``join_thr``), so a fragment of an object
        joins the object's main track;
     3. a dissolved pair whose two detections found no track is restored.
+
+    Before 1, with symmetries, every member's relabelling in a track of 4+ members is
+    re-chosen against the rest of its track (``relabel_rounds`` times, :func:`_relabel_members`).
     """
     def rows_of(t: Track) -> dict[int, int]:
         return {w: i * M + t.relabeling[w] for w, i in t.members.items()}
 
     big = [t for t in tracks if len(t.members) >= 3]
+    wide = [t for t in tracks if len(t.members) >= 4]  # 3+ views left out of one member
+    if wide and M > 1:
+        for _ in range(cfg.relabel_rounds):
+            _relabel_members(wide, M, kpR, visR, normals, K, T_cw, N, cfg)
     if big:
         member_rows = [rows_of(t) for t in big]
         Q, n = _track_normals(member_rows, normals, visR, N)
@@ -913,14 +954,25 @@ def _repair_tracks(tracks, assignment, M, kpR, visR, normals, K, T_cw, N, join_t
     return tracks
 
 
-def _paired_reprojection(X, kp, vis, K_w, T_w, cfg) -> np.ndarray:
+def _paired_reprojection(X, kp, vis, K_w, T_w, cfg, msac_px: float | None = None
+                         ) -> np.ndarray:
     """(P, M) reduced reprojection error (px) of P tracks' points X (P, N, 3) in view w
-    against their candidates' M relabellings kp (P, M, N, 2), vis (P, M, N)."""
+    against their candidates' M relabellings kp (P, M, N, 2), vis (P, M, N).
+
+    ``msac_px``: instead of ``cfg``'s statistic, the MSAC cost: the mean over the commonly
+    seen keypoints of min(e², msac_px²), square-rooted (uses every keypoint, not the middle
+    one, so small systematic shifts count; outliers cost at most ``msac_px``)."""
     uv, z = project_world_points(X.reshape(-1, 3), K_w[None], T_w[None])
     uv = uv.reshape(X.shape[0], 1, X.shape[1], 2)
     known = (np.all(np.isfinite(uv), axis=-1) & (z.reshape(uv.shape[:3]) > 0))
     err = np.hypot(uv[..., 0] - kp[..., 0], uv[..., 1] - kp[..., 1])
-    return _reduce(err, known & vis, cfg.reduction, cfg.min_common_keypoints)
+    if msac_px is None:
+        return _reduce(err, known & vis, cfg.reduction, cfg.min_common_keypoints)
+    ok = known & vis & np.isfinite(err)
+    cnt = ok.sum(axis=-1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        c = np.sqrt(np.where(ok, np.minimum(err, msac_px) ** 2, 0.0).sum(axis=-1) / cnt)
+    return np.where(cnt >= max(cfg.min_common_keypoints, 1), c, np.inf)
 
 
 def _instance_extents(kp: np.ndarray, vis: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
