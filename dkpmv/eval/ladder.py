@@ -325,8 +325,9 @@ def _fmt(v: float, key: str) -> str:
 def write_ladder(entries: Sequence[LadderEntry], out_dir: str | Path, meta: dict
                  ) -> dict[str, Path]:
     """``ladder.{md,json,csv}`` in ``out_dir`` (atomic). ``entries`` include the ALL rows
-    (:func:`summarize_entries`); ``meta["main_solver"]`` picks the per-object table, in
-    which a cell with no result at all shows only its ALL row (with the reason)."""
+    (:func:`summarize_entries`); ``meta["main_solver"]`` picks the per-object table. A
+    cell with no result at all (no checkpoint, no scenes) shows one row with the reason in
+    each markdown table; the JSON and CSV keep every entry."""
     out_dir = Path(out_dir)
     cols = list(METRICS)
     main = meta.get("main_solver") or (entries[0].solver if entries else "")
@@ -350,8 +351,10 @@ def write_ladder(entries: Sequence[LadderEntry], out_dir: str | Path, meta: dict
            f"(ALL rows)**", "", "| Rung | Sensor | Views | Solver " + head,
            "|---|---|---:|---" + rule]
     for e in entries:
-        if e.object == ALL_ROW:
+        if e.object == ALL_ROW and cell(e) not in empty:
             md.append(f"| {e.label} | {e.sensor} | {e.views} | {e.solver} | {cells(e)} |")
+        elif e.object == ALL_ROW and e.solver == main:  # one row for an empty cell
+            md.append(f"| {e.label} | {e.sensor} | {e.views} | (all) | {cells(e)} |")
     if meta.get("notes"):
         md += [""] + [f"- {n}" for n in meta["notes"]]
 

@@ -115,6 +115,9 @@ def test_tiny_ladder_one_object_one_scene(tmp_path):
     assert "| trained tiny | ensenso | 4 | gear |" in md
     assert "| trained full | ensenso | 4 | gear |" not in md  # an empty cell: its ALL row
     assert "| trained full | ensenso | 4 | **ALL** |" in md and "no checkpoint" in md
+    assert "| trained full | ensenso | 4 | (all) |" in md
+    assert "| trained full | ensenso | 4 | pnp_fusion |" not in md
+    assert "| trained tiny | ensenso | 4 | pnp_fusion |" in md
     assert "detector=gt" in md.splitlines()[0]
     data = json.loads((out / "ladder.json").read_text())
     assert len(data["rows"]) == len(res.entries) and data["meta"]["main_solver"] == "dkpmv"
