@@ -51,6 +51,7 @@ __all__ = [
     "KeypointMetrics",
     "ResumableBatchSampler",
     "warmup_cosine_factor",
+    "budget_step",
     "evaluate_keypoints",
     "draw_keypoint_panels",
     "save_checkpoint_atomic",
@@ -93,6 +94,11 @@ class TrainerConfig:
         max_time_min: wall-clock budget of this invocation's training loop in minutes
             (data rendering and setup not counted); training validates, checkpoints and
             stops when it is spent. None = no limit.
+        time_schedule: with ``max_time_min``, the LR schedule follows the larger of the
+            step and the elapsed fraction of the budget (:func:`budget_step`), so a run
+            stopped by time ends at the annealed LR; False = by step only (the run stops
+            wherever the schedule is when the time runs out). Runs with a budget are then
+            not bit-exact on resume (the schedule depends on wall time).
         stop_at_step: end this invocation after this step, checkpointing, without changing
             the schedule (chunked training on preemptible machines; continue with
             ``resume=true``). None = run to max_steps.
@@ -120,6 +126,7 @@ class TrainerConfig:
     val_every: int = 500
     ckpt_every: int = 500
     max_time_min: float | None = None
+    time_schedule: bool = True
     stop_at_step: int | None = None
     seed: int = 0
     device: str = "auto"
@@ -719,6 +726,26 @@ def _any_rank(flag: bool, d: _Dist, device: torch.device) -> bool:
     return bool(t.item() > 0)
 
 
+def _max_over_ranks(value: float, d: _Dist, device: torch.device) -> float:
+    """The largest ``value`` over the ranks (the value itself without DDP)."""
+    if not d.enabled:
+        return value
+    t = torch.tensor([float(value)], device=device)
+    dist.all_reduce(t, op=dist.ReduceOp.MAX)
+    return float(t.item())
+
+
+def budget_step(step: int, elapsed_s: float, max_steps: int, max_time_min: float | None
+                ) -> int:
+    """The schedule position of a time-budgeted run: the larger of the optimiser step and
+    the elapsed fraction of the budget times ``max_steps``, so that the warm-up + cosine
+    schedule reaches its end (min LR) when either the steps or the time run out."""
+    if max_time_min is None or max_time_min <= 0:
+        return step
+    frac = min(max(elapsed_s / (60.0 * max_time_min), 0.0), 1.0)
+    return max(step, int(round(frac * max_steps)))
+
+
 def _gather_objects(obj: Any, d: _Dist) -> list[Any]:
     if not d.enabled:
         return [obj]
@@ -783,6 +810,8 @@ class TrainResult:
         last_loss: training loss of the last step.
         crops_per_second: mean training throughput of this invocation, all ranks.
         wall_time_s: wall time of this invocation.
+        last_lr: the learning rate of the last optimiser step (the annealed minimum when
+            a time budget ended the run with ``time_schedule``).
     """
 
     run_dir: Path
@@ -796,6 +825,7 @@ class TrainResult:
     last_loss: float
     crops_per_second: float
     wall_time_s: float
+    last_lr: float = float("nan")
 
 
 @dataclass
@@ -1000,12 +1030,13 @@ def train(cfg: Any, *, run_dir: str | os.PathLike | None = None) -> TrainResult:
                    desc=f"train {b.obj.name}", dynamic_ncols=True, unit="step")
         net.train()
         it = iter(loader)
-        last_loss = float("nan")
+        last_loss = last_lr = float("nan")
         metrics = None
         stopped_early = False
         crops_seen = 0
         t_loop = t_log = time.monotonic()
         crops_since_log = 0
+        time_schedule = tcfg.max_time_min is not None and tcfg.time_schedule
         while step < stop_at:
             batch = next(it)
             batch = {k: v.to(device, non_blocking=True) for k, v in batch.items()
@@ -1024,7 +1055,16 @@ def train(cfg: Any, *, run_dir: str | os.PathLike | None = None) -> TrainResult:
             else:
                 grad_norm = torch.linalg.vector_norm(torch.stack(
                     [p.grad.detach().norm() for p in net.parameters() if p.grad is not None]))
-            lr = optimizer.param_groups[0]["lr"]
+            if time_schedule:
+                # The LR follows the larger of the step and the elapsed budget fraction
+                # (one value for every rank), so a run stopped by time ends annealed.
+                elapsed = _max_over_ranks(time.monotonic() - t_loop, d, device)
+                pos = budget_step(step, elapsed, tcfg.max_steps, tcfg.max_time_min)
+                factor = warmup_cosine_factor(pos, tcfg.max_steps, tcfg.warmup_steps,
+                                              tcfg.min_lr_ratio)
+                for group in optimizer.param_groups:
+                    group["lr"] = tcfg.lr * factor
+            lr = last_lr = optimizer.param_groups[0]["lr"]
             scaler.step(optimizer)
             scaler.update()
             scheduler.step()
@@ -1090,7 +1130,7 @@ def train(cfg: Any, *, run_dir: str | os.PathLike | None = None) -> TrainResult:
             start_step=start_step, stopped_early=stopped_early, best_error_px=best,
             final_metrics=metrics if d.is_main else None, last_loss=last_loss,
             crops_per_second=crops_seen / max(loop_time, 1e-9),
-            wall_time_s=time.monotonic() - t_start)
+            wall_time_s=time.monotonic() - t_start, last_lr=last_lr)
     finally:
         if d.initialised_here and dist.is_initialized():
             dist.destroy_process_group()

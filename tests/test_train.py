@@ -122,6 +122,17 @@ def test_warmup_cosine_schedule():
     assert f[55] == pytest.approx(0.1 + 0.9 * 0.5)        # half way: cosine at pi/2
 
 
+def test_budget_step_follows_the_larger_of_steps_and_time():
+    from dkpmv.train import budget_step
+
+    assert budget_step(10, 1e9, 100, None) == 10  # no budget: by step
+    assert budget_step(10, 30.0, 100, 1.0) == 50  # half the minute: half the schedule
+    assert budget_step(80, 30.0, 100, 1.0) == 80  # steps ahead of time
+    assert budget_step(3, 120.0, 100, 1.0) == 100  # time spent: the schedule's end
+    f_end = warmup_cosine_factor(budget_step(3, 120.0, 100, 1.0), 100, 10, 0.01)
+    assert f_end == pytest.approx(0.01)
+
+
 def test_configs_validate():
     with pytest.raises(ValueError, match="trainer.amp_dtype"):
         TrainerConfig(amp_dtype="float8")
@@ -307,6 +318,8 @@ def test_resume_is_exact(full_run, synth_root, tmp_path):
 def test_time_budget_stops_validates_and_checkpoints(synth_root, tmp_path):
     r = train(_compose(_run_overrides(synth_root, tmp_path, "trainer.max_time_min=1e-6")))
     assert r.stopped_early and r.step == 1
+    # The budget was spent by the first step: the schedule was at its annealed end.
+    assert r.last_lr == pytest.approx(1e-3 * 0.01)
     assert r.final_metrics is not None and r.best_checkpoint is not None
     assert torch.load(r.last_checkpoint, weights_only=True)["step"] == 1
 
