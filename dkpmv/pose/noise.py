@@ -78,11 +78,15 @@ def residual_scale(
     if n < min_count:
         return float("nan")
     # Sorted once: every truncated moment is then a prefix sum (one searchsorted each).
-    order = np.argsort(e)
-    e = e[order]
-    w = np.ones(n) if w is None else w[order]
-    cw = np.cumsum(w)
-    cw2 = np.cumsum(w * e * e)
+    if w is None:
+        e = np.sort(e)
+        cw = np.arange(1.0, n + 1.0)
+        cw2 = np.cumsum(e * e)
+    else:
+        order = np.argsort(e)
+        e, w = e[order], w[order]
+        cw = np.cumsum(w)
+        cw2 = np.cumsum(w * e * e)
     k = min(int(start_quantile * n), n - 1)
     sigma = float(e[k]) / chi_quantile(dof, start_quantile)
     if not sigma > 0:
