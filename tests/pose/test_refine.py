@@ -112,8 +112,16 @@ def test_lm_and_scipy_reach_the_same_optimum(seed, loss):
                                   tol=1e-12)
         assert out[method].success
     a, b = out["lm"].T_world_obj, out["scipy"].T_world_obj
-    assert rotation_angle_deg(a[:3, :3], b[:3, :3]) < 1e-4
-    assert np.linalg.norm(a[:3, 3] - b[:3, 3]) < 1e-4
+    # The same optimum, to within scipy's own stopping point (it stops first on ftol).
+    assert rotation_angle_deg(a[:3, :3], b[:3, :3]) < 1e-3
+    assert np.linalg.norm(a[:3, 3] - b[:3, 3]) < 1e-3
+
+    def cost(T):
+        prob = _Problem(case.obs, case.model_points, gate, T[:3, :3])
+        return robust_cost(prob.residuals(np.concatenate([np.zeros(3), T[:3, 3]])).copy(),
+                           loss, SolverConfig().f_scale_px)
+
+    assert cost(a) <= cost(b) * (1 + 1e-9)
 
 
 @pytest.mark.parametrize("loss", ["huber", "soft_l1", "cauchy"])
