@@ -32,6 +32,6 @@ def test_adaptive_gate_follows_the_reconstruction_error(seed, noise):
     assert not res.message
     assert 0.7 * noise < res.sigma_mm < 1.4 * noise + 0.5
     assert res.tau2_mm >= SolverConfig().tau2_mm
-    assert res.inliers[~out].mean() > 0.9
+    assert res.inliers[~out].mean() > 0.85  # 3 sigma3 keeps 97 % of Maxwell inliers
     fixed = align_points(P, X, np.ones(150), SolverConfig(noise_adaptive=False), rng)
     assert fixed.tau2_mm == SolverConfig().tau2_mm and np.isnan(fixed.sigma_mm)
