@@ -407,19 +407,24 @@ def _worker_init(threads: int) -> None:
     os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
 
 
-def run_jobs(jobs: Sequence[EvalJob], workers: int, progress: bool = True) -> list[SceneRecord]:
+def run_jobs(jobs: Sequence[EvalJob], workers: int, progress: bool = True,
+             torch_threads: int | None = 1) -> list[SceneRecord]:
     """Evaluate ``jobs`` in ``workers`` processes (1 = in this process), in job order.
 
-    Each process gets ``cpu_count // workers`` torch threads, also when a single job runs
-    in this process: more threads than cores per process make torch's intra-op threads
-    spin against each other (an order of magnitude slower on a loaded 2-core machine).
+    Each process gets ``torch_threads`` intra-op torch threads (None: ``cpu_count //
+    workers``), also when a single job runs in this process. One is the default: the
+    network sees a few dozen small crops per view, and on a CPU that other work also uses
+    torch's spinning threads are far slower than one (the tiny model on an 8-view Gear
+    scene, 2-core machine with two other busy processes: 14.1 s with 2 threads, 0.51 s
+    with 1).
     """
     import torch
     from tqdm.auto import tqdm
 
     bar = tqdm(total=len(jobs), desc="scenes", unit="scene", disable=not progress)
     records: list[SceneRecord] = []
-    threads = max(1, (os.cpu_count() or 1) // max(workers, 1))
+    threads = (int(torch_threads) if torch_threads else
+               max(1, (os.cpu_count() or 1) // max(workers, 1)))
     if workers <= 1 or len(jobs) <= 1:
         previous = torch.get_num_threads()
         torch.set_num_threads(threads)
@@ -614,7 +619,8 @@ def evaluate(cfg, out_dir: str | os.PathLike) -> EvalReport:
             "object=<name> checkpoint=<run folder or .pt>)"
         )
     t0 = time.perf_counter()
-    records = run_jobs(jobs, workers=int(cfg.workers))
+    records = run_jobs(jobs, workers=int(cfg.workers),
+                       torch_threads=cfg.get("torch_threads", 1))
     detector_name = str(cfg.detector.get("name", cfg.detector.get("_target_", "?")))
     meta = {
         "title": f"ROBI protocol, {source} test set, {cfg.sensor.name}, {cfg.views} views, "
@@ -719,6 +725,8 @@ class EvalConfig:
         checkpoint: a checkpoint (file or run folder) for a single object; otherwise the
             newest ``<checkpoints_dir>/<object>/*/best.pt``.
         workers: worker processes over scenes; shard/num_shards: this run's share.
+        torch_threads: intra-op torch threads per worker (None: cpu_count // workers);
+            1 by default, see :func:`run_jobs`.
         device: "auto" (cuda when present) | "cpu" | "cuda".
         symmetric_fusion: "auto" (symmetric object and a checkpoint trained with SAT
             labels) | "true" | "false": give the solvers the object's symmetry group so
@@ -739,6 +747,7 @@ class EvalConfig:
     checkpoints_dir: str = "outputs/train"
     symmetric_fusion: str = "auto"
     workers: int = 2
+    torch_threads: int | None = 1
     shard: int = 0
     num_shards: int = 1
     device: str = "auto"
