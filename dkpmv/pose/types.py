@@ -182,9 +182,12 @@ class SolverConfig:
             when the noise scale cannot be estimated).
         max_nfev: cap on residual evaluations in stage 3 (per round).
         refine_method: stage-3 optimiser: "lm" (vectorised IRLS Levenberg-Marquardt) or
-            "scipy" (``scipy.optimize.least_squares``, trf; coordinate loss only).
-        loss_on: the robust loss acts on each residual "coordinate" (u and v separately)
-            or on the residual "norm" ||e|| of each observation (the paper's sigma(||e||)).
+            "scipy" (``scipy.optimize.least_squares``, trf; it needs
+            ``loss_on="coordinate"``).
+        loss_on: the robust loss acts on the residual "norm" ||e|| of each observation
+            (the paper's sigma(||e||), the default: marginally better than per coordinate
+            in docs/benchmarks.md) or on each residual "coordinate" (u and v separately;
+            what ``refine_method="scipy"`` needs).
         noise_adaptive: estimate the noise scale sigma (px per coordinate) from the
             residuals at the current pose (robust truncated-moment estimate,
             :mod:`dkpmv.pose.noise`) and derive stage 3's gates (``gate_sigmas`` sigma) and
@@ -242,7 +245,7 @@ class SolverConfig:
     symmetry_relabel: bool = True
     seed: int = 0
     refine_method: str = "lm"
-    loss_on: str = "coordinate"
+    loss_on: str = "norm"
     noise_adaptive: bool = True
     gate_sigmas: float = 4.0
     f_scale_sigmas: float = 1.5

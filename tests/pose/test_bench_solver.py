@@ -101,4 +101,4 @@ def test_bench_solver_harsh_settings_exist():
     noisy = cfg.settings.noisy
     assert (noisy.noise_px, noisy.outlier_ratio, noisy.structured_rot_deg) == (3.0, 0.2, 3.0)
     assert {"clean", "outliers", "structured", "symmetric", "hard"} <= set(cfg.settings)
-    assert {"min3p_plain", "dkpmv_fixed", "dkpmv_norm", "dkpmv_scipy"} <= set(cfg.solvers)
+    assert {"min3p_plain", "dkpmv_fixed", "dkpmv_coord", "dkpmv_scipy"} <= set(cfg.solvers)

@@ -107,7 +107,7 @@ def test_lm_and_scipy_reach_the_same_optimum(seed, loss):
     gate = case.obs.usable()  # outliers included: the robust loss has to cope
     out = {}
     for method in ("lm", "scipy"):
-        cfg = SolverConfig(loss=loss, refine_method=method, max_nfev=200)
+        cfg = SolverConfig(loss=loss, refine_method=method, loss_on="coordinate", max_nfev=200)
         out[method] = refine_pose(case.obs, case.model_points, T0, cfg, observations=gate,
                                   tol=1e-12)
         assert out[method].success
