@@ -45,7 +45,7 @@ data:
   synthetic_root: data/synthetic
   models_root: null
   render_if_missing: true
-  test_scenes: 4
+  test_scenes: 10
   test_views: 8
   test_seed: 100000
   render_scale: 0.5

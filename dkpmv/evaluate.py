@@ -535,8 +535,9 @@ def _render_test_set(obj_name: str, root: Path, cfg) -> None:
     from dkpmv.data.synthetic.engine import DatasetConfig, render_dataset
 
     d = cfg.data
-    log.warning("No %s test scenes under %s: rendering the embedded synthetic test set "
-                "(%d scenes x %d views, scale %.2f) first.", obj_name, root,
+    log.warning("Fewer %s test scenes under %s than data.test_scenes: rendering the embedded "
+                "synthetic test set (%d scenes x %d views, scale %.2f; complete scenes are "
+                "kept).", obj_name, root,
                 d.test_scenes, d.test_views, d.render_scale)
     engine = EngineConfig(sensor=cfg.sensor.name, views=int(d.test_views))
     engine.render.scale = float(d.render_scale)
@@ -589,8 +590,9 @@ def evaluate(cfg, out_dir: str | os.PathLike) -> EvalReport:
         # not an error: with object=null other objects may still be evaluated.
         has_dir = (root / obj.robi_name).is_dir()
         scenes = list_robi_scenes(root, obj.robi_name, cfg.sensor.name) if has_dir else []
-        if not scenes and source == "synthetic" and cfg.data.render_if_missing:
-            _render_test_set(obj.name, root, cfg)
+        if (len(scenes) < int(cfg.data.test_scenes) and source == "synthetic"
+                and cfg.data.render_if_missing):
+            _render_test_set(obj.name, root, cfg)  # renders only the missing scenes
             scenes = list_robi_scenes(root, obj.robi_name, cfg.sensor.name)
         if not scenes:
             skipped[obj.name] = f"no {cfg.sensor.name} test scenes under {root}"
@@ -679,7 +681,7 @@ class EvalDataConfig:
     synthetic_root: str = "data/synthetic"
     models_root: str | None = None
     render_if_missing: bool = True
-    test_scenes: int = 4
+    test_scenes: int = 10
     test_views: int = 8
     test_seed: int = 100000
     render_scale: float = 0.5
