@@ -61,6 +61,7 @@ __all__ = [
     "assemble_rows",
     "write_table",
     "run_ablation",
+    "plain_container",
     "register_configs",
     "CONFIG_DIR",
 ]
@@ -251,7 +252,7 @@ def expand_variants(spec: Any, extra_train: Sequence[str] = (), extra_eval: Sequ
     ``spec.eval``, ``extra_eval``, the variant's, the grid's. Names: ``<variant>`` or
     ``<variant>-<axis name><value>...`` with a grid.
     """
-    spec_d = _plain(spec)
+    spec_d = plain_container(spec)
     variants = spec_d.get("variants") or []
     if not variants:
         raise ValueError(f"ablation {spec_d.get('name')!r}: variants: expected at least one")
@@ -297,7 +298,7 @@ def expand_variants(spec: Any, extra_train: Sequence[str] = (), extra_eval: Sequ
 
 def budget_overrides(budget: Any) -> list[str]:
     """``trainer.*`` overrides of the non-null :class:`BudgetConfig` fields."""
-    b = _plain(budget) or {}
+    b = plain_container(budget) or {}
     keys = {"max_steps": "trainer.max_steps", "max_time_min": "trainer.max_time_min",
             "batch_size": "trainer.batch_size"}
     return [f"{keys[k]}={b[k]}" for k in keys if b.get(k) is not None]
@@ -306,7 +307,7 @@ def budget_overrides(budget: Any) -> list[str]:
 def keypoints_overrides(node: Any) -> list[str]:
     """Evaluation overrides selecting a ``configs/keypoints`` node: ``keypoints=<name>``
     then ``keypoints.<key>=<value>`` for its other keys (none for a None node)."""
-    d = _plain(node)
+    d = plain_container(node)
     if not d:
         return []
     name = str(d.get("name") or "")
@@ -437,7 +438,8 @@ def write_table(rows: Sequence[AblationRow], out_dir: str | Path, title: str, me
 
 
 # ------------------------------------------------------------------------------ running
-def _plain(node: Any) -> Any:
+def plain_container(node: Any) -> Any:
+    """A composed config node, a dataclass or a plain value as plain dicts/lists."""
     from omegaconf import OmegaConf
 
     if OmegaConf.is_config(node):
@@ -506,7 +508,7 @@ def run_ablation(cfg: Any, progress: bool = True) -> AblationResult:
     """Run (or resume) the ablation of ``cfg`` (``configs/ablations.yaml`` composed)."""
     from tqdm.auto import tqdm
 
-    spec = _plain(cfg.ablation)
+    spec = plain_container(cfg.ablation)
     if not spec or not spec.get("name"):
         raise ValueError("ablation: expected an ablation config (ablation=sat|gnn|solver|views)")
     out_dir = Path(str(cfg.out_root)) / spec["name"]
@@ -519,11 +521,11 @@ def run_ablation(cfg: Any, progress: bool = True) -> AblationResult:
     if cfg.get("keypoints") is not None:
         from dkpmv.evaluate import keypoints_label
 
-        title += f" — keypoints={keypoints_label(_plain(cfg.keypoints))}"
+        title += f" — keypoints={keypoints_label(plain_container(cfg.keypoints))}"
     meta = {"ablation": spec["name"], "object": spec.get("object"), "paper": spec.get("paper"),
             "solver_notes": dict(spec.get("solver_notes") or {}),
-            "keypoints": _plain(cfg.get("keypoints")),
-            "budget": _plain(cfg.budget),
+            "keypoints": plain_container(cfg.get("keypoints")),
+            "budget": plain_container(cfg.budget),
             "variants": [{"name": v.name, "train": list(v.train), "eval": list(v.eval),
                           "train_dir": str(out_dir / "train" / v.train_key)} for v in variants]}
     if cfg.get("dry_run"):

@@ -269,14 +269,20 @@ def load_image_file(path: Path, grayscale: bool | None = None) -> np.ndarray:
     return img
 
 
-def load_mask_file(path: Path) -> np.ndarray:
-    """Instance-id mask (H, W) int32: channel 2 as OpenCV loads a colour PNG, else the plane."""
+def _read_unchanged(path: Path, kind: str) -> np.ndarray:
+    """The image file as stored (cv2.IMREAD_UNCHANGED); errors name the file and ``kind``."""
     path = Path(path)
     if not path.is_file():
-        raise RobiFormatError(f"{path}: mask file not found")
-    m = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
-    if m is None:
+        raise RobiFormatError(f"{path}: {kind} file not found")
+    img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    if img is None:
         raise RobiFormatError(f"{path}: cannot decode as an image")
+    return img
+
+
+def load_mask_file(path: Path) -> np.ndarray:
+    """Instance-id mask (H, W) int32: channel 2 as OpenCV loads a colour PNG, else the plane."""
+    m = _read_unchanged(path, "mask")
     if m.ndim == 3:
         if m.shape[2] < 3:
             raise RobiFormatError(f"{path}: expected a 1-, 3- or 4-channel mask, got {m.shape}")
@@ -286,12 +292,7 @@ def load_mask_file(path: Path) -> np.ndarray:
 
 def load_depth_file(path: Path) -> np.ndarray:
     """Depth image (H, W) float32 mm from a uint16 PNG in ROBI units (x ``DEPTH_UNIT_MM``)."""
-    path = Path(path)
-    if not path.is_file():
-        raise RobiFormatError(f"{path}: depth file not found")
-    d = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
-    if d is None:
-        raise RobiFormatError(f"{path}: cannot decode as an image")
+    d = _read_unchanged(path, "depth")
     if d.ndim != 2 or d.dtype != np.uint16:
         raise RobiFormatError(f"{path}: expected a single-channel uint16 depth PNG, got "
                               f"{d.shape} {d.dtype}")

@@ -153,13 +153,9 @@ class LadderCell:
 
 
 def _plain(node: Any) -> Any:
-    from omegaconf import OmegaConf
+    from dkpmv.ablation import plain_container
 
-    if OmegaConf.is_config(node):
-        return OmegaConf.to_container(node, resolve=True)
-    if hasattr(node, "__dataclass_fields__"):
-        return asdict(node)
-    return node
+    return plain_container(node)
 
 
 def plan_cells(cfg: Any) -> list[LadderCell]:
