@@ -60,6 +60,9 @@ def main() -> None:
     run(["scripts/train.py", f"object={a.object}", "model=tiny", f"data.root={a.data}",
          f"trainer.max_steps={a.train_steps}", "trainer.batch_size=16",
          "trainer.warmup_steps=50", f"trainer.val_every={max(a.train_steps // 3, 1)}",
+         # One intra-op thread: as fast as two on an idle 2-core CPU for this model, and
+         # not 10-30x slower when something else runs (spinning OpenMP threads).
+         "trainer.num_threads=1",
          f"trainer.max_time_min={a.train_minutes}", f"run_dir={run_dir}",
          "resume=true" if (run_dir / "last.pt").is_file() else "resume=false"])
     tables = []
