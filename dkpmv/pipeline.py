@@ -398,7 +398,8 @@ class MultiViewPoseEstimator:
             track_obs, group = self.track_input(obs, track)
             est = solver.estimate(track_obs, self.model_points, symmetries=group)
             score = self._score(est, track_obs) if est.success else 0.0
-            if group is None and self.symmetries is not None and score < self.config.relabel_min_score:
+            weak = score < self.config.relabel_min_score
+            if group is None and self.symmetries is not None and weak:
                 # A member relabelled with a wrong element: let the solver resolve every
                 # view's element itself, and keep the better-scored estimate.
                 raw_obs = self.track_keypoints(obs, track.members)

@@ -31,7 +31,8 @@ def sat_views(obj, scene, model_points, noise_px, rng, sat=True):
         chosen.append(np.linalg.inv(T) @ Tc)
         x = np.einsum("gij,nj->gni", Tc[:, :3, :3], model_points) + Tc[:, None, :3, 3]
         uv, _ = project_points(scene.K[v], x.reshape(-1, 3))
-        uv = uv.reshape(len(T), -1, 2) + rng.normal(scale=noise_px, size=(len(T), len(model_points), 2))
+        noise = rng.normal(scale=noise_px, size=(len(T), len(model_points), 2))
+        uv = uv.reshape(len(T), -1, 2) + noise
         order = rng.permutation(len(T))
         kps.append(uv[order])
         vis.append(np.ones(uv.shape[:2], bool)[order])
