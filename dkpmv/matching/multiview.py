@@ -40,7 +40,7 @@ Only NumPy/SciPy are used; the fundamental matrix and Sampson distance come from
 from __future__ import annotations
 
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -117,11 +117,6 @@ class MatchingConfig:
             candidate's symmetry relabellings get the re-triangulated cost: those whose
             keypoints best fit the track's current points by plain reprojection (the
             others, up to 26 for the Gear, are not scored).
-        view_order: ``"nearest"`` (default) or ``"farthest"``: the order in which the
-            further views are offered to the tracks of a seed pair, by distance to the pair.
-        ambiguity_ratio: > 0 defers a join whose cost is not below 1 / ratio of the next
-            best (for its track or its candidate) to the repair pass, when more views pin
-            the depth; 0 = off (on the embedded Gear set it did not help on average).
         repair: after construction, eject members that disagree with the rest of their
             track and offer every unmatched detection to the tracks that
             lack its view, so wrong seeds and fragments are fixed (``_repair_tracks``).
@@ -146,18 +141,10 @@ class MatchingConfig:
     max_threshold_scale: float = 4.0
     min_threshold_scale: float = 1.0
     candidate_elements: int = 4
-    view_order: str = "nearest"
-    ambiguity_ratio: float = 0.0
     repair: bool = True
     relabel_rounds: int = 2
 
     def __post_init__(self) -> None:
-        if self.view_order not in ("nearest", "farthest"):
-            raise ValueError("MatchingConfig.view_order: expected 'nearest' or 'farthest', "
-                             f"got {self.view_order!r}")
-        if self.ambiguity_ratio < 0:
-            raise ValueError(f"MatchingConfig.ambiguity_ratio: expected >= 0, got "
-                             f"{self.ambiguity_ratio}")
         if self.candidate_elements < 1:
             raise ValueError("MatchingConfig.candidate_elements: expected >= 1, got "
                              f"{self.candidate_elements}")
@@ -693,9 +680,6 @@ def match_instances(
     seed_thr, join_thr = cfg.sampson_threshold_px, cfg.reprojection_threshold_px
     noise_px = None
 
-    def rows(members: Mapping[int, int], relab: Mapping[int, int]) -> dict[int, int]:
-        return {w: i * M + relab[w] for w, i in members.items()}
-
     for _, u, v in pairs:
         free_u = np.flatnonzero(assignment[u] < 0)
         free_v = np.flatnonzero(assignment[v] < 0)
@@ -734,7 +718,7 @@ def match_instances(
             assignment[u][iu] = assignment[v][iv] = tid
             new.append(tid)
         if plain:
-            points = _triangulate([rows(tracks[t].members, tracks[t].relabeling) for t in new],
+            points = _triangulate([_member_rows(tracks[t], M) for t in new],
                                   kpR, visR, K, T_cw, N)
         # Remaining views, nearest to the seed pair first.
         others = [w for w in active if w not in (u, v)]
@@ -742,15 +726,12 @@ def match_instances(
             min(np.linalg.norm(centers[w] - centers[u]), np.linalg.norm(centers[w] - centers[v]))
             for w in others
         ]
-        order = np.argsort(dist, kind="stable")
-        if cfg.view_order == "farthest":
-            order = order[::-1]
-        for w in [others[k] for k in order]:
+        for w in [others[k] for k in np.argsort(dist, kind="stable")]:
             free_w = np.flatnonzero(assignment[w] < 0)
             if free_w.size == 0:
                 continue
             rows_w = (free_w[:, None] * M + np.arange(M)).reshape(-1)  # (F * M,)
-            member_rows = [rows(tracks[t].members, tracks[t].relabeling) for t in new]
+            member_rows = [_member_rows(tracks[t], M) for t in new]
             if not plain:
                 Q, n_seen = _track_normals(member_rows, normals, visR, N)
                 # The relabelling of each (track, candidate): the element whose keypoints
@@ -801,8 +782,6 @@ def match_instances(
                 elem_w = np.argmin(CM, axis=2)
                 C = np.take_along_axis(CM, elem_w[..., None], axis=2)[..., 0]
             joined = _assign(C, join_thr, cfg.assignment)
-            if cfg.ambiguity_ratio > 0 and len(joined):
-                joined = joined[_unambiguous(C, joined, cfg.ambiguity_ratio)]
             for r, c in joined:
                 tid = new[int(r)]
                 inst = int(free_w[c])
@@ -812,15 +791,13 @@ def match_instances(
                 assignment[w][inst] = tid
             if plain and cfg.retriangulate and len(joined):
                 points = _triangulate(
-                    [rows(tracks[t].members, tracks[t].relabeling) for t in new],
+                    [_member_rows(tracks[t], M) for t in new],
                     kpR, visR, K, T_cw, N)
     if cfg.repair and not plain and tracks:
         tracks = _repair_tracks(tracks, assignment, M, kpR, visR, normals, K, T_cw, N,
                                 join_thr, cfg)
     if tracks:  # final points from every member of every track, one batched DLT
-        full = [_relabel(kps_all[v], viss_all[v], perm, None) for v in range(V)]
-        pts = _triangulate([rows(t.members, t.relabeling) for t in tracks],
-                           [f[0] for f in full], [f[1] for f in full], K, T_cw, N_all)
+        pts = _triangulate_full(tracks, kps_all, viss_all, perm, K, T_cw)
         for k, track in enumerate(tracks):
             track.points_3d = pts[k]
     timings = {"total": (time.perf_counter() - t0) * 1e3}
@@ -828,26 +805,12 @@ def match_instances(
                        thresholds_px=(float(seed_thr), float(join_thr)), noise_px=noise_px)
 
 
-def _unambiguous(C: np.ndarray, pairs: np.ndarray, ratio: float) -> np.ndarray:
-    """(P,) bool: assigned (track, candidate) pairs whose cost is below ``ratio`` x the
-    next-best cost of both their track (other candidates) and their candidate (other
-    tracks); the others wait for the repair pass, when more views pin the depth."""
-    r, c = pairs[:, 0], pairs[:, 1]
-    cost = C[r, c]
-    Cr = C[r].copy()
-    Cr[np.arange(len(r)), c] = np.inf
-    Cc = C[:, c].T.copy()
-    Cc[np.arange(len(c)), r] = np.inf
-    second = np.minimum(Cr.min(axis=1, initial=np.inf), Cc.min(axis=1, initial=np.inf))
-    return cost * ratio < second
-
-
 def _relabel_members(tracks, M, kpR, visR, normals, K, T_cw, N, cfg) -> None:
     """Re-choose every member's relabelling against the rest of its track (in place): the
     element whose keypoints best fit, by 2D reprojection error, the points triangulated
     from the track's other members. Seeds and joins chose it with one or two views and a
     1D (epipolar) or depth-free cue; with the whole track a wrong element stands out."""
-    rows = [{w: i * M + t.relabeling[w] for w, i in t.members.items()} for t in tracks]
+    rows = [_member_rows(t, M) for t in tracks]
     Q, n = _track_normals(rows, normals, visR, N)
     for w in range(len(kpR)):
         a = np.array([k for k, r in enumerate(rows) if w in r], dtype=np.int64)
@@ -891,16 +854,13 @@ def _repair_tracks(tracks, assignment, M, kpR, visR, normals, K, T_cw, N, join_t
     Before 1, with symmetries, every member's relabelling in a track of 4+ members is
     re-chosen against the rest of its track (``relabel_rounds`` times, :func:`_relabel_members`).
     """
-    def rows_of(t: Track) -> dict[int, int]:
-        return {w: i * M + t.relabeling[w] for w, i in t.members.items()}
-
     big = [t for t in tracks if len(t.members) >= 3]
     wide = [t for t in tracks if len(t.members) >= 4]  # 3+ views left out of one member
     if wide and M > 1:
         for _ in range(cfg.relabel_rounds):
             _relabel_members(wide, M, kpR, visR, normals, K, T_cw, N, cfg)
     if big:
-        member_rows = [rows_of(t) for t in big]
+        member_rows = [_member_rows(t, M) for t in big]
         Q, n = _track_normals(member_rows, normals, visR, N)
         X = _solve3(Q[..., :3, :3], -Q[..., :3, 3])  # (T, N, 3) from every member
         X[n < 2] = np.nan
@@ -926,7 +886,7 @@ def _repair_tracks(tracks, assignment, M, kpR, visR, normals, K, T_cw, N, join_t
         open_t = [k for k, t in enumerate(tracks) if w not in t.members]
         if free_w.size == 0 or not open_t:
             continue
-        member_rows = [rows_of(tracks[k]) for k in open_t]
+        member_rows = [_member_rows(tracks[k], M) for k in open_t]
         Q, n_seen = _track_normals(member_rows, normals, visR, N)
         rows_w = free_w[:, None] * M + np.arange(M)  # (F, M)
         err, ok = _retriangulated_errors(Q[:, None, None], n_seen[:, None, None],
@@ -1003,6 +963,29 @@ def _epipolar_candidates(tracks, ids, seed_views, w, free_w, centres, radii, K, 
         d = pairwise_sampson_distance(F_ws, centres[s][inst, None], c_w[:, None])[..., 0]
         ok &= ~(d > radii[s][inst, None] + r_w[None] + margin_px)  # NaN centres pass
     return ok
+
+
+def _member_rows(track: Track, M: int) -> dict[int, int]:
+    """View -> row ``instance * M + relabelling`` of a track's members in the per-view
+    relabelled arrays of :func:`match_instances`."""
+    return {w: i * M + track.relabeling[w] for w, i in track.members.items()}
+
+
+def _triangulate_full(tracks, kps, viss, perm, K, T_cw) -> np.ndarray:
+    """(T, N, 3) DLT points of every track from all N keypoints of its members, each
+    member re-indexed by its relabelling ``perm[relabeling]`` (invisible without a
+    partner)."""
+    N = perm.shape[1]
+    views = sorted({w for t in tracks for w in t.members})
+    kp = np.full((len(tracks), len(views), N, 2), np.nan)
+    vis = np.zeros((len(tracks), len(views), N), dtype=bool)
+    for a, t in enumerate(tracks):
+        for b, w in enumerate(views):
+            if w in t.members:
+                idx = perm[t.relabeling[w]]
+                kp[a, b] = kps[w][t.members[w]][np.maximum(idx, 0)]
+                vis[a, b] = viss[w][t.members[w]][np.maximum(idx, 0)] & (idx >= 0)
+    return triangulate_tracks(kp, vis, K[views], T_cw[views])
 
 
 def _member_arrays(member_rows, kps, viss, K, T_cw, N):
