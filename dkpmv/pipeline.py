@@ -23,7 +23,7 @@ from scipy.spatial.distance import pdist
 
 from dkpmv.detection.base import Detection, DetectionContext, Detector, detections_to_arrays
 from dkpmv.geometry.camera import check_intrinsics
-from dkpmv.geometry.transforms import check_transforms
+from dkpmv.geometry.transforms import check_transforms, transform_points
 from dkpmv.matching.multiview import MatchResult, MultiViewMatcher, keypoint_relabelings
 from dkpmv.pose import MultiViewKeypoints, PoseEstimate, Solver
 from dkpmv.pose.symmetry import symmetric_model_points
@@ -424,8 +424,8 @@ class MultiViewPoseEstimator:
     def same_object(self, poses: np.ndarray) -> np.ndarray:
         """(E, E) bool: estimates whose poses (E, 4, 4) agree up to symmetry (the ADD
         criterion at ``dedup_fraction`` x diameter; see :class:`PipelineConfig`)."""
-        X = transform_points(self._dedup_points, poses)  # (E, n, 3)
-        Y = transform_points(self._dedup_sym_points, poses)  # (E, M, n, 3)
+        X = transform_points(poses, self._dedup_points)  # (E, n, 3)
+        Y = transform_points(poses[:, None], self._dedup_sym_points)  # (E, M, n, 3)
         d = np.linalg.norm(X[:, None, None] - Y[None], axis=-1).mean(axis=-1)  # (E, E, M)
         return d.min(axis=-1) < self.config.dedup_fraction * self.diameter
 
@@ -468,14 +468,6 @@ class MultiViewPoseEstimator:
     ) -> SceneEstimate:
         """All objects of this type in the scene: :meth:`observe` then :meth:`solve`."""
         return self.solve(self.observe(images, K, T_cam_world, context))
-
-
-def transform_points(points: np.ndarray, T: np.ndarray) -> np.ndarray:
-    """Points (..., n, 3) under each of the E poses T (E, 4, 4): (E, ..., n, 3)."""
-    R, t = T[:, :3, :3], T[:, :3, 3]
-    flat = points.reshape(-1, 3)
-    out = np.einsum("eij,pj->epi", R, flat) + t[:, None]
-    return out.reshape((len(T),) + points.shape)
 
 
 def obs_views(track_obs: MultiViewKeypoints) -> int:
