@@ -1,5 +1,6 @@
 # Evaluate the multi-view pipeline with the ROBI protocol (DESIGN.md §1 step 6):
-#   python scripts/eval_robi.py views=4 sensor=ensenso            # every object with a model
+#   python scripts/eval_robi.py views=4 sensor=ensenso            # every object with weights
+#   python scripts/eval_robi.py views=4 checkpoint=pretrained      # the shipped weights only
 #   python scripts/eval_robi.py object=gear views=8 checkpoint=outputs/train/gear/<run>
 #   python scripts/eval_robi.py data.robi_root=/data/ROBI data.models_root=/data/ROBI/models
 #   python scripts/eval_robi.py -m views=4,8 sensor=ensenso,realsense   # Tables I/II
@@ -29,6 +30,9 @@ view_seed: 0
 # The first solver fills the main table; all run on the same detections, keypoints and
 # tracks (Table V: ours with/without NO, Min3P with/without NO, per-view PnP fusion).
 solvers: [dkpmv, dkpmv_no_refine, min3p, min3p_refine, pnp_fusion_refine]
+# null: per object the newest trained run <checkpoints_dir>/<object>/*/best.pt, else the
+# shipped weights (weights/<object>.pt, weights/manifest.json); pretrained: the shipped
+# weights; a file or run folder: that checkpoint (with object=).
 checkpoint: null
 checkpoints_dir: outputs/train
 # SAT networks label each view with its own symmetry element; auto (symmetric object,

@@ -32,6 +32,7 @@ from typing import Any
 
 import numpy as np
 
+from dkpmv.eval.keypoint_error import keypoint_error_summary, symmetric_keypoint_errors
 from dkpmv.eval.protocol import (
     DEFAULT_CRITERIA,
     EvalObject,
@@ -49,7 +50,9 @@ __all__ = [
     "EvalJob",
     "SceneRecord",
     "EvalReport",
+    "PRETRAINED",
     "find_checkpoint",
+    "is_pretrained_path",
     "is_oracle",
     "keypoints_label",
     "build_keypoint_source",
@@ -110,6 +113,9 @@ class SceneRecord:
         matching: matching precision/recall against the detector's ground-truth ids
             (None when the detector gives none).
         n_detections: per view.
+        keypoint_errors: (E,) symmetry-aware image errors (px) of the keypoints of the
+            detections with a ground-truth instance (:mod:`dkpmv.eval.keypoint_error`;
+            None when the detector gives no ids). Not written to ``scenes.json``.
     """
 
     object_name: str
@@ -121,6 +127,7 @@ class SceneRecord:
     timings_ms: dict[str, float]
     matching: dict[str, float] | None
     n_detections: list[int]
+    keypoint_errors: np.ndarray | None = None
 
     def to_json(self) -> dict:
         return {
@@ -130,6 +137,8 @@ class SceneRecord:
             "n_detections": self.n_detections,
             "timings_ms": self.timings_ms,
             "matching": self.matching,
+            "keypoint_error_px": (None if self.keypoint_errors is None
+                                  else keypoint_error_summary(self.keypoint_errors)),
             "solvers": {
                 s: {
                     "n_gt": r.n_gt,
@@ -163,14 +172,23 @@ class EvalReport:
 
 
 # ------------------------------------------------------------------- resolving inputs
-def find_checkpoint(object_name: str, checkpoint: str | None, search_root: str | None
-                    ) -> Path | None:
+PRETRAINED = "pretrained"  #: ``checkpoint=pretrained``: the shipped weights (dkpmv.models.zoo)
+
+
+def find_checkpoint(object_name: str, checkpoint: str | None, search_root: str | None,
+                    pretrained_fallback: bool = False) -> Path | None:
     """The keypoint-network checkpoint for ``object_name``.
 
     ``checkpoint`` is used as given (a file, or a folder holding ``best.pt``/``last.pt``);
-    otherwise the newest ``<search_root>/<object>/*/best.pt`` (the layout
-    ``scripts/train.py`` writes) is taken. Returns None when there is none.
+    ``"pretrained"`` is the object's shipped weights (``weights/<object>.pt``, verified
+    against the manifest); otherwise the newest ``<search_root>/<object>/*/best.pt`` (the
+    layout ``scripts/train.py`` writes) is taken, and without one the shipped weights when
+    ``pretrained_fallback``. Returns None when there is none.
     """
+    from dkpmv.models.zoo import available_pretrained, pretrained_checkpoint
+
+    if checkpoint == PRETRAINED:
+        return pretrained_checkpoint(object_name)
     if checkpoint:
         p = Path(checkpoint)
         if p.is_dir():
@@ -181,11 +199,23 @@ def find_checkpoint(object_name: str, checkpoint: str | None, search_root: str |
         if not p.is_file():
             raise FileNotFoundError(f"checkpoint: no such file {p}")
         return p
-    if not search_root:
-        return None
-    root = Path(search_root) / object_name
-    found = sorted(root.glob("*/best.pt"), key=lambda q: q.stat().st_mtime)
-    return found[-1] if found else None
+    if search_root:
+        root = Path(search_root) / object_name
+        found = sorted(root.glob("*/best.pt"), key=lambda q: q.stat().st_mtime)
+        if found:
+            return found[-1]
+    if pretrained_fallback and object_name in available_pretrained():
+        return pretrained_checkpoint(object_name)
+    return None
+
+
+def is_pretrained_path(path: str | Path | None) -> bool:
+    """Whether ``path`` is a file of the shipped weights folder."""
+    from dkpmv.models.zoo import weights_dir
+
+    if path is None:
+        return False
+    return Path(path).resolve().parent == weights_dir().resolve()
 
 
 def resolve_test_root(robi_root: str | None, synthetic_root: str) -> tuple[Path, str]:
@@ -377,10 +407,11 @@ def evaluate_scene_job(job: EvalJob) -> SceneRecord:
         results[name] = evaluate_scene(est.poses, est.scores, scene.T_world_obj, valid,
                                        eval_obj, DEFAULT_CRITERIA)
     gt_ids = _gt_ids_of_detections(obs.detections)
-    matching = None
+    matching = kp_errors = None
     if gt_ids is not None:
         m = matching_precision_recall(obs.matches, gt_ids)
         matching = {"precision": float(m.precision), "recall": float(m.recall)}
+        kp_errors = _keypoint_errors(obs, gt_ids, context, estimator.model_points, obj)
     return SceneRecord(
         object_name=obj.name,
         scene_dir=str(job.scene_dir),
@@ -391,7 +422,21 @@ def evaluate_scene_job(job: EvalJob) -> SceneRecord:
         timings_ms=timings,
         matching=matching,
         n_detections=[len(d) for d in obs.detections],
+        keypoint_errors=kp_errors,
     )
+
+
+def _keypoint_errors(obs, gt_ids: list[np.ndarray], context, keypoints_3d: np.ndarray,
+                     obj) -> np.ndarray | None:
+    """Symmetry-aware keypoint errors of the detections with a ground-truth id."""
+    if context.instance_ids is None or context.T_world_obj is None:
+        return None
+    lookup = {int(i): g for g, i in enumerate(np.asarray(context.instance_ids).reshape(-1))}
+    index = [np.array([lookup.get(int(i), -1) for i in ids], dtype=np.int64) for ids in gt_ids]
+    return symmetric_keypoint_errors(
+        [k.keypoints for k in obs.keypoints], [k.visible for k in obs.keypoints], index,
+        obs.K, obs.T_cam_world, np.asarray(context.T_world_obj), keypoints_3d,
+        obj.symmetry_transforms() if obj.symmetric else None)
 
 
 def _needs_depth(keypoints_node) -> bool:
@@ -450,8 +495,14 @@ def _mean(values) -> float:
     return float(np.mean(values)) if values else float("nan")
 
 
+def _pooled_median(arrays) -> float:
+    """Median of the concatenated arrays (None entries skipped; NaN when none)."""
+    parts = [np.asarray(a) for a in arrays if a is not None and len(a)]
+    return float(np.median(np.concatenate(parts))) if parts else float("nan")
+
+
 #: Digits of the non-percent columns of the evaluation tables.
-TABLE_DECIMALS = {"est_per_gt": 2, "s_net": 2, "s_match": 3, "s_solver": 2}
+TABLE_DECIMALS = {"est_per_gt": 2, "kp_err": 2, "s_net": 2, "s_match": 3, "s_solver": 2}
 
 
 def build_tables(records: Sequence[SceneRecord], solvers: Sequence[str], objects: Sequence[str],
@@ -477,6 +528,7 @@ def build_tables(records: Sequence[SceneRecord], solvers: Sequence[str], objects
                 "match_r": 100.0 * _mean(r.matching["recall"] for r in rs if r.matching),
                 "est_per_gt": (sum(r.results[s].n_estimates for r in rs) / n_valid
                                if n_valid else float("nan")),
+                "kp_err": _pooled_median(r.keypoint_errors for r in rs),
                 "s_net": _mean((r.timings_ms["detection"] + r.timings_ms["keypoints"]) / 1e3
                                for r in rs),
                 "s_match": _mean(r.timings_ms["matching"] / 1e3 for r in rs),
@@ -485,6 +537,7 @@ def build_tables(records: Sequence[SceneRecord], solvers: Sequence[str], objects
         table = table_from_accumulator(
             acc, title=f"{meta['title']} — solver {s}", objects=objects, extra=extra,
             extra_labels={"match_p": "match P", "match_r": "match R", "est_per_gt": "est/GT",
+                          "kp_err": "kp err px",
                           "s_net": "s/scene det+kp", "s_match": "s/scene match",
                           "s_solver": "s/scene solver"},
             meta={**meta, "solver": s},
@@ -580,12 +633,23 @@ def evaluate(cfg, out_dir: str | os.PathLike) -> EvalReport:
         obj = get_object(name, models_root=cfg.data.models_root)
         ckpt = None
         if not oracle:  # the oracle needs no checkpoint: every object is evaluated
-            ckpt = find_checkpoint(obj.name, cfg.checkpoint if cfg.object is not None
-                                   else None, cfg.checkpoints_dir)
-            if ckpt is None:
-                skipped[obj.name] = (f"no checkpoint under {cfg.checkpoints_dir}/{obj.name}"
-                                     "/*/best.pt")
+            given = cfg.checkpoint if (cfg.object is not None
+                                       or cfg.checkpoint == PRETRAINED) else None
+            try:
+                ckpt = find_checkpoint(obj.name, given, cfg.checkpoints_dir,
+                                       pretrained_fallback=True)
+            except (FileNotFoundError, ValueError) as e:
+                if cfg.object is not None:
+                    raise
+                skipped[obj.name] = str(e)
                 continue
+            if ckpt is None:
+                skipped[obj.name] = (f"no trained run under {cfg.checkpoints_dir}/{obj.name}"
+                                     "/*/best.pt and no shipped weights")
+                continue
+            if is_pretrained_path(ckpt) and given != PRETRAINED:
+                log.info("%s: no trained run under %s/%s, using the shipped weights %s",
+                         obj.name, cfg.checkpoints_dir, obj.name, ckpt)
         # A missing <root>/<Obj> folder means "no scenes" (rendered below when synthetic),
         # not an error: with object=null other objects may still be evaluated.
         has_dir = (root / obj.robi_name).is_dir()
@@ -657,8 +721,15 @@ def evaluate(cfg, out_dir: str | os.PathLike) -> EvalReport:
 def summarize(report: EvalReport) -> str:
     """The markdown printed at the end of a run."""
     first = next(iter(report.tables.values()))
-    parts = [first.to_markdown(), "", report.solver_table.to_markdown(), "",
-             f"Tables, per-scene records and TensorBoard summary in {report.out_dir}"]
+    parts = [first.to_markdown(), "", report.solver_table.to_markdown(), ""]
+    checkpoints = {k: v for k, v in first.meta.get("checkpoints", {}).items() if v}
+    if checkpoints:
+        parts.append("Keypoint weights: " + "; ".join(
+            f"{k}: {v}" + (" (shipped)" if is_pretrained_path(v) else "")
+            for k, v in checkpoints.items()))
+    for name, why in first.meta.get("skipped", {}).items():
+        parts.append(f"Not evaluated: {name}: {why}")
+    parts.append(f"Tables, per-scene records and TensorBoard summary in {report.out_dir}")
     return "\n".join(parts)
 
 

@@ -87,8 +87,9 @@ def bop_rows(scene_id: int, obj_id: int, T_cam_world: np.ndarray, T_world_obj: n
     return rows
 
 
-def _oracle_object_name(cfg) -> str:
-    """The object of a ``keypoints=oracle`` run: ``object=`` or the scene's folder name."""
+def _scene_object_name(cfg) -> str:
+    """The object of a run without a checkpoint that names it (``keypoints=oracle``,
+    ``checkpoint=pretrained``): ``object=`` or the scene's folder name."""
     from dkpmv.objects import resolve_name
 
     node = cfg.get("object")
@@ -98,9 +99,9 @@ def _oracle_object_name(cfg) -> str:
     try:
         return resolve_name(folder)
     except ValueError:
-        raise ValueError(f"object: keypoints=oracle has no checkpoint to name the object and "
-                         f"the scene's folder {folder!r} is no object name; pass "
-                         "object=<name>") from None
+        raise ValueError(f"object: keypoints=oracle / checkpoint=pretrained have no trained "
+                         f"checkpoint to name the object and the scene's folder {folder!r} is "
+                         "no object name; pass object=<name>") from None
 
 
 def infer_scene(cfg, out_dir: str | Path) -> InferResult:
@@ -111,6 +112,7 @@ def infer_scene(cfg, out_dir: str | Path) -> InferResult:
 
     from dkpmv.data.robi import GT_FILENAME, read_robi_scene
     from dkpmv.evaluate import (
+        PRETRAINED,
         build_keypoint_source,
         detection_context,
         find_checkpoint,
@@ -133,12 +135,14 @@ def infer_scene(cfg, out_dir: str | Path) -> InferResult:
     oracle = is_oracle(kp_node)
     ckpt = None
     if oracle:
-        obj = get_object(_oracle_object_name(cfg), models_root=cfg.models_root)
+        obj = get_object(_scene_object_name(cfg), models_root=cfg.models_root)
         source, sat = build_keypoint_source(kp_node, obj, None)
     else:
-        ckpt = find_checkpoint("", cfg.checkpoint, None)
+        name = _scene_object_name(cfg) if cfg.checkpoint == PRETRAINED else ""
+        ckpt = find_checkpoint(name, cfg.checkpoint, None)
         if ckpt is None:
-            raise ValueError("checkpoint: expected a trained KeypointNet checkpoint (best.pt), "
+            raise ValueError("checkpoint: expected a trained KeypointNet checkpoint (best.pt "
+                             "or a run folder), checkpoint=pretrained for the shipped weights, "
                              "or keypoints=oracle for ground-truth keypoints")
         source = KeypointPredictor.from_checkpoint(
             ckpt, device=None if cfg.device == "auto" else cfg.device)

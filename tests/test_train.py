@@ -380,3 +380,53 @@ def test_torchrun_two_processes(synth_root, tmp_path):
     assert ckpt["step"] == 6 and ckpt["world_size"] == 2 and len(ckpt["rng"]) == 2
     assert not torch.equal(ckpt["rng"][0]["torch"], ckpt["rng"][1]["torch"])
     assert len(list((run_dir / "tb").glob("events.out.tfevents.*"))) == 1
+
+
+# ------------------------------------------------------------------ shipping a run
+def test_export_run_ships_half_weights_with_provenance(full_run, tmp_path, monkeypatch):
+    """scripts/export_weights.py's core: slim file, validated precision, manifest entry
+    with the training command and time read from the run's Hydra folder, end-to-end
+    recalls from an eval folder; the result loads through from_pretrained."""
+    import json
+
+    from dkpmv.export_weights import ExportConfig, export_run
+    from dkpmv.models import KeypointPredictor
+    from dkpmv.models.zoo import read_manifest
+
+    run = full_run.run_dir
+    hydra_dir = run.parent / "2026-01-01_00-00-00"
+    (hydra_dir / ".hydra").mkdir(parents=True)
+    (hydra_dir / ".hydra" / "overrides.yaml").write_text(
+        f"- object=gear\n- trainer.max_steps=20\n- run_dir={run}\n")
+    (hydra_dir / "train.log").write_text(
+        "[2026-01-01 00:00:05,001][dkpmv.train][INFO] - training gear\n"
+        "[2026-01-01 00:03:05,001][train][INFO] - step 20\n")
+    eval_dir = tmp_path / "eval4"
+    eval_dir.mkdir()
+    (eval_dir / "results_dkpmv.json").write_text(json.dumps({
+        "rows": {"gear": {"add": 91.0, "rt_5_10": 80.5}},
+        "labels": {"add": "ADD", "rt_5_10": "(5mm,10°)"},
+        "meta": {"sensor": "ensenso", "views": 4, "detector": "gt"}}))
+    out = tmp_path / "weights"
+    entry = export_run(ExportConfig(object="gear", run=str(run), weights_dir=str(out),
+                                    eval_dirs=[str(eval_dir)], render_command="render it",
+                                    max_half_error_increase_px=1e9))
+    assert entry.command == f"python scripts/train.py object=gear trainer.max_steps=20 run_dir={run}"
+    assert entry.train_minutes == 3.0 and entry.steps == 20 and entry.dtype == "float16"
+    assert entry.end_to_end["ensenso_4views"]["ADD"] == 91.0
+    assert set(entry.half_check) == {"float32_sym_err_px_mean", "float16_sym_err_px_mean"}
+    assert entry.val["num_crops"] > 0 and read_manifest(out)["gear"] == entry
+    assert (out / "gear.pt").stat().st_size < full_run.best_checkpoint.stat().st_size / 2
+    assert not list(out.glob(".*tmp"))
+    monkeypatch.setenv("DKPMV_WEIGHTS", str(out))
+    pred = KeypointPredictor.from_pretrained("gear")
+    assert pred.object_name == "gear" and pred.crop_size == 32
+
+    strict = ExportConfig(object="gear", run=str(run), weights_dir=str(tmp_path / "w2"),
+                          max_half_error_increase_px=-1.0)  # float16 can never pass
+    assert export_run(strict).dtype == "float32"
+    with pytest.raises(ValueError, match="trained for 'gear', not 'zigzag'"):
+        export_run(ExportConfig(object="zigzag", run=str(run), weights_dir=str(out)))
+    with pytest.raises(FileNotFoundError, match="no Hydra folder"):
+        (hydra_dir / ".hydra" / "overrides.yaml").write_text("- object=gear\n")
+        export_run(ExportConfig(object="gear", run=str(run), weights_dir=str(out)))

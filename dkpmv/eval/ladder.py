@@ -48,6 +48,7 @@ __all__ = [
     "METRICS",
     "plan_cells",
     "checkpoint_model_kind",
+    "model_config_kind",
     "find_model_checkpoint",
     "cell_overrides",
     "summarize_entries",
@@ -203,10 +204,15 @@ def checkpoint_model_kind(path: str | Path, kinds: Sequence[str] = ("tiny", "ful
 def _model_kind(path: str, mtime_ns: int, kinds: tuple[str, ...]) -> str | None:
     from dkpmv.models import load_checkpoint
 
-    cfg = dict(load_checkpoint(path)["model_config"])
+    return model_config_kind(dict(load_checkpoint(path)["model_config"]), kinds)
+
+
+def model_config_kind(model_config: dict, kinds: Sequence[str] = ("tiny", "full")
+                      ) -> str | None:
+    """Which ``configs/model/<kind>.yaml`` architecture a model config dict has."""
     for kind in kinds:
         arch = _model_arch(kind)
-        if all(cfg.get(k) == v for k, v in arch.items() if v is not None):
+        if all(model_config.get(k) == v for k, v in arch.items() if v is not None):
             return kind
     return None
 

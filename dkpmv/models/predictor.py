@@ -101,6 +101,16 @@ class KeypointPredictor:
         pred.object_name = ckpt["object"]
         return pred
 
+    @classmethod
+    def from_pretrained(cls, object_name: str, device: str | torch.device | None = None,
+                        batch_size: int = 64) -> KeypointPredictor:
+        """Predictor for the shipped weights of ``object_name`` (``weights/<object>.pt``,
+        checked against ``weights/manifest.json``; see :mod:`dkpmv.models.zoo`)."""
+        from dkpmv.models.zoo import pretrained_checkpoint
+
+        return cls.from_checkpoint(pretrained_checkpoint(object_name), device=device,
+                                   batch_size=batch_size)
+
     @property
     def keypoints_3d(self) -> np.ndarray:
         """(N, 3) float64 model keypoints in mm, in the order of the predictions."""
