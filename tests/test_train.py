@@ -411,7 +411,8 @@ def test_export_run_ships_half_weights_with_provenance(full_run, tmp_path, monke
     entry = export_run(ExportConfig(object="gear", run=str(run), weights_dir=str(out),
                                     eval_dirs=[str(eval_dir)], render_command="render it",
                                     max_half_error_increase_px=1e9))
-    assert entry.command == f"python scripts/train.py object=gear trainer.max_steps=20 run_dir={run}"
+    assert entry.command == ("python scripts/train.py object=gear trainer.max_steps=20 "
+                             f"run_dir={run}")
     assert entry.train_minutes == 3.0 and entry.steps == 20 and entry.dtype == "float16"
     assert entry.end_to_end["ensenso_4views"]["ADD"] == 91.0
     assert set(entry.half_check) == {"float32_sym_err_px_mean", "float16_sym_err_px_mean"}
