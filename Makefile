@@ -10,7 +10,7 @@ export MPLBACKEND ?= Agg
 .PHONY: help venv system-deps test test-all demo bench lint clean
 
 help:
-	@echo "make demo      render a small synthetic Gear set, train model=tiny, evaluate 4/8 views"
+	@echo "make demo      evaluate the shipped Gear weights at 4/8 views, infer, and a short training run"
 	@echo "make test      default test suite (fast)"
 	@echo "make test-all  all tests including @pytest.mark.slow"
 	@echo "make bench     solver, model and renderer benchmarks"

@@ -6,8 +6,9 @@
 #   python scripts/ladder.py "extra_eval=['data.robi_root=/data/ROBI']"
 # Writes <out_dir>/ladder.{md,json,csv} after every cell; each evaluation's own tables are in
 # <out_dir>/runs/<rung>/<sensor>_<V>views/<object>/ (finished ones are skipped on a rerun).
-# Trained rungs use the newest <checkpoints_dir>/<object>/**/best.pt of that model config;
-# without one the row says "no checkpoint" (nothing is trained here).
+# Trained rungs use the newest <checkpoints_dir>/<object>/**/best.pt of that model config,
+# else the shipped weights (weights/<object>.pt) of that model; without either the row says
+# "no checkpoint" (nothing is trained here).
 defaults:
   - ladder_schema
   - _self_

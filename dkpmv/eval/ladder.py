@@ -6,7 +6,8 @@ source given as ``configs/eval_robi.yaml`` overrides: ``oracle_clean`` (the orac
 σ 1 px), ``oracle_degraded`` (σ 3 px, 20 % outliers, 10 % dropout, 2°/2 mm per view),
 ``trained_tiny`` / ``trained_full`` (the newest ``best.pt`` under
 ``<checkpoints_dir>/<object>/`` whose architecture is ``configs/model/<model>.yaml``'s;
-without one the row says "no checkpoint" — nothing is trained here).
+else the shipped weights of that architecture; without either the row says "no checkpoint"
+— nothing is trained here).
 
 Every (rung, sensor, views) cell is evaluated per object with
 :func:`dkpmv.evaluate.evaluate` on configs composed like the ablation runner's
@@ -219,12 +220,18 @@ def model_config_kind(model_config: dict, kinds: Sequence[str] = ("tiny", "full"
 
 def find_model_checkpoint(object_name: str, kind: str, checkpoints_dir: str | Path
                           ) -> Path | None:
-    """The newest ``<checkpoints_dir>/<object>/**/best.pt`` of architecture ``kind``."""
+    """The newest ``<checkpoints_dir>/<object>/**/best.pt`` of architecture ``kind``, else
+    the object's shipped weights (``weights/<object>.pt``) when they have that architecture."""
+    from dkpmv.models.zoo import pretrained_checkpoint, read_manifest
+
     root = Path(checkpoints_dir) / object_name
-    if not root.is_dir():
-        return None
-    found = sorted(root.rglob("best.pt"), key=lambda p: p.stat().st_mtime, reverse=True)
-    return next((p for p in found if checkpoint_model_kind(p, (kind,)) == kind), None)
+    found = (sorted(root.rglob("best.pt"), key=lambda p: p.stat().st_mtime, reverse=True)
+             if root.is_dir() else [])
+    trained = next((p for p in found if checkpoint_model_kind(p, (kind,)) == kind), None)
+    if trained is not None:
+        return trained
+    entry = read_manifest().get(object_name)
+    return pretrained_checkpoint(object_name) if entry and entry.model == kind else None
 
 
 # ---------------------------------------------------------------------------- entries

@@ -144,3 +144,13 @@ def test_shipped_weights_verify_load_and_match_the_manifest(name, monkeypatch):
     pred = KeypointPredictor.from_pretrained(name)
     out = pred.predict_crops(np.zeros((1, entry.crop_size, entry.crop_size, 3), np.uint8))
     assert out.keypoints.shape == (1, entry.num_keypoints, 2)
+
+
+def test_ladder_falls_back_to_shipped_weights_of_the_same_architecture(zoo, tmp_path):
+    from dkpmv.eval.ladder import find_model_checkpoint
+
+    root, _ = zoo
+    update_manifest(dataclasses.replace(read_manifest(root)["gear"], model="tiny"), root)
+    assert find_model_checkpoint("gear", "tiny", tmp_path / "none") == root / "gear.pt"
+    assert find_model_checkpoint("gear", "full", tmp_path / "none") is None
+    assert find_model_checkpoint("zigzag", "tiny", tmp_path / "none") is None
