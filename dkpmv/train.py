@@ -574,40 +574,36 @@ def evaluate_keypoints(
 def draw_keypoint_panels(image: np.ndarray, true: np.ndarray, pred: np.ndarray,
                          roi_true: np.ndarray, roi_pred: np.ndarray, upscale: int = 2
                          ) -> np.ndarray:
-    """Crops with true (green) and predicted (red) keypoints joined by yellow lines.
+    """Crops with labels and error-coloured predictions, drawn by
+    :func:`dkpmv.visualize.draw_keypoint_errors` (as ``scripts/show_keypoints.py`` does).
+
+    Labels are cyan rings, predictions dots joined to their labels, coloured by the error
+    on the fixed scale of :data:`dkpmv.visualize.ERROR_BOUNDS_CELLS` (<= 1 grid cell green,
+    <= 2 yellow, < 4 orange, >= 4 red); each panel's caption is its median error. The cell
+    (S / 2^L) is read off the predictions, which are decoded cell centres
+    (:func:`dkpmv.visualize.decoded_cell_px`); S / 32 when they are not.
 
     Args:
         image: (P, 3, S, S) network input (normalised as ``to_network_input``).
         true, pred: (P, N, 2) crop pixels. roi_true, roi_pred: (P, N) bool; a keypoint is
-            drawn where its label (green) or prediction (red) is inside the crop.
+            drawn where its label (ring) or prediction (dot) is inside the crop, and
+            scored where both are.
         upscale: integer zoom of the drawn panels.
 
     Returns:
         (P, S*upscale, S*upscale, 3) uint8 RGB.
     """
-    import cv2
-
     from dkpmv.data.image_ops import INPUT_MEAN, INPUT_STD
+    from dkpmv.visualize import decoded_cell_px, draw_keypoint_errors
 
     if image.ndim != 4 or image.shape[1] != 3:
         raise ValueError(f"image: expected shape (P, 3, S, S), got {image.shape}")
-    rgb = np.clip((image * INPUT_STD + INPUT_MEAN) * 255.0, 0, 255).astype(np.uint8)
+    rgb = np.clip(np.rint((image * INPUT_STD + INPUT_MEAN) * 255.0), 0, 255).astype(np.uint8)
     rgb = np.ascontiguousarray(rgb.transpose(0, 2, 3, 1))
-    out = []
-    z = float(upscale)
-    for p in range(rgb.shape[0]):
-        canvas = cv2.resize(rgb[p], None, fx=z, fy=z, interpolation=cv2.INTER_NEAREST)
-        t = (true[p] + 0.5) * z - 0.5
-        q = (pred[p] + 0.5) * z - 0.5
-        both = roi_true[p] & roi_pred[p]
-        for i in np.flatnonzero(both):
-            cv2.line(canvas, _pt(t[i]), _pt(q[i]), (255, 255, 0), 1, cv2.LINE_AA)
-        for i in np.flatnonzero(roi_true[p]):
-            cv2.circle(canvas, _pt(t[i]), 2, (0, 255, 0), -1, cv2.LINE_AA)
-        for i in np.flatnonzero(roi_pred[p]):
-            cv2.circle(canvas, _pt(q[i]), 1, (255, 0, 0), -1, cv2.LINE_AA)
-        out.append(canvas)
-    return np.stack(out)
+    size = rgb.shape[1]
+    cell = decoded_cell_px(pred, size) or size / 32
+    return np.stack([draw_keypoint_errors(rgb[p], true[p], pred[p], roi_true[p], roi_pred[p],
+                                          cell, upscale) for p in range(rgb.shape[0])])
 
 
 def _pt(x: np.ndarray) -> tuple[int, int]:

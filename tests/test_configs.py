@@ -29,6 +29,8 @@ TOP_LEVEL = {
     "ablations": "ablation.py",
     "bench_solver": "bench_solver.py",
     "ladder": "ladder.py",
+    "export_weights": "export_weights.py",
+    "show_keypoints": "show_keypoints.py",
 }
 
 

@@ -8,7 +8,11 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
-from dkpmv.eval.keypoint_error import keypoint_error_summary, symmetric_keypoint_errors
+from dkpmv.eval.keypoint_error import (
+    detection_keypoint_errors,
+    keypoint_error_summary,
+    symmetric_keypoint_errors,
+)
 from dkpmv.geometry.camera import project_points
 from dkpmv.geometry.transforms import make_transform, random_rotation
 from dkpmv.objects.symmetry import rotation_symmetries
@@ -81,3 +85,43 @@ def test_summary_and_shape_errors():
     with pytest.raises(ValueError, match="one entry per view"):
         symmetric_keypoint_errors([np.zeros((0, 3, 2))], [], [], K[None], np.eye(4)[None],
                                   np.eye(4)[None], np.zeros((3, 3)))
+
+
+def test_per_detection_errors_return_the_element_and_its_labels():
+    """Each detection labelled with its own element: that element is found, its labels are
+    the projections under T_cam_obj @ S, and the flat function returns the same numbers."""
+    rng = np.random.default_rng(4)
+    P, T_wo, T_cw = _scene(rng, n_obj=4, n_views=1)
+    G = rotation_symmetries(4)
+    T = T_cw[0] @ T_wo  # (I, 4, 4)
+    elements = np.array([0, 1, 2, 3])
+    kp = np.stack([_project(T[i] @ G[e], P) for i, e in enumerate(elements)])
+    kp[:, :, 1] += 2.0  # a known 2 px error
+    vis = np.ones(kp.shape[:2], bool)
+    vis[2, ::3] = False
+    res = detection_keypoint_errors(kp, vis, T, K, P, G)
+    assert res.errors.shape == vis.shape and res.labels.shape == kp.shape
+    assert np.array_equal(res.element, elements)
+    assert np.allclose(res.labels, kp - [0.0, 2.0], atol=1e-6)
+    assert np.allclose(res.errors[vis], 2.0, atol=1e-6) and np.all(np.isnan(res.errors[~vis]))
+    flat = symmetric_keypoint_errors([kp], [vis], [np.arange(4)], K[None], T_cw, T_wo, P, G)
+    assert np.allclose(flat, res.scored())
+    # per-detection intrinsics give the same answer as the shared one
+    per_k = detection_keypoint_errors(kp, vis, T, np.repeat(K[None], 4, 0), P, G)
+    assert np.allclose(per_k.errors, res.errors, equal_nan=True)
+
+
+def test_per_detection_errors_without_scored_keypoints_and_bad_shapes():
+    rng = np.random.default_rng(5)
+    P, T_wo, T_cw = _scene(rng, n_obj=1, n_views=1)
+    T = T_cw[0] @ T_wo
+    kp = _project(T[0], P)[None]
+    res = detection_keypoint_errors(kp, np.zeros((1, len(P)), bool), T, K, P)
+    assert res.element.tolist() == [0] and np.all(np.isnan(res.errors))
+    assert res.scored().shape == (0,) and np.all(np.isfinite(res.labels))
+    with pytest.raises(ValueError, match="keypoints, visible, T_cam_obj"):
+        detection_keypoint_errors(kp[:, :3], np.ones((1, 3), bool), T, K, P)
+    with pytest.raises(ValueError, match="K: expected"):
+        detection_keypoint_errors(kp, np.ones((1, len(P)), bool), T, np.eye(3)[None, :2], P)
+    with pytest.raises(ValueError, match="symmetries"):
+        detection_keypoint_errors(kp, np.ones((1, len(P)), bool), T, K, P, np.eye(3)[None])
