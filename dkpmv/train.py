@@ -606,10 +606,6 @@ def draw_keypoint_panels(image: np.ndarray, true: np.ndarray, pred: np.ndarray,
                                           cell, upscale) for p in range(rgb.shape[0])])
 
 
-def _pt(x: np.ndarray) -> tuple[int, int]:
-    return int(round(float(x[0]))), int(round(float(x[1])))
-
-
 # --------------------------------------------------------------------------------------
 # Checkpoints and RNG state
 # --------------------------------------------------------------------------------------
@@ -1005,7 +1001,7 @@ def train(cfg: Any, *, run_dir: str | os.PathLike | None = None) -> TrainResult:
                 device=device, max_crops=tcfg.val_max_crops, panels=tcfg.num_panels)
             _log_scalars(writer, {f"val/{k}": v for k, v in metrics.scalars().items()}, at_step)
             if metrics.panels is not None:
-                writer.add_images("val/keypoints_true_green_pred_red",
+                writer.add_images("val/keypoints_error_coloured",
                                   draw_keypoint_panels(**metrics.panels), at_step,
                                   dataformats="NHWC")
                 metrics.panels = None  # keep results and metrics.json small

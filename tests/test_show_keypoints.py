@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import importlib.util
 import os
 import subprocess
 import sys
@@ -15,6 +14,7 @@ from hydra import compose, initialize_config_dir
 from hydra.core.global_hydra import GlobalHydra
 from integration_helpers import OracleKeypoints, make_scene, write_robi_scene, write_tiny_checkpoint
 
+import dkpmv.show_keypoints as sk
 from dkpmv.data.image_ops import to_network_input
 from dkpmv.models import KeypointPredictor
 from dkpmv.objects import get_object
@@ -29,18 +29,7 @@ from dkpmv.visualize import (
 )
 
 ROOT = Path(__file__).resolve().parents[1]
-
-
-def _load_script():
-    spec = importlib.util.spec_from_file_location("script_show_keypoints",
-                                                  ROOT / "scripts" / "show_keypoints.py")
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module  # dataclasses look their module up there
-    spec.loader.exec_module(module)
-    return module
-
-
-sk = _load_script()
+sk.register_configs()
 
 
 @pytest.fixture(scope="module")
