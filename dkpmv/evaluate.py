@@ -706,7 +706,10 @@ def evaluate(cfg, out_dir: str | os.PathLike) -> EvalReport:
         "protocol": as_dict(cfg.protocol),
         "symmetric_fusion": str(cfg.get("symmetric_fusion", "false")).lower(),
     }
-    tables, solver_table = build_tables(records, solvers, objects, meta)
+    # objects without weights or scenes keep their row ("—"), so a table has every object
+    # asked for; the ALL row averages the evaluated ones
+    rows = [n for n in _objects_to_evaluate(cfg.object) if n in objects or n in skipped]
+    tables, solver_table = build_tables(records, solvers, rows, meta)
     for s, t in tables.items():
         t.write(out, stem=f"results_{s}")
     solver_table.write(out, stem="solvers")

@@ -25,7 +25,7 @@ from integration_helpers import (
 
 import dkpmv.evaluate as ev
 from dkpmv.models import KeypointPredictor
-from dkpmv.objects import get_object
+from dkpmv.objects import OBJECT_NAMES, get_object
 
 CONFIGS = Path(__file__).resolve().parents[1] / "configs"
 METRICS = ("add", "rt_5_10", "rt_2_3")
@@ -162,7 +162,11 @@ def test_every_object_with_a_checkpoint_and_shards(robi_fixture, tmp_path, monke
               "solvers=[dkpmv]", "views=4"]
     report = ev.evaluate(compose_eval(common), tmp_path / "all")
     table = report.tables["dkpmv"]
-    assert list(table.rows) == ["gear"]
+    # every object keeps its row; the skipped ones are empty and the ALL row is gear's
+    assert list(table.rows) == list(OBJECT_NAMES)
+    assert all(np.isnan(v) for v in table.rows["zigzag"].values())
+    assert table.all_row()["add"] == table.rows["gear"]["add"]
+    assert "Not evaluated: zigzag: no trained run" in ev.summarize(report)
     assert set(table.meta["skipped"]) == {"tube_fitting", "chrome_screw", "eye_bolt", "zigzag",
                                           "din_connector", "dsub_connector"}
     shards = [ev.evaluate(compose_eval(common + [f"shard={i}", "num_shards=2"]),
@@ -242,12 +246,15 @@ def test_oracle_keypoints_evaluate_every_object_without_a_checkpoint(robi_fixtur
                         "keypoints.num_keypoints=64", f"checkpoints_dir={tmp_path / 'none'}"])
     report = ev.evaluate(cfg, tmp_path / "out")
     table = report.tables["dkpmv"]
-    assert list(table.rows) == ["gear"] and "zigzag" in table.meta["skipped"]
+    assert list(table.rows) == list(OBJECT_NAMES) and "zigzag" in table.meta["skipped"]
     assert "no ensenso test scenes" in table.meta["skipped"]["zigzag"]
     assert "keypoints=oracle σ0.2px" in table.title and table.meta["keypoints"] == "oracle σ0.2px"
     assert table.meta["checkpoints"] == {"gear": None}
     row = table.rows["gear"]
     assert row["add"] == 100.0 and row["rt_5_10"] == 100.0 and row["match_r"] == 100.0
+    # the symmetry-aware keypoint error of σ 0.2 px keypoints (median of a 2D Rayleigh)
+    assert 0.1 < row["kp_err"] < 0.4
+    assert report.records[0].to_json()["keypoint_error_px"]["count"] > 0
     # 7 instances estimated (one of them not a valid GT) over 6 valid ones
     assert row["est_per_gt"] == pytest.approx(7 / 6)
     assert "| est/GT |" in table.to_markdown() and "| 1.17 |" in table.to_markdown()
