@@ -23,6 +23,7 @@ CONFIGS = ROOT / "configs"
 #: top-level config -> the script that runs it (imported for its schema registrations)
 TOP_LEVEL = {
     "train": "train.py",
+    "train_detector": "train_detector.py",
     "eval_robi": "eval_robi.py",
     "infer": "infer.py",
     "render_synthetic": "render_synthetic.py",
