@@ -113,6 +113,8 @@ class SceneRecord:
         matching: matching precision/recall against the detector's ground-truth ids
             (None when the detector gives none).
         n_detections: per view.
+        detection: the scene's :class:`dkpmv.eval.detection_metrics.DetectionAccumulator`
+            (None without ground truth).
         keypoint_errors: (E,) symmetry-aware image errors (px) of the keypoints of the
             detections with a ground-truth instance (:mod:`dkpmv.eval.keypoint_error`;
             None when the detector gives no ids). Not written to ``scenes.json``.
@@ -128,6 +130,7 @@ class SceneRecord:
     matching: dict[str, float] | None
     n_detections: list[int]
     keypoint_errors: np.ndarray | None = None
+    detection: Any = None
 
     def to_json(self) -> dict:
         return {
@@ -139,6 +142,8 @@ class SceneRecord:
             "matching": self.matching,
             "keypoint_error_px": (None if self.keypoint_errors is None
                                   else keypoint_error_summary(self.keypoint_errors)),
+            "detection": (None if self.detection is None
+                          else self.detection.summary().scalars()),
             "solvers": {
                 s: {
                     "n_gt": r.n_gt,
@@ -395,6 +400,7 @@ def evaluate_scene_job(job: EvalJob) -> SceneRecord:
     context = detection_context(scene, obj, seed=scene.scene_number,
                                 load_depth=_needs_depth(job.keypoints))
     obs = estimator.observe(images, scene.K, scene.T_cam_world, context)
+    detection = _score_detections(obs, context, images, job.protocol)
     valid = valid_gt_mask(context.visibility, job.protocol["visibility_threshold"],
                           job.protocol["visibility_aggregation"])
     results, poses, scores = {}, {}, {}
@@ -407,6 +413,12 @@ def evaluate_scene_job(job: EvalJob) -> SceneRecord:
         results[name] = evaluate_scene(est.poses, est.scores, scene.T_world_obj, valid,
                                        eval_obj, DEFAULT_CRITERIA)
     gt_ids = _gt_ids_of_detections(obs.detections)
+    if gt_ids is None and context.instance_ids is not None:
+        # a real detector knows no instances: name them by IoU with the ground truth, so
+        # matching and keypoints are scored as with simulated boxes
+        from dkpmv.detection.learned import assign_gt_instance_ids
+
+        gt_ids = _gt_ids_of_detections(assign_gt_instance_ids(obs.detections, context, images))
     matching = kp_errors = None
     if gt_ids is not None:
         m = matching_precision_recall(obs.matches, gt_ids)
@@ -423,7 +435,21 @@ def evaluate_scene_job(job: EvalJob) -> SceneRecord:
         matching=matching,
         n_detections=[len(d) for d in obs.detections],
         keypoint_errors=kp_errors,
+        detection=detection,
     )
+
+
+def _score_detections(obs, context, images, protocol: dict):
+    """The scene's detections against its ground truth (AP50 / recall of the valid
+    objects, visibility > the protocol's threshold); None without ground truth."""
+    from dkpmv.detection.learned import accumulate_detections
+    from dkpmv.eval.detection_metrics import DetectionAccumulator
+
+    if context.instance_ids is None or len(np.asarray(context.instance_ids)) == 0:
+        return None
+    acc = DetectionAccumulator(visibility_threshold=float(protocol["visibility_threshold"]))
+    accumulate_detections(acc, obs.detections, context, images)
+    return acc
 
 
 def _keypoint_errors(obs, gt_ids: list[np.ndarray], context, keypoints_3d: np.ndarray,
@@ -495,6 +521,23 @@ def _mean(values) -> float:
     return float(np.mean(values)) if values else float("nan")
 
 
+def _detection_columns(records) -> dict[str, float]:
+    """Pooled detection AP50 / recall (%) and detection ms per view of an object's scenes."""
+    accs = [r.detection for r in records if r.detection is not None]
+    nan = float("nan")
+    if not accs:
+        return {"det_ap50": nan, "det_recall": nan, "ms_det_view": nan}
+    from dkpmv.eval.detection_metrics import DetectionAccumulator
+
+    pooled = DetectionAccumulator(visibility_threshold=accs[0].visibility_threshold)
+    for a in accs:
+        pooled.merge(a)
+    summary = pooled.summary()
+    return {"det_ap50": 100.0 * summary.ap50, "det_recall": 100.0 * summary.recall,
+            "ms_det_view": _mean(r.timings_ms["detection"] / max(len(r.view_stems), 1)
+                                 for r in records)}
+
+
 def _pooled_median(arrays) -> float:
     """Median of the concatenated arrays (None entries skipped; NaN when none)."""
     parts = [np.asarray(a) for a in arrays if a is not None and len(a)]
@@ -502,7 +545,8 @@ def _pooled_median(arrays) -> float:
 
 
 #: Digits of the non-percent columns of the evaluation tables.
-TABLE_DECIMALS = {"est_per_gt": 2, "kp_err": 2, "s_net": 2, "s_match": 3, "s_solver": 2}
+TABLE_DECIMALS = {"est_per_gt": 2, "kp_err": 2, "ms_det_view": 1, "s_net": 2, "s_match": 3,
+                  "s_solver": 2}
 
 
 def build_tables(records: Sequence[SceneRecord], solvers: Sequence[str], objects: Sequence[str],
@@ -529,6 +573,7 @@ def build_tables(records: Sequence[SceneRecord], solvers: Sequence[str], objects
                 "est_per_gt": (sum(r.results[s].n_estimates for r in rs) / n_valid
                                if n_valid else float("nan")),
                 "kp_err": _pooled_median(r.keypoint_errors for r in rs),
+                **_detection_columns(rs),
                 "s_net": _mean((r.timings_ms["detection"] + r.timings_ms["keypoints"]) / 1e3
                                for r in rs),
                 "s_match": _mean(r.timings_ms["matching"] / 1e3 for r in rs),
@@ -538,6 +583,8 @@ def build_tables(records: Sequence[SceneRecord], solvers: Sequence[str], objects
             acc, title=f"{meta['title']} — solver {s}", objects=objects, extra=extra,
             extra_labels={"match_p": "match P", "match_r": "match R", "est_per_gt": "est/GT",
                           "kp_err": "kp err px",
+                          "det_ap50": "det AP50", "det_recall": "det R",
+                          "ms_det_view": "ms/view det",
                           "s_net": "s/scene det+kp", "s_match": "s/scene match",
                           "s_solver": "s/scene solver"},
             meta={**meta, "solver": s},

@@ -255,6 +255,10 @@ def test_oracle_keypoints_evaluate_every_object_without_a_checkpoint(robi_fixtur
     # the symmetry-aware keypoint error of σ 0.2 px keypoints (median of a 2D Rayleigh)
     assert 0.1 < row["kp_err"] < 0.4
     assert report.records[0].to_json()["keypoint_error_px"]["count"] > 0
+    # ground-truth boxes: every valid object detected, nothing else
+    assert row["det_ap50"] == pytest.approx(100.0) and row["det_recall"] == pytest.approx(100.0)
+    assert row["ms_det_view"] >= 0
+    assert report.records[0].to_json()["detection"]["num_fp"] == 0
     # 7 instances estimated (one of them not a valid GT) over 6 valid ones
     assert row["est_per_gt"] == pytest.approx(7 / 6)
     assert "| est/GT |" in table.to_markdown() and "| 1.17 |" in table.to_markdown()

@@ -321,6 +321,20 @@ class DetectionAccumulator:
         self._num_views += 1
         return r
 
+    def merge(self, other: DetectionAccumulator) -> DetectionAccumulator:
+        """Add ``other``'s views (same thresholds) to this accumulator; returns self."""
+        if (other.iou_threshold, other.visibility_threshold, other.score_threshold) != (
+                self.iou_threshold, self.visibility_threshold, self.score_threshold):
+            raise ValueError("other: expected an accumulator with the same thresholds")
+        self._scores += other._scores
+        self._tp += other._tp
+        self._ignored += other._ignored
+        self._view_ap += other._view_ap
+        self._num_valid += other._num_valid
+        self._num_recalled += other._num_recalled
+        self._num_views += other._num_views
+        return self
+
     def summary(self) -> DetectionSummary:
         """The pooled metrics of the views added so far."""
         cat = (lambda x, dt: np.concatenate(x) if x else np.zeros(0, dt))

@@ -123,3 +123,24 @@ def test_shape_errors_name_the_argument():
         evaluate_view(GT, [0.5], GT)
     with pytest.raises(ValueError, match="gt_visibility"):
         evaluate_view(GT, [0.5] * 3, GT, [0.9])
+
+
+def test_merged_accumulators_equal_one_over_all_views():
+    rng = np.random.default_rng(3)
+    views = []
+    for _ in range(6):
+        gt = np.c_[rng.uniform(0, 200, (4, 2)), np.zeros((4, 2))]
+        gt[:, 2:] = gt[:, :2] + rng.uniform(20, 40, (4, 2))
+        det = gt[:3] + rng.normal(0, 3, (3, 4))
+        views.append((det, rng.uniform(0, 1, 3), gt, rng.uniform(0.5, 1.0, 4)))
+    one = DetectionAccumulator()
+    parts = [DetectionAccumulator(), DetectionAccumulator()]
+    for i, v in enumerate(views):
+        one.add_view(*v)
+        parts[i % 2].add_view(*v)
+    merged = parts[0].merge(parts[1])
+    assert merged.summary().ap50 == pytest.approx(one.summary().ap50)
+    assert merged.summary().recall == pytest.approx(one.summary().recall)
+    assert merged.summary().num_views == 6
+    with pytest.raises(ValueError, match="same thresholds"):
+        DetectionAccumulator(iou_threshold=0.7).merge(one)
