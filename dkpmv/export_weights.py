@@ -144,13 +144,13 @@ def _validation_loader(ckpt: dict[str, Any], run_cfg: dict[str, Any], max_crops:
     """The run's own validation crops (its recorded split), unaugmented."""
     from dkpmv.data.crops import CropConfig, KeypointCropDataset, load_frames
     from dkpmv.objects import get_object
-    from dkpmv.train import DataConfig, _training_set_dir
+    from dkpmv.train import DataConfig, training_set_dir
 
     data = DataConfig(**{k: v for k, v in run_cfg.get("data", {}).items()
                          if k in {f.name for f in dataclasses.fields(DataConfig)}})
     obj = get_object(ckpt["object"], data.models_root)
     sensor = str(run_cfg.get("sensor", {}).get("name", "ensenso"))
-    frames = load_frames(_training_set_dir(data, obj, sensor), sensor)
+    frames = load_frames(training_set_dir(data, obj, sensor), sensor)
     val = set(ckpt["data_split"]["val"])
     val_frames = [(o, f) for o, f in frames if f.stem in val]
     config = dataclasses.replace(CropConfig.from_dict(ckpt["crop_config"]), augment=False,

@@ -29,9 +29,8 @@ import datetime
 import logging
 import math
 import os
-import random
 import time
-from collections.abc import Iterator, Mapping
+from collections.abc import Mapping
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 from typing import Any
@@ -42,6 +41,22 @@ import torch.distributed as dist
 from torch import nn
 
 from dkpmv.models.config import LossConfig
+from dkpmv.train_utils import (
+    EpochItems,
+    ResumableBatchSampler,
+    budget_step,
+    log_scalars,
+    make_dataclass,
+    resolve_device,
+    resolve_run_dir,
+    resume_path,
+    rng_state,
+    save_checkpoint_atomic,
+    seed_everything,
+    set_rng_state,
+    to_container,
+    warmup_cosine_factor,
+)
 
 __all__ = [
     "TrainerConfig",
@@ -56,6 +71,7 @@ __all__ = [
     "draw_keypoint_panels",
     "save_checkpoint_atomic",
     "ensure_training_set",
+    "training_set_dir",
     "train",
     "register_configs",
 ]
@@ -255,76 +271,8 @@ def register_configs() -> None:
 # --------------------------------------------------------------------------------------
 
 
-class ResumableBatchSampler(torch.utils.data.Sampler):
-    """Endless seeded batches, sharded over ranks, that can start at any global step.
-
-    Epoch ``e`` is the permutation ``default_rng([seed, e]).permutation(num_samples)``;
-    it is cut into ``num_samples // (batch_size * world_size)`` global batches (the
-    remainder is dropped; a dataset smaller than one global batch is tiled). Global batch
-    ``b`` (counted over epochs from 0) is therefore a pure function of ``(seed, b)`` and
-    its union over the ranks does not depend on how many ranks share it; rank ``r``
-    receives its ``r``-th slice of ``batch_size`` indices. Iteration starts at global
-    batch ``start_batch`` (the resumed step) and never ends. With ``with_epoch`` each
-    index is yielded as ``(epoch, index)`` (for datasets whose augmentation is per epoch).
-    """
-
-    def __init__(self, num_samples: int, batch_size: int, seed: int, rank: int = 0,
-                 world_size: int = 1, start_batch: int = 0, with_epoch: bool = False) -> None:
-        if num_samples < 1:
-            raise ValueError(f"num_samples: expected >= 1, got {num_samples}")
-        if batch_size < 1 or world_size < 1 or not 0 <= rank < world_size:
-            raise ValueError(
-                f"expected batch_size >= 1, world_size >= 1, 0 <= rank < world_size; got "
-                f"batch_size={batch_size}, world_size={world_size}, rank={rank}")
-        if start_batch < 0:
-            raise ValueError(f"start_batch: expected >= 0, got {start_batch}")
-        self.num_samples = int(num_samples)
-        self.batch_size = int(batch_size)
-        self.seed = int(seed)
-        self.rank = int(rank)
-        self.world_size = int(world_size)
-        self.start_batch = int(start_batch)
-        self.with_epoch = bool(with_epoch)
-        global_batch = self.batch_size * self.world_size
-        self.batches_per_epoch = max(self.num_samples // global_batch, 1)
-
-    def epoch_order(self, epoch: int) -> np.ndarray:
-        """(batches_per_epoch, world_size, batch_size) dataset indices of one epoch."""
-        perm = np.random.default_rng([self.seed, int(epoch)]).permutation(self.num_samples)
-        need = self.batches_per_epoch * self.batch_size * self.world_size
-        if perm.size < need:
-            perm = np.resize(perm, need)
-        return perm[:need].reshape(self.batches_per_epoch, self.world_size, self.batch_size)
-
-    def global_batch(self, b: int) -> np.ndarray:
-        """(world_size, batch_size) indices of global batch ``b``."""
-        return self.epoch_order(b // self.batches_per_epoch)[b % self.batches_per_epoch]
-
-    def __iter__(self) -> Iterator[list[int]]:
-        b = self.start_batch
-        while True:
-            epoch, offset = divmod(b, self.batches_per_epoch)
-            order = self.epoch_order(epoch)
-            for j in range(offset, self.batches_per_epoch):
-                if self.with_epoch:
-                    yield [(epoch, i) for i in order[j, self.rank].tolist()]
-                else:
-                    yield order[j, self.rank].tolist()
-            b = (epoch + 1) * self.batches_per_epoch
 
 
-def warmup_cosine_factor(step: int, max_steps: int, warmup_steps: int,
-                         min_lr_ratio: float) -> float:
-    """LR multiplier at ``step`` (0-based count of optimiser steps already taken).
-
-    Linear warm-up ``(step + 1) / warmup_steps`` for the first ``warmup_steps`` steps, then
-    a half cosine from 1 to ``min_lr_ratio`` at ``max_steps``.
-    """
-    if warmup_steps > 0 and step < warmup_steps:
-        return (step + 1) / warmup_steps
-    span = max(max_steps - warmup_steps, 1)
-    t = min(max(step - warmup_steps, 0) / span, 1.0)
-    return min_lr_ratio + (1.0 - min_lr_ratio) * 0.5 * (1.0 + math.cos(math.pi * t))
 
 
 # --------------------------------------------------------------------------------------
@@ -611,55 +559,12 @@ def draw_keypoint_panels(image: np.ndarray, true: np.ndarray, pred: np.ndarray,
 # --------------------------------------------------------------------------------------
 
 
-def save_checkpoint_atomic(payload: Mapping[str, Any], path: str | os.PathLike) -> Path:
-    """``torch.save`` to a temporary file next to ``path``, then ``os.replace`` it."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    try:
-        torch.save(dict(payload), tmp)
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
-    return path
 
 
-def _rng_state() -> dict[str, Any]:
-    """Python, NumPy, torch and CUDA RNG states as tensors/lists (``weights_only`` safe)."""
-    version, internal, gauss = random.getstate()
-    # The project draws from explicit Generators; the legacy global state is saved anyway
-    # because third-party code (augmentation libraries, cv2 users) may use it.
-    np_state = np.random.get_state(legacy=False)  # noqa: NPY002
-    return {
-        "python": [version, list(internal), gauss],
-        "numpy": {"bit_generator": np_state["bit_generator"],
-                  "key": torch.from_numpy(np.asarray(np_state["state"]["key"], np.int64)),
-                  "pos": int(np_state["state"]["pos"]),
-                  "has_gauss": int(np_state["has_gauss"]),
-                  "gauss": float(np_state["gauss"])},
-        "torch": torch.get_rng_state(),
-        "cuda": torch.cuda.get_rng_state_all() if torch.cuda.is_available() else [],
-    }
 
 
-def _set_rng_state(state: Mapping[str, Any]) -> None:
-    version, internal, gauss = state["python"]
-    random.setstate((version, tuple(internal), gauss))
-    n = state["numpy"]
-    np_state = {"bit_generator": n["bit_generator"],
-                "state": {"key": n["key"].numpy().astype(np.uint32), "pos": n["pos"]},
-                "has_gauss": n["has_gauss"], "gauss": n["gauss"]}
-    np.random.set_state(np_state)  # noqa: NPY002
-    torch.set_rng_state(state["torch"])
-    if torch.cuda.is_available() and state.get("cuda"):
-        torch.cuda.set_rng_state_all(state["cuda"])
 
 
-def _seed_everything(seed: int) -> None:
-    random.seed(seed)
-    np.random.seed(seed % 2**32)  # noqa: NPY002
-    torch.manual_seed(seed)
 
 
 # --------------------------------------------------------------------------------------
@@ -683,23 +588,13 @@ class _Dist:
         return self.rank == 0
 
 
-def _resolve_device(name: str, local_rank: int) -> torch.device:
-    if name == "auto":
-        name = "cuda" if torch.cuda.is_available() else "cpu"
-    if name.startswith("cuda"):
-        if not torch.cuda.is_available():
-            raise ValueError(f"trainer.device={name!r} but CUDA is not available")
-        if name == "cuda":
-            name = f"cuda:{local_rank % torch.cuda.device_count()}"
-        torch.cuda.set_device(torch.device(name))
-    return torch.device(name)
 
 
 def _init_distributed(device_name: str) -> tuple[_Dist, torch.device]:
     world = int(os.environ.get("WORLD_SIZE", "1"))
     rank = int(os.environ.get("RANK", "0"))
     local = int(os.environ.get("LOCAL_RANK", str(rank)))
-    device = _resolve_device(device_name, local)
+    device = resolve_device(device_name, local)
     here = False
     if world > 1 and not dist.is_initialized():
         backend = "nccl" if device.type == "cuda" else "gloo"
@@ -727,15 +622,6 @@ def _max_over_ranks(value: float, d: _Dist, device: torch.device) -> float:
     return float(t.item())
 
 
-def budget_step(step: int, elapsed_s: float, max_steps: int, max_time_min: float | None
-                ) -> int:
-    """The schedule position of a time-budgeted run: the larger of the optimiser step and
-    the elapsed fraction of the budget times ``max_steps``, so that the warm-up + cosine
-    schedule reaches its end (min LR) when either the steps or the time run out."""
-    if max_time_min is None or max_time_min <= 0:
-        return step
-    frac = min(max(elapsed_s / (60.0 * max_time_min), 0.0), 1.0)
-    return max(step, int(round(frac * max_steps)))
 
 
 def _gather_objects(obj: Any, d: _Dist) -> list[Any]:
@@ -751,28 +637,12 @@ def _gather_objects(obj: Any, d: _Dist) -> list[Any]:
 # --------------------------------------------------------------------------------------
 
 
-def _to_container(node: Any) -> Any:
-    from omegaconf import DictConfig, ListConfig, OmegaConf
-
-    if isinstance(node, DictConfig | ListConfig):
-        return OmegaConf.to_container(node, resolve=True)
-    return node
 
 
-def _make_dataclass(cls: type, values: Mapping[str, Any] | None, where: str) -> Any:
-    """``cls(**values)`` with unknown keys reported by their config path."""
-    values = dict(_to_container(values) or {})
-    names = {f.name for f in fields(cls)}
-    unknown = sorted(set(values) - names)
-    if unknown:
-        raise ValueError(f"{where}: unknown key(s) {unknown}; valid keys: {sorted(names)}")
-    for f in fields(cls):
-        if f.name in values and isinstance(values[f.name], list) and "tuple" in str(f.type):
-            values[f.name] = tuple(values[f.name])
-    return cls(**values)
 
 
-def _training_set_dir(data: DataConfig, obj: Any, sensor: str) -> Path:
+def training_set_dir(data: DataConfig, obj: Any, sensor: str) -> Path:
+    """``<data.root>/<Obj>_synthetic`` (``<Obj>_synthetic_<sensor>`` for a non-default sensor)."""
     from dkpmv.data.sensors import get_sensor
     from dkpmv.data.synthetic.writers import synthetic_dir_name
 
@@ -836,35 +706,8 @@ class _Built:
     split: dict[str, list[str]]
 
 
-def _resume_path(resume: Any, run_dir: Path) -> Path | None:
-    if resume is None or resume is False or (isinstance(resume, str)
-                                             and resume.lower() in ("", "false", "no")):
-        return None
-    if resume is True or (isinstance(resume, str) and resume.lower() in ("true", "yes")):
-        path = run_dir / "last.pt"
-        if not path.is_file():
-            raise FileNotFoundError(
-                f"resume=true: no checkpoint {path}; pass run_dir=<the run to continue> or "
-                "resume=<path to a .pt>")
-        return path
-    path = Path(str(resume))
-    if not path.is_file():
-        raise FileNotFoundError(f"resume={resume!r}: checkpoint file not found")
-    return path
 
 
-def _resolve_run_dir(cfg: Any, run_dir: str | os.PathLike | None) -> Path:
-    if run_dir is None:
-        run_dir = cfg.get("run_dir") if hasattr(cfg, "get") else None
-    if run_dir is None:
-        try:
-            from hydra.core.hydra_config import HydraConfig
-
-            run_dir = HydraConfig.get().runtime.output_dir
-        except (ImportError, ValueError) as err:
-            raise ValueError(
-                "run_dir: not set and no Hydra run is active; pass run_dir=<folder>") from err
-    return Path(run_dir)
 
 
 def _checkpoint_payload(model: nn.Module, optimizer: torch.optim.Optimizer, scheduler: Any,
@@ -886,10 +729,6 @@ def _checkpoint_payload(model: nn.Module, optimizer: torch.optim.Optimizer, sche
     }
 
 
-def _log_scalars(writer: Any, values: Mapping[str, float], step: int) -> None:
-    for k, v in values.items():
-        if v is not None and math.isfinite(v):
-            writer.add_scalar(k, v, step)
 
 
 def train(cfg: Any, *, run_dir: str | os.PathLike | None = None) -> TrainResult:
@@ -912,8 +751,8 @@ def train(cfg: Any, *, run_dir: str | os.PathLike | None = None) -> TrainResult:
 
     if not OmegaConf.is_config(cfg):
         cfg = OmegaConf.create(cfg)
-    run_path = _resolve_run_dir(cfg, run_dir)
-    tcfg = _make_dataclass(TrainerConfig, cfg.get("trainer"), "trainer")
+    run_path = resolve_run_dir(cfg, run_dir)
+    tcfg = make_dataclass(TrainerConfig, cfg.get("trainer"), "trainer")
     d, device = _init_distributed(tcfg.device)
     t_start = time.monotonic()
     try:
@@ -921,8 +760,8 @@ def train(cfg: Any, *, run_dir: str | os.PathLike | None = None) -> TrainResult:
             torch.set_num_threads(int(tcfg.num_threads))
         if tcfg.deterministic:
             torch.use_deterministic_algorithms(True, warn_only=True)
-        _seed_everything(tcfg.seed)
-        resume_from = _resume_path(cfg.get("resume"), run_path)
+        seed_everything(tcfg.seed)
+        resume_from = resume_path(cfg.get("resume"), run_path)
         ckpt = (torch.load(resume_from, map_location="cpu", weights_only=True)
                 if resume_from is not None else None)
         b = _build(cfg, tcfg, d, split=ckpt.get("data_split") if ckpt else None)
@@ -959,9 +798,9 @@ def train(cfg: Any, *, run_dir: str | os.PathLike | None = None) -> TrainResult:
             step, best = int(ckpt["step"]), ckpt.get("best_error_px")
             rngs = ckpt.get("rng") or []
             if d.rank < len(rngs) and len(rngs) == d.world_size:
-                _set_rng_state(rngs[d.rank])
+                set_rng_state(rngs[d.rank])
             else:
-                _seed_everything(tcfg.seed + 1_000_003 * d.rank + step)
+                seed_everything(tcfg.seed + 1_000_003 * d.rank + step)
             if d.is_main:
                 log.info("resumed from %s at step %d", resume_from, step)
         start_step = step
@@ -976,7 +815,7 @@ def train(cfg: Any, *, run_dir: str | os.PathLike | None = None) -> TrainResult:
                                         with_epoch=True)
         loader_gen = torch.Generator().manual_seed(tcfg.seed)  # keeps the global RNG untouched
         loader = torch.utils.data.DataLoader(
-            _EpochItems(b.train_set), batch_sampler=sampler, num_workers=tcfg.num_workers,
+            EpochItems(b.train_set), batch_sampler=sampler, num_workers=tcfg.num_workers,
             pin_memory=device.type == "cuda", generator=loader_gen,
             persistent_workers=False, prefetch_factor=2 if tcfg.num_workers > 0 else None)
         val_loader = torch.utils.data.DataLoader(
@@ -999,7 +838,7 @@ def train(cfg: Any, *, run_dir: str | os.PathLike | None = None) -> TrainResult:
             metrics = evaluate_keypoints(
                 net, val_loader, keypoints_3d=b.keypoints_3d, symmetries=symmetries,
                 device=device, max_crops=tcfg.val_max_crops, panels=tcfg.num_panels)
-            _log_scalars(writer, {f"val/{k}": v for k, v in metrics.scalars().items()}, at_step)
+            log_scalars(writer, {f"val/{k}": v for k, v in metrics.scalars().items()}, at_step)
             if metrics.panels is not None:
                 writer.add_images("val/keypoints_error_coloured",
                                   draw_keypoint_panels(**metrics.panels), at_step,
@@ -1008,7 +847,7 @@ def train(cfg: Any, *, run_dir: str | os.PathLike | None = None) -> TrainResult:
             return metrics
 
         def checkpoint(at_step: int, name: str) -> Path:
-            rng = _gather_objects(_rng_state(), d)
+            rng = _gather_objects(rng_state(), d)
             path = run_path / name
             if d.is_main:
                 payload = _checkpoint_payload(net, optimizer, scheduler, scaler, at_step, best,
@@ -1075,7 +914,7 @@ def train(cfg: Any, *, run_dir: str | os.PathLike | None = None) -> TrainResult:
                                 "train/crops_per_s": crops_since_log / max(now - t_log, 1e-9)})
                 if scaler.is_enabled():
                     scalars["train/amp_scale"] = float(scaler.get_scale())
-                _log_scalars(writer, scalars, step)
+                log_scalars(writer, scalars, step)
                 bar.set_postfix(loss=f"{last_loss:.4f}", lr=f"{lr:.2e}",
                                 crops_s=f"{scalars['train/crops_per_s']:.1f}")
                 t_log, crops_since_log = now, 0
@@ -1144,7 +983,7 @@ def ensure_training_set(data: DataConfig, obj: Any, sensor: str, data_seed: int 
     complete frame (``data.render_if_missing``) -- with a message saying so."""
     from dkpmv.data.robi import list_synthetic_frames
 
-    obj_dir = _training_set_dir(data, obj, sensor)
+    obj_dir = training_set_dir(data, obj, sensor)
     if obj_dir.is_dir() and list_synthetic_frames(obj_dir):
         return obj_dir
     command = (f"python scripts/render_synthetic.py object={obj.name} split=train "
@@ -1166,7 +1005,7 @@ def ensure_training_set(data: DataConfig, obj: Any, sensor: str, data_seed: int 
     engine = OmegaConf.merge(
         OmegaConf.structured(EngineConfig),
         {"sensor": sensor, "views": data.render_views, "render": {"scale": data.render_scale}},
-        _to_container(data.render_engine) or {})
+        to_container(data.render_engine) or {})
     render_dataset(DatasetConfig(
         object=obj.name, split="train", num_scenes=data.render_scenes, base_seed=data_seed,
         output_root=str(data.root), workers=data.render_workers, models_root=data.models_root,
@@ -1176,21 +1015,6 @@ def ensure_training_set(data: DataConfig, obj: Any, sensor: str, data_seed: int 
     return obj_dir
 
 
-class _EpochItems(torch.utils.data.Dataset):
-    """A crops dataset addressed by ``(epoch, index)``: sets the dataset's augmentation
-    epoch per item, so workers (each with its own copy) draw the same item as the main
-    process would, and a resumed run sees the same augmentations."""
-
-    def __init__(self, dataset: Any) -> None:
-        self.dataset = dataset
-
-    def __len__(self) -> int:
-        return len(self.dataset)
-
-    def __getitem__(self, key: tuple[int, int]) -> dict[str, torch.Tensor]:
-        epoch, index = key
-        self.dataset.set_epoch(epoch)
-        return self.dataset[index]
 
 
 def _build(cfg: Any, tcfg: TrainerConfig, d: _Dist,
@@ -1204,7 +1028,7 @@ def _build(cfg: Any, tcfg: TrainerConfig, d: _Dist,
     from dkpmv.models import KeypointNetConfig
     from dkpmv.objects import get_object
 
-    data = _make_dataclass(DataConfig, cfg.get("data"), "data")
+    data = make_dataclass(DataConfig, cfg.get("data"), "data")
     obj_node = cfg.get("object")
     obj_name = obj_node.get("name") if hasattr(obj_node, "get") else obj_node
     if not obj_name:
@@ -1214,15 +1038,15 @@ def _build(cfg: Any, tcfg: TrainerConfig, d: _Dist,
         models_root = obj_node.get("models_root")
     obj = get_object(str(obj_name), models_root)
 
-    model_values = dict(_to_container(cfg.get("model")) or {})
+    model_values = dict(to_container(cfg.get("model")) or {})
     if data.num_keypoints is not None:
         model_values["num_keypoints"] = int(data.num_keypoints)
     if data.crop_size is not None:
         model_values["crop_size"] = int(data.crop_size)
     if data.levels is not None:
         model_values["levels"] = int(data.levels)
-    model_config = _make_dataclass(KeypointNetConfig, model_values, "model")
-    loss_config = _make_dataclass(LossConfig, cfg.get("loss"), "loss")
+    model_config = make_dataclass(KeypointNetConfig, model_values, "model")
+    loss_config = make_dataclass(LossConfig, cfg.get("loss"), "loss")
     keypoints_3d = obj.keypoints(model_config.num_keypoints)
 
     sensor_node = cfg.get("sensor")
@@ -1231,7 +1055,7 @@ def _build(cfg: Any, tcfg: TrainerConfig, d: _Dist,
         ensure_training_set(data, obj, sensor, data_seed=tcfg.seed)
     if d.enabled:
         dist.barrier()
-    obj_dir = _training_set_dir(data, obj, sensor)
+    obj_dir = training_set_dir(data, obj, sensor)
     frames = load_frames(obj_dir, sensor)
     if split is None:
         train_frames, val_frames = split_frames(frames, data.val_fraction, seed=tcfg.seed)
@@ -1252,7 +1076,7 @@ def _build(cfg: Any, tcfg: TrainerConfig, d: _Dist,
         min_visibility=data.min_visibility, n_continuous=data.n_continuous, sensor=sensor,
         seed=tcfg.seed)
     crop_values.update(dict(data.crop_overrides))
-    crop_config = _make_dataclass(CropConfig, crop_values, "data (crop config)")
+    crop_config = make_dataclass(CropConfig, crop_values, "data (crop config)")
     val_config = dataclasses.replace(crop_config, augment=False, jitter=0.0)
     train_set = KeypointCropDataset(train_frames, obj, crop_config)
     val_set = KeypointCropDataset(val_frames, obj, val_config) if val_frames else []

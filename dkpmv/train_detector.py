@@ -59,27 +59,23 @@ from dkpmv.detection.centernet import (
     preprocess_images,
 )
 from dkpmv.eval.detection_metrics import DetectionAccumulator, DetectionSummary, valid_gt_mask
-from dkpmv.train import (
-    DataConfig,
+from dkpmv.train import DataConfig, ensure_training_set, training_set_dir
+from dkpmv.train_utils import (
+    EpochItems,
     ResumableBatchSampler,
     budget_step,
-    ensure_training_set,
+    log_scalars,
+    make_dataclass,
+    resolve_device,
+    resolve_run_dir,
+    resume_path,
+    rng_state,
     save_checkpoint_atomic,
+    seed_everything,
+    set_rng_state,
+    to_container,
     warmup_cosine_factor,
 )
-
-# dkpmv.train's private helpers, shared rather than copied (same semantics in both loops)
-from dkpmv.train import _EpochItems as EpochItems
-from dkpmv.train import _log_scalars as log_scalars
-from dkpmv.train import _make_dataclass as make_dataclass
-from dkpmv.train import _resolve_device as resolve_device
-from dkpmv.train import _resolve_run_dir as resolve_run_dir
-from dkpmv.train import _resume_path as resume_path
-from dkpmv.train import _rng_state as rng_state
-from dkpmv.train import _seed_everything as seed_everything
-from dkpmv.train import _set_rng_state as set_rng_state
-from dkpmv.train import _to_container as to_container
-from dkpmv.train import _training_set_dir as training_set_dir
 
 __all__ = [
     "DetectorAugmentConfig",
