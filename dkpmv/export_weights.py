@@ -52,8 +52,8 @@ class ExportConfig:
             ``configs/object`` node.
         run: the training run folder (holding ``best.pt``).
         half: ship float16 weights when the check passes.
-        max_half_error_increase_px: how much float16 may raise the symmetry-aware mean
-            validation error (crop px) and still be shipped.
+        max_half_error_increase_px: how much float16 may raise the mean validation error
+            (crop px; symmetry-aware for a symmetric part) and still be shipped.
         val_crops: validation crops used for the metrics and the half check (None: all).
         render_command: the command that rendered the training set (recorded verbatim).
         machine: where it trained, for the manifest (None: this machine's core count).
@@ -186,15 +186,17 @@ def export_run(cfg: ExportConfig) -> PretrainedEntry:
                                symmetries=sym)
         return {k: round(float(v), 4) for k, v in m.scalars().items() if np.isfinite(v)}
 
+    # the symmetry-aware error where the object has symmetries (else the plain one)
+    key = "sym_err_px_mean" if sym is not None else "err_px_mean"
     val = validate(slim_checkpoint(ckpt, half=False))
-    half_check = {"float32_sym_err_px_mean": val["sym_err_px_mean"]}
+    half_check = {f"float32_{key}": val[key]}
     half = bool(cfg.half)
     if half:
         val16 = validate(slim_checkpoint(ckpt, half=True))
-        half_check["float16_sym_err_px_mean"] = val16["sym_err_px_mean"]
-        if val16["sym_err_px_mean"] - val["sym_err_px_mean"] > cfg.max_half_error_increase_px:
+        half_check[f"float16_{key}"] = val16[key]
+        if val16[key] - val[key] > cfg.max_half_error_increase_px:
             log.warning("float16 raises the validation error %.3f -> %.3f px: shipping float32",
-                        val["sym_err_px_mean"], val16["sym_err_px_mean"])
+                        val[key], val16[key])
             half = False
         else:
             val = val16

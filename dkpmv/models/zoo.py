@@ -62,8 +62,8 @@ class PretrainedEntry:
         machine: where it trained (cores, threads, load).
         train_minutes: wall-clock training time; steps: optimiser steps.
         val: validation metrics of the training run (``metrics.json``'s final block).
-        half_check: symmetry-aware mean validation error (crop px) of the float32 and
-            (when tried) float16 weights, measured at export.
+        half_check: mean validation error (crop px; symmetry-aware for a symmetric part)
+            of the float32 and (when tried) float16 weights, measured at export.
         end_to_end: "<sensor>_<views>views" -> {"ADD", "(5mm,10°)", ..., "kp err px"}
             on the embedded synthetic test set (detector=gt), with the command.
     """
