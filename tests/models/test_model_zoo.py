@@ -154,3 +154,23 @@ def test_ladder_falls_back_to_shipped_weights_of_the_same_architecture(zoo, tmp_
     assert find_model_checkpoint("gear", "tiny", tmp_path / "none") == root / "gear.pt"
     assert find_model_checkpoint("gear", "full", tmp_path / "none") is None
     assert find_model_checkpoint("zigzag", "tiny", tmp_path / "none") is None
+
+
+def test_shipped_gear_detector_matches_its_provenance_and_detects(monkeypatch):
+    """weights/detector_gear.pt (detector=learned weights=pretrained) is the file its JSON
+    describes and runs on a view."""
+    import json
+
+    from dkpmv.detection.base import DetectionContext
+    from dkpmv.detection.learned import LearnedDetector, LearnedDetectorConfig
+    from dkpmv.objects import OBJECT_NAMES
+
+    monkeypatch.delenv("DKPMV_WEIGHTS", raising=False)
+    prov = json.loads((weights_dir() / "detector_gear.json").read_text())
+    assert sha256_of(weights_dir() / prov["file"]) == prov["sha256"]
+    assert prov["val"]["ap50"] > 0.9
+    det = LearnedDetector(LearnedDetectorConfig(weights="pretrained", device="cpu"))
+    views = det.detect([np.full((512, 640, 3), 128, np.uint8)],
+                       DetectionContext(class_id=list(OBJECT_NAMES).index("gear")))
+    assert len(views) == 1 and all(d.class_id == list(OBJECT_NAMES).index("gear")
+                                   for d in views[0])
