@@ -6,7 +6,8 @@ re-run any step by hand:
 1. render the embedded 8-view Gear test scenes (ROBI layout; seeds 100000+);
 2. evaluate the shipped weights (``weights/gear.pt``, ``checkpoint=pretrained``) at 4 and
    8 views, every solver on the same keypoints;
-3. run ``infer.py`` with them on one test scene (overlays, BOP CSV);
+3. run ``infer.py`` with them on one test scene (overlays, BOP CSV), boxes from the
+   shipped built-in detector (``detector=learned``) where the object has one;
 4. demonstrate training: render a small training set and train ``model=tiny`` from
    scratch for a few minutes, then evaluate it at 4 views;
 5. print the AR tables, the shipped model beside the short run, and where the pictures are.
@@ -80,8 +81,13 @@ def main() -> None:
     robi_name = get_object(a.object).robi_name
     scene = list_robi_scenes(Path(a.data), robi_name, "ensenso")[0]
     infer_dir = out / "infer"
+    # images and cameras only: the shipped built-in detector where the object has one
+    from dkpmv.models.zoo import weights_dir
+
+    has_detector = (weights_dir() / f"detector_{a.object}.pt").is_file()
+    detector = "detector=learned" if has_detector else "detector=gt"
     run(["scripts/infer.py", f"scene={scene}", "checkpoint=pretrained", f"object={a.object}",
-         f"hydra.run.dir={infer_dir}"])
+         detector, f"hydra.run.dir={infer_dir}"])
 
     trained_dir = out / "eval_trained_4views"
     if a.train_minutes > 0:
@@ -122,7 +128,7 @@ def main() -> None:
         r = _row(d, a.object)
         print(f"| {label} | {how} | {r['add']:.1f} | {r['rt_5_10']:.1f} | {r['rt_2_3']:.1f} "
               f"| {r.get('kp_err', float('nan')):.2f} |")
-    print(f"\nOverlays (green = within 5 mm / 10 deg): {infer_dir}/overlay_*.png")
+    print(f"\nOverlays ({detector}; green = within 5 mm / 10 deg): {infer_dir}/overlay_*.png")
     print(f"Keypoint tracks: {infer_dir}/tracks.png")
     print(f"TensorBoard: tensorboard --logdir {out}")
     if entry:
