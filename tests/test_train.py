@@ -353,9 +353,16 @@ def test_ddp_two_cpu_processes(synth_root, tmp_path):
              for r in (0, 1)]
     for p in procs:
         p.start()
-    for p in procs:
-        p.join(timeout=120)
-    assert [p.exitcode for p in procs] == [0, 0]
+    try:
+        for p in procs:
+            p.join(timeout=120)
+        codes = [p.exitcode for p in procs]
+    finally:
+        for p in procs:  # a rank that hangs must not outlive the test (it held a CI worker)
+            if p.is_alive():
+                p.kill()
+                p.join(timeout=10)
+    assert codes == [0, 0], f"exit codes {codes} (None: the rank hung past 120 s)"
     assert (tmp_path / "rank0.txt").read_text() == "6 False"
     assert (tmp_path / "rank1.txt").read_text() == "6 True"  # metrics live on rank 0
     ckpt = torch.load(run_dir / "last.pt", map_location="cpu", weights_only=True)
