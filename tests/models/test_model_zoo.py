@@ -156,9 +156,10 @@ def test_ladder_falls_back_to_shipped_weights_of_the_same_architecture(zoo, tmp_
     assert find_model_checkpoint("zigzag", "tiny", tmp_path / "none") is None
 
 
-def test_shipped_gear_detector_matches_its_provenance_and_detects(monkeypatch):
-    """weights/detector_gear.pt (detector=learned weights=pretrained) is the file its JSON
-    describes and runs on a view."""
+@pytest.mark.parametrize("name", ("gear", "tube_fitting"))
+def test_shipped_detector_matches_its_provenance_and_detects(name, monkeypatch):
+    """weights/detector_<object>.pt (detector=learned weights=pretrained) is the file its
+    JSON describes and runs on a view."""
     import json
 
     from dkpmv.detection.base import DetectionContext
@@ -166,11 +167,12 @@ def test_shipped_gear_detector_matches_its_provenance_and_detects(monkeypatch):
     from dkpmv.objects import OBJECT_NAMES
 
     monkeypatch.delenv("DKPMV_WEIGHTS", raising=False)
-    prov = json.loads((weights_dir() / "detector_gear.json").read_text())
+    prov = json.loads((weights_dir() / f"detector_{name}.json").read_text())
+    assert prov["object"] == name
     assert sha256_of(weights_dir() / prov["file"]) == prov["sha256"]
     assert prov["val"]["ap50"] > 0.9
     det = LearnedDetector(LearnedDetectorConfig(weights="pretrained", device="cpu"))
+    class_id = list(OBJECT_NAMES).index(name)
     views = det.detect([np.full((512, 640, 3), 128, np.uint8)],
-                       DetectionContext(class_id=list(OBJECT_NAMES).index("gear")))
-    assert len(views) == 1 and all(d.class_id == list(OBJECT_NAMES).index("gear")
-                                   for d in views[0])
+                       DetectionContext(class_id=class_id))
+    assert len(views) == 1 and all(d.class_id == class_id for d in views[0])
