@@ -400,7 +400,12 @@ def evaluate_scene_job(job: EvalJob) -> SceneRecord:
     context = detection_context(scene, obj, seed=scene.scene_number,
                                 load_depth=_needs_depth(job.keypoints))
     obs = estimator.observe(images, scene.K, scene.T_cam_world, context)
-    detection = _score_detections(obs, context, images, job.protocol)
+    gt_boxes = None
+    if context.instance_ids is not None and len(np.asarray(context.instance_ids)):
+        from dkpmv.detection.learned import view_ground_truth
+
+        gt_boxes = view_ground_truth(context, images)  # once: detection scores and gt ids
+    detection = _score_detections(obs, context, images, job.protocol, gt_boxes)
     valid = valid_gt_mask(context.visibility, job.protocol["visibility_threshold"],
                           job.protocol["visibility_aggregation"])
     results, poses, scores = {}, {}, {}
@@ -413,12 +418,13 @@ def evaluate_scene_job(job: EvalJob) -> SceneRecord:
         results[name] = evaluate_scene(est.poses, est.scores, scene.T_world_obj, valid,
                                        eval_obj, DEFAULT_CRITERIA)
     gt_ids = _gt_ids_of_detections(obs.detections)
-    if gt_ids is None and context.instance_ids is not None:
+    if gt_ids is None and gt_boxes is not None:
         # a real detector knows no instances: name them by IoU with the ground truth, so
         # matching and keypoints are scored as with simulated boxes
         from dkpmv.detection.learned import assign_gt_instance_ids
 
-        gt_ids = _gt_ids_of_detections(assign_gt_instance_ids(obs.detections, context, images))
+        gt_ids = _gt_ids_of_detections(assign_gt_instance_ids(
+            obs.detections, context, images, ground_truth=gt_boxes))
     matching = kp_errors = None
     if gt_ids is not None:
         m = matching_precision_recall(obs.matches, gt_ids)
@@ -439,16 +445,17 @@ def evaluate_scene_job(job: EvalJob) -> SceneRecord:
     )
 
 
-def _score_detections(obs, context, images, protocol: dict):
-    """The scene's detections against its ground truth (AP50 / recall of the valid
-    objects, visibility > the protocol's threshold); None without ground truth."""
+def _score_detections(obs, context, images, protocol: dict, gt_boxes):
+    """The scene's detections against its ground-truth boxes ``gt_boxes`` (per view,
+    :func:`dkpmv.detection.learned.view_ground_truth`): AP50 / recall of the valid objects
+    (visibility > the protocol's threshold); None without ground truth."""
     from dkpmv.detection.learned import accumulate_detections
     from dkpmv.eval.detection_metrics import DetectionAccumulator
 
-    if context.instance_ids is None or len(np.asarray(context.instance_ids)) == 0:
+    if gt_boxes is None:
         return None
     acc = DetectionAccumulator(visibility_threshold=float(protocol["visibility_threshold"]))
-    accumulate_detections(acc, obs.detections, context, images)
+    accumulate_detections(acc, obs.detections, context, images, ground_truth=gt_boxes)
     return acc
 
 
