@@ -9,7 +9,8 @@ casts the halves back to the model's float32).
 ``weights/manifest.json`` maps each object's short name to its entry
 (:class:`PretrainedEntry`): the file, its SHA-256, the exact training command, code
 commit, training time and machine, validation keypoint error and the end-to-end recalls
-it gives on the embedded test set. :func:`pretrained_checkpoint` checks the file against
+it gives on the embedded test set; its ``detectors`` section does the same for the
+built-in detectors' ``detector_<object>.pt``. :func:`pretrained_checkpoint` checks the file against
 the manifest, so a truncated or replaced file fails with a message that names it.
 
 The folder is ``<repository>/weights``; the environment variable ``DKPMV_WEIGHTS``
@@ -35,8 +36,10 @@ __all__ = [
     "PretrainedEntry",
     "available_pretrained",
     "pretrained_checkpoint",
+    "read_detector_manifest",
     "read_manifest",
     "slim_checkpoint",
+    "update_detector_manifest",
     "update_manifest",
     "weights_dir",
 ]
@@ -183,15 +186,37 @@ def _is_weight(key: str) -> bool:
 
 def update_manifest(entry: PretrainedEntry, root: str | Path | None = None) -> Path:
     """Add or replace ``entry`` in the manifest (written atomically); returns its path."""
-    from dkpmv.eval.tables import atomic_write_text
 
     root = Path(root or weights_dir())
-    root.mkdir(parents=True, exist_ok=True)
     entries = {k: dataclasses.asdict(v) for k, v in read_manifest(root).items()}
     entries[entry.object] = dataclasses.asdict(entry)
+    return _write_section(root, "weights", entries)
+
+
+def read_detector_manifest(root: str | Path | None = None) -> dict[str, dict[str, Any]]:
+    """The ``detectors`` section of the manifest: object -> how ``detector_<object>.pt``
+    (``detector=learned weights=pretrained``) was made ({} when there is none)."""
+    path = Path(root or weights_dir()) / MANIFEST_NAME
+    return dict(json.loads(path.read_text()).get("detectors", {})) if path.is_file() else {}
+
+
+def update_detector_manifest(object_name: str, provenance: dict[str, Any],
+                             root: str | Path | None = None) -> Path:
+    """Add or replace a detector's provenance in the manifest (written atomically)."""
+    entries = read_detector_manifest(root)
+    entries[object_name] = dict(provenance)
+    return _write_section(Path(root or weights_dir()), "detectors", entries)
+
+
+def _write_section(root: Path, key: str, entries: dict[str, Any]) -> Path:
+    """Replace one top-level section of the manifest, keeping the others."""
+    from dkpmv.eval.tables import atomic_write_text
+
+    root.mkdir(parents=True, exist_ok=True)
     path = root / MANIFEST_NAME
-    text = json.dumps({"format": 1, "weights": entries}, indent=1, ensure_ascii=False)
-    atomic_write_text(path, text + "\n")
+    data = json.loads(path.read_text()) if path.is_file() else {}
+    data = {"format": 1, **data, key: entries}
+    atomic_write_text(path, json.dumps(data, indent=1, ensure_ascii=False) + "\n")
     return path
 
 

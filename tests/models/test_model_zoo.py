@@ -17,9 +17,11 @@ from dkpmv.models.zoo import (
     PretrainedEntry,
     available_pretrained,
     pretrained_checkpoint,
+    read_detector_manifest,
     read_manifest,
     sha256_of,
     slim_checkpoint,
+    update_detector_manifest,
     update_manifest,
     weights_dir,
 )
@@ -110,6 +112,11 @@ def test_update_manifest_replaces_one_entry(zoo):
     entry = read_manifest(root)["gear"]
     update_manifest(dataclasses.replace(entry, steps=7), root)
     assert read_manifest(root)["gear"].steps == 7 and list(read_manifest(root)) == ["gear"]
+    # the detectors' section and the keypoint weights' section leave each other alone
+    update_detector_manifest("gear", {"file": "detector_gear.pt", "steps": 3}, root)
+    update_manifest(dataclasses.replace(entry, steps=8), root)
+    assert read_detector_manifest(root) == {"gear": {"file": "detector_gear.pt", "steps": 3}}
+    assert read_manifest(root)["gear"].steps == 8
 
 
 def test_find_checkpoint_pretrained_and_fallback(zoo, tmp_path):
@@ -160,14 +167,12 @@ def test_ladder_falls_back_to_shipped_weights_of_the_same_architecture(zoo, tmp_
 def test_shipped_detector_matches_its_provenance_and_detects(name, monkeypatch):
     """weights/detector_<object>.pt (detector=learned weights=pretrained) is the file its
     JSON describes and runs on a view."""
-    import json
-
     from dkpmv.detection.base import DetectionContext
     from dkpmv.detection.learned import LearnedDetector, LearnedDetectorConfig
     from dkpmv.objects import OBJECT_NAMES
 
     monkeypatch.delenv("DKPMV_WEIGHTS", raising=False)
-    prov = json.loads((weights_dir() / f"detector_{name}.json").read_text())
+    prov = read_detector_manifest()[name]
     assert prov["object"] == name
     assert sha256_of(weights_dir() / prov["file"]) == prov["sha256"]
     assert prov["val"]["ap50"] > 0.8  # the bar for shipping a detector (Zigzag missed it)
