@@ -832,6 +832,7 @@ class EvalPipelineConfig:
     use_confidence_weights: bool = True
     min_confidence: float = 0.0
     score: str = "inlier_fraction"
+    score_gate_px: float | None = 8.0
     dedup: str = "merge"
     dedup_fraction: float = 0.1
     relabel_tracks: bool = True

@@ -74,13 +74,21 @@ class PipelineConfig:
 
     Fields:
         min_track_views: tracks seen in fewer views are not solved (a pose needs >= 2).
-        use_confidence_weights: pass the network's per-keypoint confidence to the solver as
-            weights (the paper's future work); off = every visible keypoint weighs 1.
+        use_confidence_weights: weigh each keypoint in the solver (the paper's future
+            work) by the source's calibrated weight (``weights`` of the prediction: inverse
+            variances from the checkpoint's confidence calibration,
+            :mod:`dkpmv.models.calibration`), or by its raw confidence when the source
+            gives none; off = every visible keypoint weighs 1.
         min_confidence: keypoints with lower confidence are treated as not visible.
         score: how an estimate is scored for ranking: ``inlier_fraction`` (inlier (point,
             view) observations / visible ones, times the fraction of the keypoints seen in
             >= 2 views that have >= 2 inlier views) or ``inlier_count`` (inlier
-            observations / N).
+            observations / N). Either counts an observation as an inlier when its
+            reprojection error at the estimate is below ``score_gate_px``, the same gate
+            for every estimate and solver, so scores rank estimates of different tracks
+            fairly (the solver's own noise-adaptive gates widen with a track's noise, and
+            a coarse estimate would then score as well as a good one).
+        score_gate_px: the scoring gate, px (None: the solver's own ``inliers``).
         dedup: one estimate per physical object. Two estimates are one object when their
             poses agree up to symmetry: the mean distance between the model keypoints at
             one pose and at the other (minimum over the symmetry group) is below
@@ -105,6 +113,7 @@ class PipelineConfig:
     use_confidence_weights: bool = True
     min_confidence: float = 0.0
     score: str = "inlier_fraction"
+    score_gate_px: float | None = 8.0
     dedup: str = "merge"
     dedup_fraction: float = 0.1
     relabel_tracks: bool = True
@@ -121,6 +130,8 @@ class PipelineConfig:
             raise ValueError(
                 f"score: expected 'inlier_fraction' or 'inlier_count', got {self.score!r}"
             )
+        if self.score_gate_px is not None and not self.score_gate_px > 0:
+            raise ValueError(f"score_gate_px: expected > 0 or None, got {self.score_gate_px}")
         if self.dedup not in DEDUP_MODES:
             raise ValueError(f"dedup: expected one of {DEDUP_MODES}, got {self.dedup!r}")
         if not 0.0 < self.dedup_fraction < 1.0:
@@ -131,12 +142,14 @@ class PipelineConfig:
 class ViewKeypoints:
     """Keypoints of the I detections of one view.
 
-    Fields: keypoints (I, N, 2) image px; visible (I, N) bool; confidence (I, N).
+    Fields: keypoints (I, N, 2) image px; visible (I, N) bool; confidence (I, N);
+    weights (I, N) the source's solver weights (calibrated, in (0, 1]) or None.
     """
 
     keypoints: np.ndarray
     visible: np.ndarray
     confidence: np.ndarray
+    weights: np.ndarray | None = None
 
 
 @dataclass
@@ -313,7 +326,9 @@ class MultiViewPoseEstimator:
                 )
             conf = np.asarray(pred.confidence, dtype=np.float64)
             visible = np.asarray(pred.visible, dtype=bool) & (conf >= self.config.min_confidence)
-            per_view.append(ViewKeypoints(kp, visible, conf))
+            weights = getattr(pred, "weights", None)
+            weights = None if weights is None else np.asarray(weights, dtype=np.float64)
+            per_view.append(ViewKeypoints(kp, visible, conf, weights))
         t2 = time.perf_counter()
         extra = {} if self.relabelings is None else {"relabelings": self.relabelings}
         matches = self.matcher.match(
@@ -358,7 +373,7 @@ class MultiViewPoseEstimator:
             idx = np.maximum(idx, 0)
             kp[v] = vk.keypoints[i][idx]
             vis[v] = vk.visible[i][idx] & ok
-            w[v] = vk.confidence[i][idx]
+            w[v] = (vk.confidence if vk.weights is None else vk.weights)[i][idx]
         weights = np.clip(w, 0.0, 1.0) if self.config.use_confidence_weights else None
         return MultiViewKeypoints(keypoints=kp, visible=vis, K=obs.K,
                                   T_cam_world=obs.T_cam_world, weights=weights)
@@ -377,13 +392,16 @@ class MultiViewPoseEstimator:
         n_visible = int(track_obs.visible.sum())
         if not est.success or n_visible == 0:
             return 0.0
-        n_inlier = int(est.inliers.sum())
+        inliers = est.inliers
+        if self.config.score_gate_px is not None and est.errors_px is not None:
+            inliers = est.errors_px < self.config.score_gate_px
+        n_inlier = int(inliers.sum())
         if self.config.score == "inlier_count":
             return n_inlier / float(self.model_points.shape[0] * obs_views(track_obs))
         # Coverage among the keypoints the track sees in two or more views (relabelled
         # tracks hide the few keypoints without an exact symmetric partner).
         seen = track_obs.visible.sum(axis=0) >= 2
-        covered = float(np.mean(est.inliers.sum(axis=0)[seen] >= 2)) if seen.any() else 0.0
+        covered = float(np.mean(inliers.sum(axis=0)[seen] >= 2)) if seen.any() else 0.0
         return (n_inlier / n_visible) * covered
 
     def solve(self, obs: SceneObservations, solver: Solver | None = None) -> SceneEstimate:

@@ -323,3 +323,62 @@ def test_end_to_end_rendered_scene_tiny_model(tmp_path):
     res = est.solve(obs)
     assert res.poses.shape == (len(res.objects), 4, 4)
     assert set(res.timings_ms) == {"detection", "keypoints", "matching", "solver"}
+
+
+def test_calibrated_weights_reach_the_solver(gear):
+    """A source's ``weights`` (calibrated) are the solver weights; without them, the
+    confidence; with use_confidence_weights off, none."""
+    scene = make_scene(2, 3, np.random.default_rng(6))
+
+    class Calibrated(OracleKeypoints):
+        def predict(self, image, boxes):
+            p = super().predict(image, boxes)
+            p.weights = np.full(p.confidence.shape, 0.25)
+            return p
+
+    for source, expected in ((Calibrated, 0.25), (OracleKeypoints, None)):
+        oracle = source(gear.keypoints(N_KP), gear.mesh.vertices, {1: scene})
+        est = _estimator(gear, oracle)
+        obs = est.observe(scene.images(), scene.K, scene.T_cam_world, _context(scene, gear))
+        track = obs.matches.tracks[0]
+        w = est.track_keypoints(obs, track.members).weights
+        v, i = next(iter(track.members.items()))
+        want = obs.keypoints[v].confidence[i] if expected is None else expected
+        np.testing.assert_allclose(w[v], np.clip(want, 0, 1))
+    est = _estimator(gear, oracle, use_confidence_weights=False)
+    obs = est.observe(scene.images(), scene.K, scene.T_cam_world, _context(scene, gear))
+    assert est.track_keypoints(obs, obs.matches.tracks[0].members).weights is None
+
+
+def test_scores_use_one_gate_for_every_estimate(gear):
+    """A solver whose own (e.g. noise-adaptive) gates call every observation an inlier
+    cannot make a poor pose score well: the pipeline scores at score_gate_px."""
+    from dataclasses import replace
+
+    scene = make_scene(2, 4, np.random.default_rng(7))
+    oracle = OracleKeypoints(gear.keypoints(N_KP), gear.mesh.vertices, {1: scene}, seed=2)
+    inner = make_solver("dkpmv")
+
+    class Lenient:
+        def estimate(self, obs, model_points, symmetries=None):
+            est = inner.estimate(obs, model_points, symmetries)
+            shift = np.eye(4)
+            shift[:3, 3] = [15.0, 0.0, 0.0]  # 15 mm off: tens of px in every view
+            T = shift @ est.T_world_obj
+            bad = finalize(obs, model_points, T)
+            return replace(bad, inliers=obs.usable().copy())
+
+    from dkpmv.pose.solver import finalize_estimate
+
+    def finalize(obs, P, T):
+        return finalize_estimate(obs, P, T, 8.0, None, {})
+
+    for gate, low in ((8.0, True), (None, False)):
+        est = _estimator(gear, oracle, score_gate_px=gate, dedup="none")
+        obs = est.observe(scene.images(), scene.K, scene.T_cam_world, _context(scene, gear))
+        good = est.solve(obs, inner).scores
+        poor = est.solve(obs, Lenient()).scores
+        assert np.all(good > 0.5)
+        assert np.all(poor < 0.2) if low else np.all(poor > 0.9)
+    with pytest.raises(ValueError, match="score_gate_px"):
+        PipelineConfig(score_gate_px=0.0)

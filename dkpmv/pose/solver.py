@@ -79,7 +79,7 @@ def finalize_estimate(
     if points_3d is None:
         points_3d = np.full((obs.num_points, 3), np.nan)
     return PoseEstimate(True, T_world_obj, inliers, points_3d, rmse, timings_ms, "",
-                        view_symmetries, sigma)
+                        view_symmetries, sigma, errors_px=e)
 
 
 @dataclass

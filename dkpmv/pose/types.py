@@ -326,6 +326,10 @@ class PoseEstimate:
             coordinate (robust to outliers; NaN when not estimated, e.g. without
             ``noise_adaptive`` or stage 3). ``inliers`` then use the gate
             ``gate_sigmas * sigma_px``.
+        errors_px: (V, N) reprojection errors at the final pose, px, w.r.t. each view's
+            model points (inf where the observation is unusable); a quality measure that,
+            unlike ``inliers``, does not depend on the solver's own gates (the pipeline
+            scores estimates with it). None for failures.
     """
 
     success: bool
@@ -337,6 +341,7 @@ class PoseEstimate:
     message: str = ""
     view_symmetries: np.ndarray | None = None
     sigma_px: float = float("nan")
+    errors_px: np.ndarray | None = None
 
     @staticmethod
     def failure(num_views: int, num_points: int, message: str, timings_ms=None) -> PoseEstimate:

@@ -37,6 +37,10 @@ def test_recovers_pose_without_noise(seed, V, refine):
     assert set(est.timings_ms) == {"stage1", "stage2", "stage3"}
     assert est.inliers.shape == (V, 64) and est.points_3d.shape == (64, 3)
     assert not est.inliers[~case.obs.visible].any()
+    # the final pose's reprojection errors (the pipeline's solver-independent score)
+    assert est.errors_px.shape == (V, 64)
+    assert np.all(est.errors_px[case.obs.usable()] < 1e-3)
+    assert np.all(np.isinf(est.errors_px[~case.obs.usable()]))
 
 
 @settings(max_examples=10, deadline=None)
