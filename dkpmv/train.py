@@ -40,6 +40,7 @@ import torch
 import torch.distributed as dist
 from torch import nn
 
+from dkpmv.models.calibration import ConfidenceCalibration, fit_confidence_calibration
 from dkpmv.models.config import LossConfig
 from dkpmv.train_utils import (
     EpochItems,
@@ -308,6 +309,9 @@ class KeypointMetrics:
         sym_err_px_mean, sym_err_px_median, sym_err_img_px_mean, sym_err_img_px_median,
         sym_within_1_cell, sym_within_2_cells: as above, vs the symmetry-aware minimum.
         sym_roi_accuracy: ROI accuracy against the chosen symmetric label set.
+        calibration: noise scale vs the network's confidence, fitted on the keypoints
+            labelled and predicted inside the crop (symmetry-aware errors where available;
+            :mod:`dkpmv.models.calibration`); not part of :meth:`scalars`.
         panels: when asked for, the first crops' "image" (P,3,S,S), "true" / "pred"
             (P,N,2) crop px, "roi_true" / "roi_pred" (P,N) bool, for
             :func:`draw_keypoint_panels`; None otherwise (not part of :meth:`scalars`).
@@ -331,13 +335,14 @@ class KeypointMetrics:
     sym_within_2_cells: float | None = None
     sym_roi_accuracy: float | None = None
     panels: dict[str, np.ndarray] | None = field(default=None, repr=False, compare=False)
+    calibration: ConfidenceCalibration | None = field(default=None, repr=False, compare=False)
 
     def scalars(self) -> dict[str, float]:
         """Flat name -> float (levels as ``bit_accuracy/l<i>``), Nones left out."""
         out: dict[str, float] = {}
         for f in fields(self):
             v = getattr(self, f.name)
-            if v is None or f.name == "panels":
+            if v is None or f.name in ("panels", "calibration"):
                 continue
             if isinstance(v, list):
                 out.update({f"{f.name}/l{i}": float(x) for i, x in enumerate(v)})
@@ -417,6 +422,7 @@ def evaluate_keypoints(
             raise ValueError(f"symmetries: expected shape (M, 4, 4), got {tuple(sym.shape)}")
 
     errs, errs_img, sym_errs, sym_errs_img = [], [], [], []
+    cal_conf, cal_err, cal_sym_conf, cal_sym_err = [], [], [], []
     roi_hits = roi_total = sym_roi_hits = 0
     bit_hits: torch.Tensor | None = None
     bit_total = 0
@@ -432,6 +438,7 @@ def evaluate_keypoints(
             out = net(images, None)
             pred = out.keypoints_crop.detach().double().cpu()            # (B,N,2)
             roi_pred = (out.roi_logits.detach().float().cpu() > 0)        # (B,N)
+            conf = out.confidence.detach().float().cpu()                  # (B,N)
             bits_pred = (out.bit_logits.detach().float().cpu() > 0)       # (B,N,2,L')
             true = batch["keypoints"].double()
             roi_true = batch["roi"] > 0.5
@@ -446,6 +453,8 @@ def evaluate_keypoints(
             err = torch.linalg.norm(pred - true, dim=-1)                   # (B,N)
             errs.append(err[roi_true])
             errs_img.append((err * img_per_crop)[roi_true])
+            cal_conf.append(conf[roi_true & roi_pred])
+            cal_err.append(err[roi_true & roi_pred])
             roi_hits += int((roi_pred == roi_true).sum())
             roi_total += roi_true.numel()
             Lp = min(L, bits_pred.shape[-1])
@@ -471,6 +480,8 @@ def evaluate_keypoints(
                 e_b, in_b = e_s[ar, best], in_s[ar, best]                   # (B,N)
                 sym_errs.append(e_b[in_b])
                 sym_errs_img.append((e_b * img_per_crop)[in_b])
+                cal_sym_conf.append(conf[in_b & roi_pred])
+                cal_sym_err.append(e_b[in_b & roi_pred])
                 sym_roi_hits += int((roi_pred == in_b).sum())
 
             if panels and sum(len(p) for p in panel_parts["image"]) < panels:
@@ -514,6 +525,10 @@ def evaluate_keypoints(
             sym_err_img_px_mean=ss["mean_img"], sym_err_img_px_median=ss["median_img"],
             sym_within_1_cell=ss["w1"], sym_within_2_cells=ss["w2"],
             sym_roi_accuracy=sym_roi_hits / max(roi_total, 1))
+    c, e = (cal_sym_conf, cal_sym_err) if use_sym else (cal_conf, cal_err)
+    if c:
+        metrics.calibration = fit_confidence_calibration(torch.cat(c).numpy(),
+                                                         torch.cat(e).numpy())
     if panels and panel_parts["image"]:
         metrics.panels = {k: np.concatenate(v)[:panels] for k, v in panel_parts.items()}
     return metrics
@@ -853,6 +868,9 @@ def train(cfg: Any, *, run_dir: str | os.PathLike | None = None) -> TrainResult:
                 payload = _checkpoint_payload(net, optimizer, scheduler, scaler, at_step, best,
                                               b, cfg_dict, rng)
                 payload["world_size"] = d.world_size
+                if metrics is not None and metrics.calibration is not None:
+                    # the latest validation's: the solver weights of this network
+                    payload["confidence_calibration"] = metrics.calibration.to_dict()
                 save_checkpoint_atomic(payload, path)
             return path
 

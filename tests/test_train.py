@@ -292,6 +292,11 @@ def test_smoke_20_steps_writes_events_and_checkpoints(full_run, synth_root):
     out = pred.predict_crops(item["image"][None].numpy(), item["crop"][None].numpy())
     assert out.keypoints.shape == (1, 16, 2) and np.isfinite(out.keypoints).all()
     np.testing.assert_allclose(pred.keypoints_3d, np.asarray(ckpt["keypoints_3d"]))
+    # the validation's confidence calibration travels with the checkpoint: solver weights
+    assert m.calibration is not None and m.calibration.num_keypoints > 0
+    assert pred.calibration is not None
+    np.testing.assert_allclose(out.weights, pred.calibration.weights(out.confidence))
+    assert ((out.weights > 0) & (out.weights <= 1 + 1e-12)).all()
 
 
 def test_resume_is_exact(full_run, synth_root, tmp_path):
@@ -429,6 +434,8 @@ def test_export_run_ships_half_weights_with_provenance(full_run, tmp_path, monke
     monkeypatch.setenv("DKPMV_WEIGHTS", str(out))
     pred = KeypointPredictor.from_pretrained("gear")
     assert pred.object_name == "gear" and pred.crop_size == 32
+    # the shipped file carries the calibration fitted on the run's validation crops
+    assert pred.calibration is not None and pred.calibration.num_keypoints > 0
 
     strict = ExportConfig(object="gear", run=str(run), weights_dir=str(tmp_path / "w2"),
                           max_half_error_increase_px=-1.0)  # float16 can never pass

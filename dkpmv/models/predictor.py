@@ -16,6 +16,7 @@ import torch
 
 from dkpmv.data.image_ops import extract_crop, to_network_input
 from dkpmv.geometry.crop import CropWindow, crop_window_from_box
+from dkpmv.models.calibration import ConfidenceCalibration
 from dkpmv.models.checkpoint import build_model_from_checkpoint, load_checkpoint, unwrap_model
 from dkpmv.models.keypoint_net import KeypointNetSAT
 
@@ -35,9 +36,12 @@ class KeypointPrediction:
         keypoints: (M, N, 2) float64 image pixels (crop pixels when no windows were given).
         visible: (M, N) bool, ROI probability > 0.5.
         roi_prob: (M, N) float32 ROI-bit probability.
-        confidence: (M, N) float32 in [0, 1] (ROI prob x bit certainty; solver weights).
+        confidence: (M, N) float32 in [0, 1] (ROI prob x bit certainty).
         keypoints_crop: (M, N, 2) float32 crop pixels.
         windows: (M, 4) float64 crop windows (cx, cy, side, size), or None.
+        weights: (M, N) float64 solver weights in (0, 1]: the inverse-variance weights of
+            the checkpoint's confidence calibration (:mod:`dkpmv.models.calibration`), or
+            None when the checkpoint has none (the pipeline then weighs by confidence).
     """
 
     keypoints: np.ndarray
@@ -46,6 +50,7 @@ class KeypointPrediction:
     confidence: np.ndarray
     keypoints_crop: np.ndarray
     windows: np.ndarray | None = None
+    weights: np.ndarray | None = None
 
     def __len__(self) -> int:
         return self.keypoints.shape[0]
@@ -88,6 +93,7 @@ class KeypointPredictor:
         self.enlarge = float(enlarge)
         self.batch_size = int(batch_size)
         self.object_name: str | None = None
+        self.calibration: ConfidenceCalibration | None = None
 
     @classmethod
     def from_checkpoint(cls, path: str | Path, device: str | torch.device | None = None,
@@ -99,6 +105,8 @@ class KeypointPredictor:
         pred = cls(model, model.config.crop_size, enlarge=enlarge, device=device,
                    batch_size=batch_size)
         pred.object_name = ckpt["object"]
+        if ckpt.get("confidence_calibration") is not None:
+            pred.calibration = ConfidenceCalibration.from_dict(ckpt["confidence_calibration"])
         return pred
 
     @classmethod
@@ -175,6 +183,7 @@ class KeypointPredictor:
         return KeypointPrediction(
             keypoints=keypoints, visible=roi > 0.5, roi_prob=roi, confidence=conf,
             keypoints_crop=kp, windows=win,
+            weights=None if self.calibration is None else self.calibration.weights(conf),
         )
 
     def predict(self, image: np.ndarray, boxes: np.ndarray) -> KeypointPrediction:

@@ -167,7 +167,8 @@ def slim_checkpoint(ckpt: dict[str, Any], half: bool = True,
                     zoo: dict[str, Any] | None = None) -> dict[str, Any]:
     """The shippable part of a training checkpoint: the model keys (the float32 layer
     weights and biases in float16 when ``half``; buffers such as the model keypoints in mm
-    keep their precision) and ``zoo`` provenance."""
+    keep their precision), its ``confidence_calibration`` when it has one and ``zoo``
+    provenance."""
     missing = [k for k in MODEL_CHECKPOINT_KEYS if k not in ckpt]
     if missing:
         raise ValueError(f"checkpoint: missing keys {missing} (contract 5)")
@@ -175,6 +176,8 @@ def slim_checkpoint(ckpt: dict[str, Any], half: bool = True,
              for k, v in ckpt["model"].items()}
     out = {k: ckpt[k] for k in MODEL_CHECKPOINT_KEYS}
     out["model"] = state
+    if ckpt.get("confidence_calibration") is not None:
+        out["confidence_calibration"] = ckpt["confidence_calibration"]
     out["zoo"] = dict(zoo or {})
     return out
 
