@@ -830,6 +830,7 @@ class EvalPipelineConfig:
 
     min_track_views: int = 2
     use_confidence_weights: bool = True
+    calibrated_weights: bool = True
     min_confidence: float = 0.0
     score: str = "inlier_fraction"
     score_gate_px: float | None = 8.0

@@ -79,6 +79,8 @@ class PipelineConfig:
             variances from the checkpoint's confidence calibration,
             :mod:`dkpmv.models.calibration`), or by its raw confidence when the source
             gives none; off = every visible keypoint weighs 1.
+        calibrated_weights: False ignores the source's calibrated weights and weighs by
+            the raw confidence (the behaviour before calibration, for ablations).
         min_confidence: keypoints with lower confidence are treated as not visible.
         score: how an estimate is scored for ranking: ``inlier_fraction`` (inlier (point,
             view) observations / visible ones, times the fraction of the keypoints seen in
@@ -111,6 +113,7 @@ class PipelineConfig:
 
     min_track_views: int = 2
     use_confidence_weights: bool = True
+    calibrated_weights: bool = True
     min_confidence: float = 0.0
     score: str = "inlier_fraction"
     score_gate_px: float | None = 8.0
@@ -373,7 +376,8 @@ class MultiViewPoseEstimator:
             idx = np.maximum(idx, 0)
             kp[v] = vk.keypoints[i][idx]
             vis[v] = vk.visible[i][idx] & ok
-            w[v] = (vk.confidence if vk.weights is None else vk.weights)[i][idx]
+            calibrated = vk.weights is not None and self.config.calibrated_weights
+            w[v] = (vk.weights if calibrated else vk.confidence)[i][idx]
         weights = np.clip(w, 0.0, 1.0) if self.config.use_confidence_weights else None
         return MultiViewKeypoints(keypoints=kp, visible=vis, K=obs.K,
                                   T_cam_world=obs.T_cam_world, weights=weights)

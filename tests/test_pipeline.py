@@ -326,8 +326,8 @@ def test_end_to_end_rendered_scene_tiny_model(tmp_path):
 
 
 def test_calibrated_weights_reach_the_solver(gear):
-    """A source's ``weights`` (calibrated) are the solver weights; without them, the
-    confidence; with use_confidence_weights off, none."""
+    """A source's ``weights`` (calibrated) are the solver weights; without them (or with
+    calibrated_weights off), the confidence; with use_confidence_weights off, none."""
     scene = make_scene(2, 3, np.random.default_rng(6))
 
     class Calibrated(OracleKeypoints):
@@ -345,6 +345,13 @@ def test_calibrated_weights_reach_the_solver(gear):
         v, i = next(iter(track.members.items()))
         want = obs.keypoints[v].confidence[i] if expected is None else expected
         np.testing.assert_allclose(w[v], np.clip(want, 0, 1))
+    oracle = Calibrated(gear.keypoints(N_KP), gear.mesh.vertices, {1: scene})
+    est = _estimator(gear, oracle, calibrated_weights=False)  # the raw confidence
+    obs = est.observe(scene.images(), scene.K, scene.T_cam_world, _context(scene, gear))
+    track = obs.matches.tracks[0]
+    v, i = next(iter(track.members.items()))
+    np.testing.assert_allclose(est.track_keypoints(obs, track.members).weights[v],
+                               np.clip(obs.keypoints[v].confidence[i], 0, 1))
     est = _estimator(gear, oracle, use_confidence_weights=False)
     obs = est.observe(scene.images(), scene.K, scene.T_cam_world, _context(scene, gear))
     assert est.track_keypoints(obs, obs.matches.tracks[0].members).weights is None
