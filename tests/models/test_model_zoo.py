@@ -151,6 +151,11 @@ def test_shipped_weights_verify_load_and_match_the_manifest(name, monkeypatch):
     pred = KeypointPredictor.from_pretrained(name)
     out = pred.predict_crops(np.zeros((1, entry.crop_size, entry.crop_size, 3), np.uint8))
     assert out.keypoints.shape == (1, entry.num_keypoints, 2)
+    # each file carries its confidence calibration (fitted on its validation crops)
+    cal = pred.calibration
+    assert cal is not None and cal.num_keypoints > 10_000
+    assert cal.sigma_px[0] > 2 * cal.sigma_px[-1]  # confidence separates good from bad
+    assert out.weights.shape == out.confidence.shape and np.all(out.weights <= 1 + 1e-12)
 
 
 def test_ladder_falls_back_to_shipped_weights_of_the_same_architecture(zoo, tmp_path):
