@@ -2,9 +2,11 @@
 
 Train one on the synthetic set written by ``scripts/export_yolo.py`` (class = BOP obj_id - 1),
 e.g. ``yolo detect train data=<out>/data.yaml model=yolo11s.pt imgsz=1280``, then point
-``configs/detector/yolo.yaml`` at the weights. ``ultralytics`` is imported lazily, when the
-detector is built; without it :class:`YoloDetector` raises :class:`YoloUnavailable`, whose
-message says how to install it.
+``configs/detector/yolo.yaml`` at the weights. A model with one class (trained with
+``single_cls=True`` on one object's export, as ``scripts/yolo_recipe.sh`` does) calls it class
+0 ("item"): its boxes are given the scene's class (``DetectionContext.class_id``), so the class
+filter keeps them. ``ultralytics`` is imported lazily, when the detector is built; without it
+:class:`YoloDetector` raises :class:`YoloUnavailable`, whose message says how to install it.
 """
 
 from __future__ import annotations
@@ -45,7 +47,8 @@ class YoloDetectorConfig:
         conf: confidence threshold; iou: NMS IoU threshold; max_det: boxes per image.
         imgsz: inference size (px, long side).
         device: ``"cpu"``, ``"0"``, ... or None (Ultralytics picks CUDA when present).
-        filter_class: keep only boxes of ``DetectionContext.class_id``.
+        filter_class: keep only boxes of ``DetectionContext.class_id`` (a one-class model's
+            boxes are of that class).
     """
 
     weights: str = ""
@@ -96,10 +99,15 @@ class YoloDetector:
             device=cfg.device,
             verbose=False,
         )
+        # A one-class (single_cls) model detects the object it was trained on, whose BOP
+        # class its own class 0 does not know: its boxes are the scene's class.
+        single_class = len(getattr(self.model, "names", None) or {}) == 1
         out = []
         for r in results:
             boxes = r.boxes.xyxy.cpu().numpy().astype(np.float64)
             cls = r.boxes.cls.cpu().numpy().astype(np.int64)
+            if single_class:
+                cls = np.full_like(cls, 0 if context is None else context.class_id)
             conf = r.boxes.conf.cpu().numpy().astype(np.float64)
             # Ultralytics boxes use pixel-edge coordinates [0, W]; ours put centres at integers.
             boxes = boxes - 0.5

@@ -175,3 +175,63 @@ def test_context_from_robi_scene_duck_typed():
     assert ctx.visibility.shape == (2, 2) and np.isnan(ctx.visibility[1, 0])
     dets = GtDetector().detect([np.zeros((60, 80))] * 2, ctx)
     assert [sorted(d.gt_instance_id for d in v) for v in dets] == [[3, 5], [5]]
+
+
+class _Arr:
+    """Stands in for a torch tensor: ``.cpu().numpy()``."""
+
+    def __init__(self, a):
+        self.a = np.asarray(a)
+
+    def cpu(self):
+        return self
+
+    def numpy(self):
+        return self.a
+
+
+class _FakeUltralytics:
+    """``YOLO``'s ``names`` and ``predict`` with fixed boxes (pixel-edge xyxy) per image."""
+
+    def __init__(self, names, boxes, cls, conf):
+        self.names, self.seen = names, []
+        self.result = type("R", (), {})()
+        self.result.boxes = type(
+            "B", (), {"xyxy": _Arr(boxes), "cls": _Arr(cls), "conf": _Arr(conf)}
+        )()
+
+    def predict(self, batch, **kwargs):
+        self.seen.append((batch, kwargs))
+        return [self.result for _ in batch]
+
+
+def _yolo_with(model, **config):
+    det = YoloDetector.__new__(YoloDetector)  # no ultralytics, no weights file
+    det.config, det.name, det.model = YoloDetectorConfig(**config), "yolo", model
+    return det
+
+
+def test_yolo_adapter_classes_boxes_and_single_class_models():
+    boxes = [[10.0, 20.0, 30.0, 40.0], [0.0, 0.0, 5.0, 5.0], [50.0, 50.0, 60.0, 70.0]]
+    gray = np.zeros((8, 6), np.uint8)
+    rgb = np.zeros((8, 6, 3), np.uint8)
+    rgb[..., 0] = 255  # red: the BGR image Ultralytics gets has it in channel 2
+    ctx = DetectionContext(class_id=3)
+    # Multi-class model (the every-object export): class ids kept, others filtered out.
+    multi = _FakeUltralytics(dict(enumerate("abcdefg")), boxes, [3, 1, 3], [0.5, 0.9, 0.8])
+    (view,) = _yolo_with(multi, weights="x.pt", imgsz=640, device="cpu").detect([gray], ctx)
+    assert [d.score for d in view] == [0.8, 0.5] and all(d.class_id == 3 for d in view)
+    np.testing.assert_allclose(view[1].box_xyxy, [9.5, 19.5, 29.5, 39.5])  # edge -> centre px
+    assert all(d.gt_instance_id is None for d in view)
+    batch, kwargs = multi.seen[0]
+    assert batch[0].shape == (8, 6, 3) and kwargs["imgsz"] == 640 and kwargs["device"] == "cpu"
+    assert len(_yolo_with(multi).detect([gray], ctx)[0]) == 2
+    assert len(_yolo_with(multi, filter_class=False).detect([gray], ctx)[0]) == 3
+    # One-class model (single_cls, "item" = 0): every box is the scene's object.
+    single = _FakeUltralytics({0: "item"}, boxes, [0, 0, 0], [0.5, 0.9, 0.8])
+    views = _yolo_with(single).detect([gray, rgb], ctx)
+    assert [len(v) for v in views] == [3, 3]
+    assert all(d.class_id == 3 for v in views for d in v)
+    assert [d.score for d in views[0]] == [0.9, 0.8, 0.5]
+    assert single.seen[0][0][1][0, 0].tolist() == [0, 0, 255]  # RGB -> BGR
+    assert all(d.class_id == 0 for d in _yolo_with(single).detect([gray])[0])  # no context
