@@ -59,11 +59,8 @@ protocol:
   visibility_aggregation: max   # max | mean | min over the chosen views
   add_mode: min_sym             # min_sym (min over symmetric GTs) | adds
 
-pipeline:
-  min_track_views: 2
-  use_confidence_weights: true
-  min_confidence: 0.0
-  score: inlier_fraction
+# pipeline: dkpmv.pipeline.PipelineConfig's fields and defaults (the schema is generated
+# from it), e.g. pipeline.score_gate_px=6 pipeline.dedup=suppress
 
 hydra:
   run:

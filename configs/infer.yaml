@@ -11,6 +11,7 @@ defaults:
   - solver: dkpmv      # any configs/solver/<name>.yaml: solver=pnp_fusion_refine, ...
   - keypoints: network # network (checkpoint) | oracle (ground truth, configs/keypoints/oracle.yaml)
   - object: null       # keypoints=oracle / checkpoint=pretrained (default: the scene's folder)
+  - pipeline: default  # dkpmv.pipeline.PipelineConfig's fields and defaults, e.g. pipeline.dedup=none
   - _self_
 
 scene: null          # <root>/<Obj>/Scene_<k> in the ROBI test layout
@@ -20,11 +21,6 @@ view_seed: 0
 models_root: null
 device: auto
 symmetric_fusion: auto   # auto | true | false: per-view SAT symmetry resolution (eval_robi.yaml)
-pipeline:
-  min_track_views: 2
-  use_confidence_weights: true
-  min_confidence: 0.0
-  score: inlier_fraction
 
 hydra:
   run:

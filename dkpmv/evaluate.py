@@ -43,6 +43,7 @@ from dkpmv.eval.protocol import (
     visibility_matrix,
 )
 from dkpmv.eval.tables import ResultTable, atomic_write_text, table_from_accumulator
+from dkpmv.pipeline import PipelineSchema
 
 log = logging.getLogger(__name__)
 
@@ -824,20 +825,8 @@ class EvalProtocolConfig:
     add_mode: str = "min_sym"
 
 
-@dataclass
-class EvalPipelineConfig:
-    """Fields of :class:`dkpmv.pipeline.PipelineConfig`."""
-
-    min_track_views: int = 2
-    use_confidence_weights: bool = True
-    calibrated_weights: bool = True
-    min_confidence: float = 0.0
-    score: str = "inlier_fraction"
-    score_gate_px: float | None = 8.0
-    dedup: str = "merge"
-    dedup_fraction: float = 0.1
-    relabel_tracks: bool = True
-    relabel_min_score: float = 0.9
+# The pipeline node's schema is generated from dkpmv.pipeline.PipelineConfig (one source).
+EvalPipelineConfig = PipelineSchema
 
 
 @dataclass

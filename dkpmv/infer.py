@@ -31,10 +31,16 @@ __all__ = ["InferResult", "pose_status", "view_image_id", "bop_rows", "infer_sce
 
 
 def register_configs() -> None:
-    """Register the schemas configs/infer.yaml's groups need (``keypoints``)."""
+    """Register the schemas configs/infer.yaml's groups need (``keypoints``, and
+    ``pipeline/default``: :class:`dkpmv.pipeline.PipelineSchema`, the pipeline's fields and
+    defaults)."""
+    from hydra.core.config_store import ConfigStore
+
     from dkpmv.oracle import register_configs as register_keypoints
+    from dkpmv.pipeline import PipelineSchema
 
     register_keypoints()
+    ConfigStore.instance().store(group="pipeline", name="default", node=PipelineSchema)
 
 
 @dataclass

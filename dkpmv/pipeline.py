@@ -13,7 +13,9 @@ image pixels with integer pixel centres.
 
 from __future__ import annotations
 
+import dataclasses
 import time
+import typing
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Protocol
@@ -29,6 +31,7 @@ from dkpmv.pose import MultiViewKeypoints, PoseEstimate, Solver
 from dkpmv.pose.symmetry import symmetric_model_points
 
 __all__ = [
+    "PipelineSchema",
     "KeypointSource",
     "SceneKeypointSource",
     "PipelineConfig",
@@ -139,6 +142,21 @@ class PipelineConfig:
             raise ValueError(f"dedup: expected one of {DEDUP_MODES}, got {self.dedup!r}")
         if not 0.0 < self.dedup_fraction < 1.0:
             raise ValueError(f"dedup_fraction: expected in (0, 1), got {self.dedup_fraction}")
+
+
+def _mutable_schema(cls: type, name: str) -> type:
+    """A plain dataclass with ``cls``'s fields, types and defaults (no validation, not
+    frozen): the Hydra schema of a frozen config, generated so that the YAML files and
+    the config they build cannot drift apart."""
+    hints = typing.get_type_hints(cls)
+    return dataclasses.make_dataclass(
+        name, [(f.name, hints[f.name], dataclasses.field(default=f.default))
+               for f in dataclasses.fields(cls)],
+        namespace={"__doc__": f"Hydra schema of :class:`{cls.__module__}.{cls.__name__}` "
+                              "(its fields and defaults, generated)."})
+
+
+PipelineSchema = _mutable_schema(PipelineConfig, "PipelineSchema")
 
 
 @dataclass

@@ -77,3 +77,24 @@ def test_every_group_option_instantiates(group):
             continue
         obj = instantiate(node)
         assert obj is not None, path
+
+
+@pytest.mark.parametrize("config", ["eval_robi", "infer"])
+def test_pipeline_node_is_the_pipeline_config(config):
+    """eval_robi and infer get PipelineConfig's own fields and defaults (one schema,
+    generated from the dataclass): overrides are typed, typos fail."""
+    import dataclasses
+
+    from dkpmv.pipeline import PipelineConfig
+
+    _import_script(TOP_LEVEL[config])
+    cfg = _compose(config, ["pipeline.score_gate_px=null", "pipeline.dedup=suppress"])
+    node = OmegaConf.to_container(cfg.pipeline, resolve=True)
+    built = PipelineConfig(**node)
+    assert built.score_gate_px is None and built.dedup == "suppress"
+    defaults = {f.name: f.default for f in dataclasses.fields(PipelineConfig)}
+    assert set(node) == set(defaults)
+    assert {k: v for k, v in OmegaConf.to_container(_compose(config).pipeline).items()} \
+        == defaults
+    with pytest.raises(Exception, match="score_gate"):
+        _compose(config, ["pipeline.score_gate=4"])
