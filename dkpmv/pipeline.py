@@ -94,6 +94,12 @@ class PipelineConfig:
             fairly (the solver's own noise-adaptive gates widen with a track's noise, and
             a coarse estimate would then score as well as a good one).
         score_gate_px: the scoring gate, px (None: the solver's own ``inliers``).
+        min_score: estimates scoring below this are dropped (reported in ``failures``),
+            e.g. a pose floating above the bin from two mismatched views (score 0.06). On
+            the shipped networks' test scenes (Gear, Zigzag, Tube fitting, 4 and 8 views)
+            0.1 removes 16 of 137 wrong estimates and none of 556 correct ones (lowest
+            correct: 0.24); 0.2 would remove 21, but cost 2 of 113 correct Tube fitting
+            estimates with degraded oracle keypoints. 0 keeps every estimate.
         dedup: one estimate per physical object. Two estimates are one object when their
             poses agree up to symmetry: the mean distance between the model keypoints at
             one pose and at the other (minimum over the symmetry group) is below
@@ -120,6 +126,7 @@ class PipelineConfig:
     min_confidence: float = 0.0
     score: str = "inlier_fraction"
     score_gate_px: float | None = 8.0
+    min_score: float = 0.1
     dedup: str = "merge"
     dedup_fraction: float = 0.1
     relabel_tracks: bool = True
@@ -136,6 +143,8 @@ class PipelineConfig:
             raise ValueError(
                 f"score: expected 'inlier_fraction' or 'inlier_count', got {self.score!r}"
             )
+        if not 0.0 <= self.min_score <= 1.0:
+            raise ValueError(f"min_score: expected a value in [0, 1], got {self.min_score}")
         if self.score_gate_px is not None and not self.score_gate_px > 0:
             raise ValueError(f"score_gate_px: expected > 0 or None, got {self.score_gate_px}")
         if self.dedup not in DEDUP_MODES:
@@ -449,6 +458,9 @@ class MultiViewPoseEstimator:
                     est, score = alt, alt_score
             if not est.success:
                 failures.append(est.message)
+                continue
+            if score < self.config.min_score:
+                failures.append(f"score {score:.2f} below min_score {self.config.min_score}")
                 continue
             objects.append(ObjectPose(T_world_obj=est.T_world_obj, score=score,
                                       support=dict(track.members), estimate=est))

@@ -381,7 +381,7 @@ def test_scores_use_one_gate_for_every_estimate(gear):
         return finalize_estimate(obs, P, T, 8.0, None, {})
 
     for gate, low in ((8.0, True), (None, False)):
-        est = _estimator(gear, oracle, score_gate_px=gate, dedup="none")
+        est = _estimator(gear, oracle, score_gate_px=gate, dedup="none", min_score=0.0)
         obs = est.observe(scene.images(), scene.K, scene.T_cam_world, _context(scene, gear))
         good = est.solve(obs, inner).scores
         poor = est.solve(obs, Lenient()).scores
@@ -389,3 +389,31 @@ def test_scores_use_one_gate_for_every_estimate(gear):
         assert np.all(poor < 0.2) if low else np.all(poor > 0.9)
     with pytest.raises(ValueError, match="score_gate_px"):
         PipelineConfig(score_gate_px=0.0)
+
+
+def test_min_score_drops_poorly_supported_estimates(gear):
+    """Estimates below min_score (a pose 15 mm off: few observations within the scoring
+    gate) are dropped and reported; min_score=0 keeps them; good ones stay."""
+    scene = make_scene(3, 4, np.random.default_rng(8))
+    oracle = OracleKeypoints(gear.keypoints(N_KP), gear.mesh.vertices, {1: scene}, seed=2)
+    inner = make_solver("dkpmv")
+
+    class Shifted:
+        def estimate(self, obs, model_points, symmetries=None):
+            from dkpmv.pose.solver import finalize_estimate
+
+            est = inner.estimate(obs, model_points, symmetries)
+            shift = np.eye(4)
+            shift[:3, 3] = [15.0, 0.0, 0.0]
+            return finalize_estimate(obs, model_points, shift @ est.T_world_obj, 8.0, None, {})
+
+    est = _estimator(gear, oracle)
+    obs = est.observe(scene.images(), scene.K, scene.T_cam_world, _context(scene, gear))
+    kept = est.solve(obs)
+    assert len(kept.objects) == 3 and np.all(kept.scores >= 0.1)
+    dropped = est.solve(obs, Shifted())
+    assert dropped.objects == []
+    assert sum("below min_score" in f for f in dropped.failures) == 3
+    assert len(_estimator(gear, oracle, min_score=0.0).solve(obs, Shifted()).objects) == 3
+    with pytest.raises(ValueError, match="min_score"):
+        PipelineConfig(min_score=1.5)
