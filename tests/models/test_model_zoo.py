@@ -27,7 +27,7 @@ from dkpmv.models.zoo import (
 )
 from dkpmv.objects import get_object
 
-SHIPPED = ("gear", "zigzag", "tube_fitting", "chrome_screw", "eye_bolt")
+SHIPPED = ("gear", "zigzag", "tube_fitting", "chrome_screw", "eye_bolt", "dsub_connector")
 
 
 def _entry(name: str, path, **kw) -> PretrainedEntry:
