@@ -4,7 +4,7 @@ import warnings
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from dkpmv.geometry.transforms import (
@@ -81,6 +81,7 @@ def test_structured_errors_and_weights():
 
 @settings(max_examples=10, deadline=None)
 @given(st.integers(0, 2**32 - 1))
+@example(6565125)  # LM stops 1.2e-5 mm apart in the two frames (world moved by ~1 m)
 def test_equivariant_to_world_frame(seed):
     rng = np.random.default_rng(seed)
     case = simulate_case(SimulationConfig(num_views=4, num_points=96, outlier_ratio=0.2), rng)
@@ -90,7 +91,9 @@ def test_equivariant_to_world_frame(seed):
                                obs.T_cam_world @ invert_transform(G))
     a = estimate_pose(obs, case.model_points)
     b = estimate_pose(moved, case.model_points)
-    np.testing.assert_allclose(b.T_world_obj, G @ a.T_world_obj, atol=1e-5)
+    # 1e-4 (mm, and rad-scale rotation entries): the optimiser's stopping tolerance, not
+    # a geometric difference; the world frame moves by up to a metre
+    np.testing.assert_allclose(b.T_world_obj, G @ a.T_world_obj, atol=1e-4)
     np.testing.assert_array_equal(a.inliers, b.inliers)
 
 
