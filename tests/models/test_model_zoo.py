@@ -27,7 +27,8 @@ from dkpmv.models.zoo import (
 )
 from dkpmv.objects import get_object
 
-SHIPPED = ("gear", "zigzag", "tube_fitting", "chrome_screw", "eye_bolt", "dsub_connector")
+SHIPPED = ("gear", "zigzag", "tube_fitting", "chrome_screw", "eye_bolt", "din_connector",
+           "dsub_connector")
 
 
 def _entry(name: str, path, **kw) -> PretrainedEntry:
