@@ -345,14 +345,16 @@ def _free_port() -> int:
 
 
 def test_ddp_two_cpu_processes(synth_root, tmp_path):
-    """Two gloo processes (forked, init from env): the run finishes on both ranks, rank 0
-    alone logs and checkpoints, and both ranks' RNG states are saved."""
+    """Two gloo processes (spawned, init from env): the run finishes on both ranks, rank 0
+    alone logs and checkpoints, and both ranks' RNG states are saved. Spawned, not forked:
+    a fork of a pytest-xdist worker that already ran torch inherits its thread pools'
+    locks, and rank 1 then hung now and then (seen on fresh-clone CI and under -n 2)."""
     import multiprocessing as mp
 
     run_dir = tmp_path / "ddp"
     overrides = [o.replace("trainer.max_steps=20", "trainer.max_steps=6")
                  for o in _run_overrides(synth_root, run_dir)]
-    ctx = mp.get_context("fork")
+    ctx = mp.get_context("spawn")
     port = _free_port()
     procs = [ctx.Process(target=_ddp_worker, args=(r, port, overrides, str(tmp_path)))
              for r in (0, 1)]
