@@ -972,6 +972,10 @@ def train(cfg: Any, *, run_dir: str | os.PathLike | None = None) -> TrainResult:
                 metrics = validate(step)
             writer.close()
             _write_metrics_json(run_path / "metrics.json", step, best, metrics)
+        if d.enabled:
+            # no rank tears the process group down while another still uses it (a rank
+            # that left early made gloo abort the other at exit: SIGABRT, "terminate called")
+            dist.barrier()
         best_path = run_path / "best.pt"
         return TrainResult(
             run_dir=run_path, last_checkpoint=run_path / "last.pt",
