@@ -357,34 +357,35 @@ def test_calibrated_weights_reach_the_solver(gear):
     assert est.track_keypoints(obs, obs.matches.tracks[0].members).weights is None
 
 
+class _ShiftedSolver:
+    """dkpmv's pose moved 15 mm (tens of px in every view); ``lenient``: it also calls
+    every usable observation an inlier, as a solver with wide own gates would."""
+
+    def __init__(self, lenient: bool = False):
+        self.inner, self.lenient = make_solver("dkpmv"), lenient
+
+    def estimate(self, obs, model_points, symmetries=None):
+        from dataclasses import replace
+
+        from dkpmv.pose.solver import finalize_estimate
+
+        est = self.inner.estimate(obs, model_points, symmetries)
+        shift = np.eye(4)
+        shift[:3, 3] = [15.0, 0.0, 0.0]
+        bad = finalize_estimate(obs, model_points, shift @ est.T_world_obj, 8.0, None, {})
+        return replace(bad, inliers=obs.usable().copy()) if self.lenient else bad
+
+
 def test_scores_use_one_gate_for_every_estimate(gear):
     """A solver whose own (e.g. noise-adaptive) gates call every observation an inlier
     cannot make a poor pose score well: the pipeline scores at score_gate_px."""
-    from dataclasses import replace
-
     scene = make_scene(2, 4, np.random.default_rng(7))
     oracle = OracleKeypoints(gear.keypoints(N_KP), gear.mesh.vertices, {1: scene}, seed=2)
-    inner = make_solver("dkpmv")
-
-    class Lenient:
-        def estimate(self, obs, model_points, symmetries=None):
-            est = inner.estimate(obs, model_points, symmetries)
-            shift = np.eye(4)
-            shift[:3, 3] = [15.0, 0.0, 0.0]  # 15 mm off: tens of px in every view
-            T = shift @ est.T_world_obj
-            bad = finalize(obs, model_points, T)
-            return replace(bad, inliers=obs.usable().copy())
-
-    from dkpmv.pose.solver import finalize_estimate
-
-    def finalize(obs, P, T):
-        return finalize_estimate(obs, P, T, 8.0, None, {})
-
     for gate, low in ((8.0, True), (None, False)):
         est = _estimator(gear, oracle, score_gate_px=gate, dedup="none", min_score=0.0)
         obs = est.observe(scene.images(), scene.K, scene.T_cam_world, _context(scene, gear))
-        good = est.solve(obs, inner).scores
-        poor = est.solve(obs, Lenient()).scores
+        good = est.solve(obs).scores
+        poor = est.solve(obs, _ShiftedSolver(lenient=True)).scores
         assert np.all(good > 0.5)
         assert np.all(poor < 0.2) if low else np.all(poor > 0.9)
     with pytest.raises(ValueError, match="score_gate_px"):
@@ -396,24 +397,13 @@ def test_min_score_drops_poorly_supported_estimates(gear):
     gate) are dropped and reported; min_score=0 keeps them; good ones stay."""
     scene = make_scene(3, 4, np.random.default_rng(8))
     oracle = OracleKeypoints(gear.keypoints(N_KP), gear.mesh.vertices, {1: scene}, seed=2)
-    inner = make_solver("dkpmv")
-
-    class Shifted:
-        def estimate(self, obs, model_points, symmetries=None):
-            from dkpmv.pose.solver import finalize_estimate
-
-            est = inner.estimate(obs, model_points, symmetries)
-            shift = np.eye(4)
-            shift[:3, 3] = [15.0, 0.0, 0.0]
-            return finalize_estimate(obs, model_points, shift @ est.T_world_obj, 8.0, None, {})
-
     est = _estimator(gear, oracle)
     obs = est.observe(scene.images(), scene.K, scene.T_cam_world, _context(scene, gear))
     kept = est.solve(obs)
     assert len(kept.objects) == 3 and np.all(kept.scores >= 0.1)
-    dropped = est.solve(obs, Shifted())
+    dropped = est.solve(obs, _ShiftedSolver())
     assert dropped.objects == []
     assert sum("below min_score" in f for f in dropped.failures) == 3
-    assert len(_estimator(gear, oracle, min_score=0.0).solve(obs, Shifted()).objects) == 3
+    assert len(_estimator(gear, oracle, min_score=0.0).solve(obs, _ShiftedSolver()).objects) == 3
     with pytest.raises(ValueError, match="min_score"):
         PipelineConfig(min_score=1.5)
