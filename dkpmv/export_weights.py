@@ -180,33 +180,32 @@ def export_run(cfg: ExportConfig) -> PretrainedEntry:
     obj, loader = _validation_loader(ckpt, run_cfg, cfg.val_crops)
     sym = obj.symmetry_transforms() if obj.symmetric else None
 
-    calibration: dict[bool, Any] = {}
-
-    def validate(slim: dict[str, Any], half: bool) -> dict[str, float]:
+    def validate(slim: dict[str, Any]) -> tuple[dict[str, float], Any]:
+        """(validation scalars, confidence calibration) of a slim checkpoint."""
         model = build_model_from_checkpoint(slim)
         m = evaluate_keypoints(model, loader, keypoints_3d=model.keypoints_3d.numpy(),
                                symmetries=sym)
-        calibration[half] = m.calibration
-        return {k: round(float(v), 4) for k, v in m.scalars().items() if np.isfinite(v)}
+        scalars = {k: round(float(v), 4) for k, v in m.scalars().items() if np.isfinite(v)}
+        return scalars, m.calibration
 
     # the symmetry-aware error where the object has symmetries (else the plain one)
     key = "sym_err_px_mean" if sym is not None else "err_px_mean"
-    val = validate(slim_checkpoint(ckpt, half=False), False)
+    val, calibration = validate(slim_checkpoint(ckpt, half=False))
     half_check = {f"float32_{key}": val[key]}
     half = bool(cfg.half)
     if half:
-        val16 = validate(slim_checkpoint(ckpt, half=True), True)
+        val16, calibration16 = validate(slim_checkpoint(ckpt, half=True))
         half_check[f"float16_{key}"] = val16[key]
         if val16[key] - val[key] > cfg.max_half_error_increase_px:
             log.warning("float16 raises the validation error %.3f -> %.3f px: shipping float32",
                         val[key], val16[key])
             half = False
         else:
-            val = val16
+            val, calibration = val16, calibration16
     slim = slim_checkpoint(ckpt, half=half)
     # the solver weights of the shipped network, fitted on the run's validation crops
-    if calibration.get(half) is not None:
-        slim["confidence_calibration"] = calibration[half].to_dict()
+    if calibration is not None:
+        slim["confidence_calibration"] = calibration.to_dict()
 
     root = Path(cfg.weights_dir) if cfg.weights_dir else weights_dir()
     root.mkdir(parents=True, exist_ok=True)
