@@ -155,7 +155,9 @@ def _validation_loader(ckpt: dict[str, Any], run_cfg: dict[str, Any], max_crops:
     val_frames = [(o, f) for o, f in frames if f.stem in val]
     config = dataclasses.replace(CropConfig.from_dict(ckpt["crop_config"]), augment=False,
                                  jitter=0.0)
-    dataset = KeypointCropDataset(val_frames, obj, config)
+    # label with the network's own keypoints, not a fresh FPS of the running code
+    dataset = KeypointCropDataset(val_frames, obj, config,
+                                  keypoints_3d=np.asarray(ckpt["keypoints_3d"], np.float64))
     if max_crops is not None and max_crops < len(dataset):
         dataset = torch.utils.data.Subset(dataset, range(int(max_crops)))
     return obj, torch.utils.data.DataLoader(dataset, batch_size=32, shuffle=False)

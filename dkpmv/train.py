@@ -779,7 +779,8 @@ def train(cfg: Any, *, run_dir: str | os.PathLike | None = None) -> TrainResult:
         resume_from = resume_path(cfg.get("resume"), run_path)
         ckpt = (torch.load(resume_from, map_location="cpu", weights_only=True)
                 if resume_from is not None else None)
-        b = _build(cfg, tcfg, d, split=ckpt.get("data_split") if ckpt else None)
+        b = _build(cfg, tcfg, d, split=ckpt.get("data_split") if ckpt else None,
+                   keypoints_3d=ckpt.get("keypoints_3d") if ckpt else None)
         cfg_dict = OmegaConf.to_container(cfg, resolve=True)
 
         from dkpmv.models import KeypointNetSAT
@@ -1040,11 +1041,13 @@ def ensure_training_set(data: DataConfig, obj: Any, sensor: str, data_seed: int 
 
 
 def _build(cfg: Any, tcfg: TrainerConfig, d: _Dist,
-           split: Mapping[str, list[str]] | None = None) -> _Built:
+           split: Mapping[str, list[str]] | None = None,
+           keypoints_3d: Any = None) -> _Built:
     """Typed configs, object, keypoints and the train/val crop datasets of a run.
 
     ``split`` (a resumed checkpoint's ``data_split``: frame stems) pins the scene split,
-    so frames rendered after the run began do not move scenes between train and val.
+    so frames rendered after the run began do not move scenes between train and val;
+    ``keypoints_3d`` (its (N, 3) keypoints) pins the labels to the network's keypoints.
     """
     from dkpmv.data.crops import CropConfig, KeypointCropDataset, load_frames, split_frames
     from dkpmv.models import KeypointNetConfig
@@ -1069,7 +1072,8 @@ def _build(cfg: Any, tcfg: TrainerConfig, d: _Dist,
         model_values["levels"] = int(data.levels)
     model_config = make_dataclass(KeypointNetConfig, model_values, "model")
     loss_config = make_dataclass(LossConfig, cfg.get("loss"), "loss")
-    keypoints_3d = obj.keypoints(model_config.num_keypoints)
+    keypoints_3d = np.asarray(obj.keypoints(model_config.num_keypoints) if keypoints_3d is None
+                              else keypoints_3d, dtype=np.float64)
 
     sensor_node = cfg.get("sensor")
     sensor = str(sensor_node.get("name", "ensenso")) if hasattr(sensor_node, "get") else "ensenso"
@@ -1100,8 +1104,8 @@ def _build(cfg: Any, tcfg: TrainerConfig, d: _Dist,
     crop_values.update(dict(data.crop_overrides))
     crop_config = make_dataclass(CropConfig, crop_values, "data (crop config)")
     val_config = dataclasses.replace(crop_config, augment=False, jitter=0.0)
-    train_set = KeypointCropDataset(train_frames, obj, crop_config)
-    val_set = KeypointCropDataset(val_frames, obj, val_config) if val_frames else []
+    train_set = KeypointCropDataset(train_frames, obj, crop_config, keypoints_3d)
+    val_set = KeypointCropDataset(val_frames, obj, val_config, keypoints_3d) if val_frames else []
     if len(train_set) == 0 or len(val_set) == 0:
         raise ValueError(
             f"{obj_dir}: {len(train_set)} training / {len(val_set)} validation crops from "

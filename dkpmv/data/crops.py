@@ -404,6 +404,11 @@ class KeypointCropDataset(torch.utils.data.Dataset):
         source: synthetic object directory(ies) or frames, see :func:`load_frames`.
         obj: the :class:`~dkpmv.objects.ObjectModel` of the frames' object type.
         config: :class:`CropConfig`.
+        keypoints_3d: (N, 3) model keypoints (mm, object frame) to label; default
+            ``obj.keypoints(N)``. A trained network's own keypoints (its checkpoint's
+            ``keypoints_3d``) must be passed when labelling crops for it: FPS keypoints
+            are recomputed from the code that runs, which need not be the code that
+            trained the network.
 
     Items (dict of tensors; S = crop_size, N = num_keypoints, L = levels):
         image float32 (3, S, S) network input; keypoints float32 (N, 2) crop px;
@@ -413,10 +418,15 @@ class KeypointCropDataset(torch.utils.data.Dataset):
         T_cam_obj_raw float32 (4, 4); visibility float32 (); index int64 ().
     """
 
-    def __init__(self, source, obj, config: CropConfig):
+    def __init__(self, source, obj, config: CropConfig, keypoints_3d: np.ndarray | None = None):
         self.config = config
         self.object_name = obj.name
-        self.keypoints_3d = np.asarray(obj.keypoints(config.num_keypoints), dtype=np.float64)
+        if keypoints_3d is None:
+            keypoints_3d = obj.keypoints(config.num_keypoints)
+        self.keypoints_3d = np.asarray(keypoints_3d, dtype=np.float64)
+        if self.keypoints_3d.shape != (config.num_keypoints, 3):
+            raise ValueError(f"keypoints_3d: expected shape ({config.num_keypoints}, 3) "
+                             f"(config.num_keypoints), got {self.keypoints_3d.shape}")
         self.vertices = np.asarray(obj.mesh.vertices, dtype=np.float64)
         # the full-silhouette label fills triangles one by one: bound their number
         self.raster_vertices, self.raster_faces = simplify_for_raster(

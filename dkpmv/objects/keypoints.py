@@ -44,6 +44,10 @@ __all__ = [
 KEYPOINT_COUNTS = (32, 64, 128, 256, 512)
 #: Dense surface sample size FPS picks from.
 DENSE_POINTS = 20000
+#: Part of every cache key: bump it whenever :func:`compute_keypoints` changes what it
+#: returns, or caches written by the older code are read back as if they were current
+#: (v2: caches written while the orbit FPS was being developed shared the v1 key).
+ALGORITHM_VERSION = 2
 
 _MEMORY: dict[tuple, np.ndarray] = {}
 
@@ -92,11 +96,11 @@ def object_keypoints(obj: ObjectModel, n: int, seed: int = 0, use_disk: bool = T
     G = keypoint_symmetries(obj)
     tag = "" if G is None else "_orbit" + hashlib.sha1(
         np.round(G, 9).tobytes()).hexdigest()[:8]
-    key = (obj.name, obj.mesh_hash, n, int(seed), DENSE_POINTS, tag)
+    key = (obj.name, obj.mesh_hash, n, int(seed), DENSE_POINTS, tag, ALGORITHM_VERSION)
     if key in _MEMORY:
         return _MEMORY[key].copy()
     path = cache_dir() / (f"{obj.name}_{obj.mesh_hash}_n{n}_s{int(seed)}_d{DENSE_POINTS}"
-                          f"{tag}.npy")
+                          f"{tag}_v{ALGORITHM_VERSION}.npy")
     kp = None
     if use_disk and path.is_file():
         try:

@@ -290,3 +290,18 @@ def test_simplified_mesh_keeps_the_silhouette(gear, rng):
         a = rasterize_silhouette(v, f, K, T, window) > 0
         b = rasterize_silhouette(v2, f2, K, T, window) > 0
         assert a.sum() > 500 and (a & b).sum() / (a | b).sum() > 0.9
+
+
+def test_labels_follow_the_given_keypoints(rendered_gear, gear):
+    """A trained network's own keypoints (its checkpoint's) label the crops, not a fresh
+    FPS of the running code; a wrong count is an error that names the argument."""
+    obj_dir, _ = rendered_gear
+    cfg = _cfg(augment=False, jitter=0.0)
+    default = KeypointCropDataset(obj_dir, gear, cfg)
+    reversed_kp = default.keypoints_3d[::-1].copy()
+    given = KeypointCropDataset(obj_dir, gear, cfg, keypoints_3d=reversed_kp)
+    np.testing.assert_array_equal(given.keypoints_3d, reversed_kp)
+    a, b = default[0], given[0]
+    np.testing.assert_allclose(b["keypoints"].numpy(), a["keypoints"].numpy()[::-1], atol=1e-4)
+    with pytest.raises(ValueError, match="keypoints_3d"):
+        KeypointCropDataset(obj_dir, gear, cfg, keypoints_3d=reversed_kp[:-1])

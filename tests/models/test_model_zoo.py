@@ -137,6 +137,29 @@ def test_find_checkpoint_pretrained_and_fallback(zoo, tmp_path):
     assert find_checkpoint("zigzag", None, str(runs), pretrained_fallback=True) is None
 
 
+def assert_valid_keypoint_set(obj, keypoints: np.ndarray) -> None:
+    """``keypoints`` (N, 3) mm lie on the surface of ``obj`` and, for a discretely symmetric
+    object, are whole orbits of its group (but for the ``N mod |G|`` plain picks).
+
+    Not "equal to ``obj.keypoints(N)``": a network's keypoints are the ones it was trained
+    with (they travel in its checkpoint), and the FPS of the code that runs now may differ.
+    """
+    from scipy.spatial import cKDTree
+
+    from dkpmv.objects.checks import point_surface_distance
+    from dkpmv.objects.keypoints import keypoint_symmetries
+
+    off_surface = point_surface_distance(keypoints, obj.mesh.vertices, obj.mesh.faces).max()
+    assert off_surface < 1e-4, f"{obj.name}: a keypoint is {off_surface:.2g} mm off the surface"
+    G = keypoint_symmetries(obj)
+    if G is None:
+        return
+    tree = cKDTree(keypoints)
+    images = keypoints @ G[:, :3, :3].transpose(0, 2, 1) + G[:, None, :3, 3]  # (M, N, 3)
+    matched = (tree.query(images.reshape(-1, 3))[0] < 1e-3).reshape(len(G), -1).sum(axis=1)
+    assert matched.min() >= len(keypoints) - len(keypoints) % len(G), (obj.name, matched)
+
+
 @pytest.mark.parametrize("name", SHIPPED)
 def test_shipped_weights_verify_load_and_match_the_manifest(name, monkeypatch):
     """The repository's own weights/: every shipped object loads and is what it claims."""
@@ -147,8 +170,7 @@ def test_shipped_weights_verify_load_and_match_the_manifest(name, monkeypatch):
     assert ckpt["object"] == name and ckpt["model_config"]["num_keypoints"] == entry.num_keypoints
     assert bool(ckpt["crop_config"].get("sat")) == entry.sat
     assert path.stat().st_size < 10 * 2**20
-    obj = get_object(name)
-    assert np.allclose(np.asarray(ckpt["keypoints_3d"]), obj.keypoints(entry.num_keypoints))
+    assert_valid_keypoint_set(get_object(name), np.asarray(ckpt["keypoints_3d"]))
     pred = KeypointPredictor.from_pretrained(name)
     out = pred.predict_crops(np.zeros((1, entry.crop_size, entry.crop_size, 3), np.uint8))
     assert out.keypoints.shape == (1, entry.num_keypoints, 2)

@@ -68,6 +68,8 @@ def test_keypoints_on_surface_deterministic_and_cached(cache):
     assert point_surface_distance(kp, obj.mesh.vertices, obj.mesh.faces).max() < 1e-6
     files = list(cache.glob("zigzag_*_n64_*.npy"))
     assert len(files) == 1
+    # the algorithm version is part of the key: older code's caches are never read back
+    assert files[0].name.endswith(f"_v{kpmod.ALGORITHM_VERSION}.npy")
     # Memory cache returns copies; the disk cache gives the same values after a restart.
     kp[:] = 0.0
     again = obj.keypoints(64)
