@@ -380,4 +380,7 @@ def register_configs() -> None:
     """Register the schema of configs/show_keypoints.yaml (``show_keypoints_schema``)."""
     from hydra.core.config_store import ConfigStore
 
+    from dkpmv.data.sensors import register_configs as register_sensors
+
     ConfigStore.instance().store(name="show_keypoints_schema", node=ShowKeypointsConfig)
+    register_sensors()

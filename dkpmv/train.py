@@ -264,7 +264,10 @@ def register_configs() -> None:
     """Register :class:`TrainConfig` as ``train_schema`` so typos fail at composition."""
     from hydra.core.config_store import ConfigStore
 
+    from dkpmv.data.sensors import register_configs as register_sensors
+
     ConfigStore.instance().store(name="train_schema", node=TrainConfig)
+    register_sensors()
 
 
 # --------------------------------------------------------------------------------------

@@ -320,7 +320,10 @@ def register_configs() -> None:
     """Register :class:`TrainDetectorConfig` as ``train_detector_schema``."""
     from hydra.core.config_store import ConfigStore
 
+    from dkpmv.data.sensors import register_configs as register_sensors
+
     ConfigStore.instance().store(name="train_detector_schema", node=TrainDetectorConfig)
+    register_sensors()
 
 
 # --------------------------------------------------------------------------------------

@@ -23,6 +23,7 @@ from dkpmv.data.synthetic.config import (  # noqa: E402
     RenderConfig,
     SceneConfig,
 )
+from dkpmv.data.sensors import register_configs as register_sensors  # noqa: E402
 from dkpmv.data.synthetic.engine import DatasetConfig, render_dataset  # noqa: E402
 
 DEFAULT_VIEWS = {"train": 4, "test": 8}
@@ -52,6 +53,7 @@ class RenderSyntheticConfig:
 
 
 ConfigStore.instance().store(name="render_synthetic_schema", node=RenderSyntheticConfig)
+register_sensors()
 
 
 def dataset_config(cfg: DictConfig) -> DatasetConfig:

@@ -1,13 +1,6 @@
 # Intel RealSense D415 colour camera as in ROBI (RGB 1280x720). DESIGN.md §5.
-name: realsense
-folder: RealSense
-image_dir: Color
-image_prefix: RGB_
-image_ext: .bmp
-grayscale: false
-width: 1280
-height: 720
-fx: 923.844666
-fy: 923.844666
-cx: 644.324097
-cy: 361.015259
+# Its values are dkpmv.data.sensors.SENSORS["realsense"] (the one place they are written),
+# stored as sensor/realsense_spec; override a field here or on the command line: sensor.cx=640
+defaults:
+  - realsense_spec
+  - _self_

@@ -1,8 +1,18 @@
 """ROBI sensors: where their files live in a scene and their intrinsics (DESIGN.md §5).
 
-One source of truth: the values are read from ``configs/sensor/<name>.yaml`` in the
-repository (the same files Hydra composes), so a script's ``sensor=...`` group and the
-library's :func:`get_sensor` can never disagree.
+One source of truth: :data:`SENSORS` below is the one place the two ROBI sensors' values
+are written. ``configs/sensor/<name>.yaml`` only selects them (its defaults list names the
+``sensor/<name>_spec`` node :func:`register_configs` stores, a mutable schema with these
+values as defaults), so the composed ``cfg.sensor`` is a full, typed :class:`SensorSpec`
+node (``sensor.cx=380`` reaches the run; ``sensor.cxx=1`` fails at composition) and
+:func:`sensor_spec` turns it into the frozen spec. Code that needs a sensor by name (data
+writers, renderers) calls :func:`get_sensor`, which reads no file: it works from an
+installed package without the repository's ``configs/`` folder.
+
+Why Python defaults and not the YAMLs as package data: the readers and writers live in the
+NumPy layer and need the spec without Hydra; reading YAML package data would need a
+second loader plus a ``package-data`` rule, and Hydra would still not see those files
+without a search-path entry in every primary config.
 
 Resolution scaling keeps pixel centres at integer coordinates: an image resized by ``s``
 maps pixel ``u`` to ``(u + 0.5) * s - 0.5``, so ``f' = s f`` and ``c' = (c + 0.5) s - 0.5``.
@@ -10,26 +20,24 @@ maps pixel ``u`` to ``(u + 0.5) * s - 0.5``, so ``f' = s f`` and ``c' = (c + 0.5
 
 from __future__ import annotations
 
-import functools
+import dataclasses
+import typing
+from collections.abc import Mapping
 from dataclasses import dataclass, fields
-from pathlib import Path
+from typing import Any
 
 import numpy as np
-import yaml
 
 from dkpmv.geometry.camera import make_intrinsics
 
-__all__ = ["SensorSpec", "get_sensor", "SENSOR_NAMES", "sensor_config_dir", "scale_intrinsics"]
-
-#: Sensors of ROBI, in the order of its folders.
-SENSOR_NAMES = ("ensenso", "realsense")
-
+__all__ = ["SensorSpec", "SENSORS", "SENSOR_NAMES", "get_sensor", "sensor_spec",
+           "scale_intrinsics", "register_configs"]
 
 @dataclass(frozen=True)
 class SensorSpec:
     """A ROBI camera: file layout inside a scene and full-resolution pinhole intrinsics.
 
-    Fields mirror ``configs/sensor/<name>.yaml``. Images of a view with stem ``s`` are
+    Fields: the ``configs/sensor`` node's (``cfg.sensor``). Images of a view with stem ``s`` are
     ``<scene>/<folder>/<image_dir>/<image_prefix><s><image_ext>``; the view JSON sits next
     to the image with the extension ``.json``.
     """
@@ -73,48 +81,78 @@ def scale_intrinsics(K: np.ndarray, scale: float) -> np.ndarray:
     return K
 
 
-def sensor_config_dir() -> Path:
-    """``configs/sensor`` of the repository this package lives in."""
-    return Path(__file__).resolve().parents[2] / "configs" / "sensor"
+#: The two ROBI sensors (DESIGN.md §5): the one place their values are written.
+SENSORS: dict[str, SensorSpec] = {
+    # Ensenso N35 left camera (grayscale 1280x1024)
+    "ensenso": SensorSpec(name="ensenso", folder="Ensenso", image_dir="Stereo",
+                          image_prefix="LEFT_", image_ext=".bmp", grayscale=True,
+                          width=1280, height=1024, fx=1083.097046, fy=1083.097046,
+                          cx=379.326874, cy=509.437195),
+    # Intel RealSense D415 colour camera (RGB 1280x720)
+    "realsense": SensorSpec(name="realsense", folder="RealSense", image_dir="Color",
+                            image_prefix="RGB_", image_ext=".bmp", grayscale=False,
+                            width=1280, height=720, fx=923.844666, fy=923.844666,
+                            cx=644.324097, cy=361.015259),
+}
+#: Sensors of ROBI, in the order of its folders.
+SENSOR_NAMES = tuple(SENSORS)
 
 
-@functools.cache
-def get_sensor(name: str) -> SensorSpec:
-    """The :class:`SensorSpec` for ``"ensenso"`` or ``"realsense"`` (case-insensitive).
+def get_sensor(name: str | SensorSpec) -> SensorSpec:
+    """The :class:`SensorSpec` for ``"ensenso"`` or ``"realsense"`` (case-insensitive); a
+    spec is returned as is.
 
     Raises:
-        ValueError: unknown name (lists the valid ones), or a missing/malformed yaml file
-            (names the file and the field).
+        ValueError: unknown name (lists the valid ones).
     """
+    if isinstance(name, SensorSpec):
+        return name
     key = str(name).lower()
-    if key not in SENSOR_NAMES:
+    if key not in SENSORS:
         raise ValueError(f"sensor: unknown name {name!r}; expected one of {list(SENSOR_NAMES)}")
-    path = sensor_config_dir() / f"{key}.yaml"
-    if not path.is_file():
-        raise ValueError(
-            f"sensor {key!r}: expected its config at {path} (the package reads sensor "
-            "intrinsics from the repository's configs/sensor/*.yaml)"
-        )
-    try:
-        data = yaml.safe_load(path.read_text())
-    except yaml.YAMLError as e:
-        raise ValueError(f"{path}: not valid YAML ({e})") from e
-    if not isinstance(data, dict):
-        raise ValueError(f"{path}: expected a mapping of sensor fields, got {type(data).__name__}")
-    kwargs = {}
-    for f in fields(SensorSpec):
-        if f.name not in data:
-            raise ValueError(f"{path}: missing field {f.name!r}")
-        typ = {"str": str, "bool": bool, "int": int, "float": float}[str(f.type)]
-        value = data[f.name]
-        if typ is bool and not isinstance(value, bool):
-            raise ValueError(f"{path}: field {f.name!r} must be true/false, got {value!r}")
-        try:
-            kwargs[f.name] = typ(value)
-        except (TypeError, ValueError) as e:
-            raise ValueError(f"{path}: field {f.name!r} must be {typ.__name__}, got {value!r}"
-                             ) from e
-    spec = SensorSpec(**kwargs)
-    if spec.name != key:
-        raise ValueError(f"{path}: field 'name' is {spec.name!r}, expected {key!r}")
-    return spec
+    return SENSORS[key]
+
+
+def sensor_spec(node: Any) -> SensorSpec:
+    """The frozen :class:`SensorSpec` of a composed ``cfg.sensor`` node (a mapping of its
+    fields, e.g. with ``sensor.cx=...`` applied), a spec, or a sensor name.
+
+    Raises:
+        ValueError: a missing or unknown field, naming it.
+    """
+    if isinstance(node, (str, SensorSpec)):
+        return get_sensor(node)
+    if not isinstance(node, Mapping):
+        from omegaconf import OmegaConf
+
+        if not OmegaConf.is_config(node):
+            raise ValueError(f"sensor: expected a configs/sensor node, got {type(node).__name__}")
+        node = OmegaConf.to_container(node, resolve=True)
+    names = [f.name for f in fields(SensorSpec)]
+    missing = [n for n in names if n not in node]
+    unknown = sorted(set(node) - set(names))
+    if missing or unknown:
+        raise ValueError(f"sensor: missing fields {missing}, unknown fields {unknown}")
+    return SensorSpec(**{n: node[n] for n in names})
+
+
+def _schema(spec: SensorSpec) -> type:
+    """A mutable dataclass with :class:`SensorSpec`'s fields and ``spec``'s values as
+    defaults: the Hydra node of ``configs/sensor/<name>.yaml``."""
+    hints = typing.get_type_hints(SensorSpec)
+    return dataclasses.make_dataclass(
+        f"{spec.name.capitalize()}SensorNode",
+        [(f.name, hints[f.name], dataclasses.field(default=getattr(spec, f.name)))
+         for f in fields(SensorSpec)],
+        namespace={"__module__": __name__,
+                   "__doc__": f"Schema of configs/sensor/{spec.name}.yaml (SENSORS values)."})
+
+
+def register_configs() -> None:
+    """Store ``sensor/<name>_spec`` for every sensor (what configs/sensor/*.yaml select);
+    every app composing the ``sensor`` group calls this first."""
+    from hydra.core.config_store import ConfigStore
+
+    cs = ConfigStore.instance()
+    for name, spec in SENSORS.items():
+        cs.store(group="sensor", name=f"{name}_spec", node=_schema(spec))

@@ -1,20 +1,51 @@
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
 import numpy as np
 import pytest
-import yaml
+from hydra import compose, initialize_config_dir
 
-from dkpmv.data.sensors import SENSOR_NAMES, get_sensor, scale_intrinsics, sensor_config_dir
+from dkpmv.data.sensors import (
+    SENSOR_NAMES,
+    get_sensor,
+    register_configs,
+    scale_intrinsics,
+    sensor_spec,
+)
+
+REPO = Path(__file__).resolve().parents[2]
 
 
 @pytest.mark.parametrize("name", SENSOR_NAMES)
-def test_sensor_matches_yaml(name):
-    data = yaml.safe_load((sensor_config_dir() / f"{name}.yaml").read_text())
-    spec = get_sensor(name)
-    for key, value in data.items():
-        assert getattr(spec, key) == value, key
-    K = spec.K()
-    assert K[0, 0] == data["fx"] and K[1, 1] == data["fy"]
-    assert K[0, 2] == data["cx"] and K[1, 2] == data["cy"]
-    assert spec.image_size() == (data["width"], data["height"])
+def test_composed_sensor_group_is_the_full_spec(name, tmp_path):
+    """configs/sensor/<name>.yaml composes to every SensorSpec field with the packaged
+    values; a field override reaches the spec; a typo fails at composition."""
+    register_configs()
+    shutil.copytree(REPO / "configs" / "sensor", tmp_path / "sensor")
+    (tmp_path / "app.yaml").write_text("defaults:\n  - sensor: ensenso\n  - _self_\n")
+    with initialize_config_dir(config_dir=str(tmp_path), version_base="1.3"):
+        assert sensor_spec(compose("app", [f"sensor={name}"]).sensor) == get_sensor(name)
+        spec = sensor_spec(compose("app", [f"sensor={name}", "sensor.cx=400.5"]).sensor)
+        assert spec.cx == 400.5 and spec.K()[0, 2] == 400.5 and spec.fx == get_sensor(name).fx
+        with pytest.raises(Exception, match="cxx"):
+            compose("app", [f"sensor={name}", "sensor.cxx=1"])
+
+
+def test_sensors_need_no_configs_folder(tmp_path):
+    """get_sensor reads no file: a copy of the package without the repository's configs/
+    (as an installed package has) gives the same specs."""
+    shutil.copytree(REPO / "dkpmv", tmp_path / "dkpmv",
+                    ignore=shutil.ignore_patterns("__pycache__"))
+    code = ("from dkpmv.data.sensors import get_sensor; import dkpmv; print(dkpmv.__file__); "
+            "print(get_sensor('realsense').cx, get_sensor('ensenso').fx)")
+    run = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, capture_output=True,
+                         text=True, env={"PYTHONPATH": str(tmp_path), "PATH": ""})
+    assert run.returncode == 0, run.stderr[-2000:]
+    file, values = run.stdout.splitlines()
+    assert Path(file).parent == tmp_path / "dkpmv" and not (tmp_path / "configs").exists()
+    assert values == f"{get_sensor('realsense').cx} {get_sensor('ensenso').fx}"
 
 
 def test_design_values():
@@ -32,6 +63,8 @@ def test_design_values():
 def test_unknown_sensor_lists_valid():
     with pytest.raises(ValueError, match="ensenso"):
         get_sensor("kinect")
+    with pytest.raises(ValueError, match="missing fields \\['cx'"):
+        sensor_spec({k: v for k, v in vars(get_sensor("ensenso")).items() if k != "cx"})
 
 
 @pytest.mark.parametrize("scale", [0.5, 0.25, 0.1])
