@@ -14,20 +14,15 @@
 # All four:         python scripts/ablation.py -m ablation=sat,gnn,solver,views
 defaults:
   - ablations_schema
+  - paths: default      # out_root = <paths.outputs_root>/ablation
   - ablation: sat
   - keypoints: null     # null = each evaluation's own (network); oracle = configs/keypoints/oracle.yaml
   - _self_
 
-budget:
-  max_steps: null       # null = configs/train.yaml's trainer.max_steps
-  max_time_min: null    # wall-clock minutes per training invocation
-  batch_size: null
-out_root: outputs/ablation
-extra_train: []         # added to every training (after the ablation's own)
-extra_eval: []          # added to every evaluation
-retrain: false
-reevaluate: false
-dry_run: false
+# Schema dkpmv.ablation.AblationRunConfig holds the defaults (not restated here):
+# budget.{max_steps,max_time_min,batch_size}=null (null = configs/train.yaml's trainer.*),
+# out_root=<paths.outputs_root>/ablation, extra_train=[] / extra_eval=[] (added to every
+# training / evaluation), retrain=false, reevaluate=false, dry_run=false.
 
 hydra:
   run:

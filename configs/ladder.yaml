@@ -9,22 +9,18 @@
 # Trained rungs use the newest <checkpoints_dir>/<object>/**/best.pt of that model config,
 # else the shipped weights (weights/<object>.pt) of that model; without either the row says
 # "no checkpoint" (nothing is trained here).
+# Schema defaults (not restated): objects=null (every object; [gear, zigzag] restricts),
+# rungs=[oracle_clean, oracle_degraded, trained_tiny, trained_full], views=[4, 8],
+# sensors=[ensenso], solvers=null (eval_robi's; the first is the main table's),
+# checkpoints_dir=<paths.outputs_root>/train, workers=1, extra_eval=[] (eval_robi overrides
+# for every cell, quote each), out_dir=<paths.outputs_root>/ladder, reevaluate=false.
 defaults:
   - ladder_schema
+  - paths: default
   - _self_
 
-objects: null                 # null = every object; [gear, zigzag] restricts
-rungs: [oracle_clean, oracle_degraded, trained_tiny, trained_full]
-views: [4, 8]
-sensors: [ensenso]
 extra_rows:                   # kept when their rung and views are selected
   - {rung: oracle_clean, views: 4, sensor: realsense}
-solvers: null                 # null = eval_robi.yaml's solvers; the first is the main table's
-checkpoints_dir: outputs/train
-workers: 1                    # evaluation worker processes (1 on a small shared CPU)
-extra_eval: []                # eval_robi overrides for every cell (quote each)
-out_dir: outputs/ladder
-reevaluate: false
 
 rung_specs:
   oracle_clean:

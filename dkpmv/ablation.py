@@ -9,7 +9,7 @@ of override values (:func:`expand_variants`). For every variant the runner
    training overrides share one model; a folder holding ``metrics.json`` is already
    trained and skipped, one holding only ``last.pt`` is resumed) with
    :func:`dkpmv.train.train`;
-2. evaluates it with :func:`dkpmv.evaluate.evaluate` into ``<out>/eval/<variant>`` (skipped
+2. evaluates it with :func:`dkpmv.eval.runner.evaluate` into ``<out>/eval/<variant>`` (skipped
    when that folder already holds the tables of the same overrides and checkpoint);
 3. collects one row per (variant, solver): the ALL-row recalls of the evaluation and the
    validation keypoint errors from the training run's ``metrics.json``,
@@ -40,7 +40,8 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
-from dkpmv.eval.tables import atomic_write_text
+from dkpmv.io import atomic_write_text, to_container
+from dkpmv.paths import PathsConfig
 
 log = logging.getLogger(__name__)
 
@@ -173,17 +174,20 @@ class AblationRunConfig:
         retrain: train again even where a finished run exists (into the same folder).
         reevaluate: evaluate again even where the tables exist.
         dry_run: only print the expanded variants and where they would go.
+        paths: the ``configs/paths`` node (``out_root`` defaults under
+            ``paths.outputs_root``).
     """
 
     ablation: Any = None
     budget: BudgetConfig = field(default_factory=BudgetConfig)
-    out_root: str = "outputs/ablation"
+    out_root: str = "${paths.outputs_root}/ablation"
     extra_train: list[str] = field(default_factory=list)
     extra_eval: list[str] = field(default_factory=list)
     keypoints: Any = None
     retrain: bool = False
     reevaluate: bool = False
     dry_run: bool = False
+    paths: PathsConfig = field(default_factory=PathsConfig)
 
 
 def register_configs() -> None:
@@ -191,7 +195,7 @@ def register_configs() -> None:
     train/eval/model/keypoints schemas the composed configs need."""
     from hydra.core.config_store import ConfigStore
 
-    from dkpmv.evaluate import register_configs as register_eval
+    from dkpmv.eval.config import register_configs as register_eval
     from dkpmv.models import register_model_schema
     from dkpmv.train import register_configs as register_train
 
@@ -319,7 +323,7 @@ def keypoints_overrides(node: Any) -> list[str]:
 
 def _uses_oracle(v: Variant) -> bool:
     """Whether the variant's evaluation uses the keypoint oracle (then it is not trained)."""
-    from dkpmv.evaluate import is_oracle
+    from dkpmv.build import is_oracle
 
     return is_oracle(compose_config("eval_robi", v.eval).get("keypoints"))
 
@@ -440,13 +444,7 @@ def write_table(rows: Sequence[AblationRow], out_dir: str | Path, title: str, me
 # ------------------------------------------------------------------------------ running
 def plain_container(node: Any) -> Any:
     """A composed config node, a dataclass or a plain value as plain dicts/lists."""
-    from omegaconf import OmegaConf
-
-    if OmegaConf.is_config(node):
-        return OmegaConf.to_container(node, resolve=True)
-    if hasattr(node, "__dataclass_fields__"):
-        return asdict(node)
-    return node
+    return asdict(node) if hasattr(node, "__dataclass_fields__") else to_container(node)
 
 
 def compose_config(config_name: str, overrides: Sequence[str]):
@@ -482,7 +480,7 @@ def _train_variant(v: Variant, train_dir: Path, retrain: bool) -> None:
 def _evaluate_variant(v: Variant, train_dir: Path | None, eval_dir: Path, reevaluate: bool
                       ) -> None:
     """Evaluate a variant with its training's checkpoint (``train_dir`` None: the oracle)."""
-    from dkpmv.evaluate import evaluate
+    from dkpmv.eval.runner import evaluate
 
     overrides = list(v.eval) if train_dir is None else [*v.eval, f"checkpoint={train_dir}"]
     stamp = eval_dir / "ablation_variant.json"
@@ -519,7 +517,7 @@ def run_ablation(cfg: Any, progress: bool = True) -> AblationResult:
     oracle = {v.name: _uses_oracle(v) for v in variants}
     title = spec.get("title") or spec["name"]
     if cfg.get("keypoints") is not None:
-        from dkpmv.evaluate import keypoints_label
+        from dkpmv.build import keypoints_label
 
         title += f" — keypoints={keypoints_label(plain_container(cfg.keypoints))}"
     meta = {"ablation": spec["name"], "object": spec.get("object"), "paper": spec.get("paper"),

@@ -18,29 +18,69 @@ import json
 import re
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from dkpmv.eval.protocol import DEFAULT_CRITERIA, EvalObject, criterion_errors
-from dkpmv.eval.tables import atomic_write_text
+from dkpmv.io import atomic_write_text, to_container
+from dkpmv.paths import PathsConfig
+from dkpmv.pipeline import PipelineSchema
 
-__all__ = ["InferResult", "pose_status", "view_image_id", "bop_rows", "infer_scene",
+__all__ = ["InferConfig", "InferResult", "pose_status", "view_image_id", "bop_rows", "infer_scene",
            "register_configs"]
 
 
+@dataclass
+class InferConfig:
+    """Schema of configs/infer.yaml (sensor/detector/matching/solver/keypoints/object are
+    their groups' nodes).
+
+    Attributes:
+        scene: ``<root>/<Obj>/Scene_<k>`` in the ROBI test layout.
+        checkpoint: ``best.pt``, a training run folder, or ``pretrained`` (the shipped
+            ``<paths.weights>/<object>.pt``).
+        views: None = every view of the scene; else a seeded subset of this size
+            (``view_seed``).
+        device: "auto" (cuda when present) | "cpu" | "cuda".
+        symmetric_fusion: None (auto) | True | False, see :func:`dkpmv.build.sat_symmetries`.
+        models_root: retired, an error when set: the meshes are ``paths.models_root``.
+        pipeline: :class:`dkpmv.pipeline.PipelineConfig`'s fields (the schema eval_robi uses).
+        paths: the ``configs/paths`` node.
+    """
+
+    sensor: Any = None
+    detector: Any = None
+    matching: Any = None
+    solver: Any = None
+    keypoints: Any = None
+    object: Any = None
+    scene: str | None = None
+    checkpoint: str | None = None
+    views: int | None = None
+    view_seed: int = 0
+    models_root: str | None = None
+    device: str = "auto"
+    symmetric_fusion: bool | None = None
+    pipeline: PipelineSchema = field(default_factory=PipelineSchema)
+    paths: PathsConfig = field(default_factory=PathsConfig)
+
+
 def register_configs() -> None:
-    """Register the schemas configs/infer.yaml's groups need (``keypoints``, and
-    ``pipeline/default``: :class:`dkpmv.pipeline.PipelineSchema`, the pipeline's fields and
-    defaults)."""
+    """Register :class:`InferConfig` as ``infer_schema`` and the ``keypoints``, ``sensor``
+    and ``paths`` groups' schemas."""
     from hydra.core.config_store import ConfigStore
 
+    from dkpmv.data.sensors import register_configs as register_sensors
     from dkpmv.oracle import register_configs as register_keypoints
-    from dkpmv.pipeline import PipelineSchema
+    from dkpmv.paths import register_configs as register_paths
 
+    ConfigStore.instance().store(name="infer_schema", node=InferConfig)
     register_keypoints()
-    ConfigStore.instance().store(group="pipeline", name="default", node=PipelineSchema)
+    register_sensors()
+    register_paths()
 
 
 @dataclass
@@ -110,51 +150,43 @@ def _scene_object_name(cfg) -> str:
                          "no object name; pass object=<name>") from None
 
 
-def infer_scene(cfg, out_dir: str | Path) -> InferResult:
+def infer_scene(cfg, out_dir: str | Path, keypoint_source=None) -> InferResult:
     """Estimate every object of ``cfg.scene`` (ROBI test layout) with ``cfg.checkpoint``
-    (or the ground-truth oracle with ``keypoints=oracle``)."""
-    from hydra.utils import instantiate
-    from omegaconf import OmegaConf
-
+    (or the ground-truth oracle with ``keypoints=oracle``, or ``keypoint_source``: a ready
+    source used instead of the checkpoint's network, see :func:`dkpmv.build.build_pipeline`).
+    """
+    from dkpmv.build import PRETRAINED, build_pipeline, find_checkpoint, is_oracle, keypoints_label
     from dkpmv.data.robi import GT_FILENAME, read_robi_scene
-    from dkpmv.evaluate import (
-        PRETRAINED,
-        build_keypoint_source,
-        detection_context,
-        find_checkpoint,
-        is_oracle,
-        keypoints_label,
-        sat_symmetries,
-    )
-    from dkpmv.models import KeypointPredictor
-    from dkpmv.objects import get_object
-    from dkpmv.pipeline import MultiViewPoseEstimator, PipelineConfig
-    from dkpmv.pose import make_solver
+    from dkpmv.data.sensors import sensor_spec
+    from dkpmv.detection.base import DetectionContext
+    from dkpmv.paths import moved_key_error
     from dkpmv.visualize import draw_pose_contours, draw_tracks, write_png
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     if not cfg.scene:
         raise ValueError("scene: expected a ROBI-layout scene folder (<root>/<Obj>/Scene_<k>)")
-    kp_node = cfg.get("keypoints")
-    kp_node = None if kp_node is None else OmegaConf.to_container(kp_node, resolve=True)
+    moved_key_error("models_root", cfg.get("models_root"), "paths.models_root")
+    kp_node = to_container(cfg.get("keypoints"))
     oracle = is_oracle(kp_node)
-    ckpt = None
-    if oracle:
-        obj = get_object(_scene_object_name(cfg), models_root=cfg.models_root)
-        source, sat = build_keypoint_source(kp_node, obj, None)
-    else:
-        name = _scene_object_name(cfg) if cfg.checkpoint == PRETRAINED else ""
-        ckpt = find_checkpoint(name, cfg.checkpoint, None)
+    ckpt = name = None
+    if oracle or cfg.checkpoint == PRETRAINED:
+        name = _scene_object_name(cfg)
+    if not oracle:
+        ckpt = find_checkpoint(name or "", cfg.checkpoint, None, weights=cfg.paths.weights)
         if ckpt is None:
             raise ValueError("checkpoint: expected a trained KeypointNet checkpoint (best.pt "
                              "or a run folder), checkpoint=pretrained for the shipped weights, "
                              "or keypoints=oracle for ground-truth keypoints")
-        source = KeypointPredictor.from_checkpoint(
-            ckpt, device=None if cfg.device == "auto" else cfg.device)
-        obj = get_object(source.object_name, models_root=cfg.models_root)
-        sat = None  # read from the checkpoint by sat_symmetries
-    scene = read_robi_scene(Path(cfg.scene), cfg.sensor.name, require_gt=False)
+    built = build_pipeline({
+        "object": name, "checkpoint": ckpt, "keypoints": kp_node,
+        "detector": cfg.detector, "matching": cfg.matching, "pipeline": cfg.pipeline,
+        "solvers": {"solver": cfg.solver}, "symmetric_fusion": cfg.get("symmetric_fusion"),
+        "models_root": cfg.paths.models_root, "device": str(cfg.device),
+    }, keypoint_source)
+    obj, estimator = built.obj, built.estimator
+    sensor = sensor_spec(cfg.sensor)
+    scene = read_robi_scene(Path(cfg.scene), sensor, require_gt=False)
     if not scene.instances and (cfg.detector.get("name") == "gt" or oracle):
         raise ValueError(
             f"scene {cfg.scene}: no {GT_FILENAME}, so detector=gt / keypoints=oracle have "
@@ -163,18 +195,10 @@ def infer_scene(cfg, out_dir: str | Path) -> InferResult:
         )
     if cfg.views and int(cfg.views) < len(scene.views):
         scene = scene.select_views(int(cfg.views), int(cfg.view_seed))
-    pipeline_cfg = OmegaConf.to_container(cfg.pipeline, resolve=True)
-    estimator = MultiViewPoseEstimator(
-        detector=instantiate(cfg.detector), keypoints=source,
-        matcher=instantiate(cfg.matching), model_points=source.keypoints_3d,
-        solver=make_solver(instantiate(cfg.solver)), class_id=obj.obj_id - 1,
-        config=PipelineConfig(**pipeline_cfg),
-        symmetries=sat_symmetries(obj, None if ckpt is None else str(ckpt),
-                                  str(cfg.get("symmetric_fusion", "auto")), sat=sat),
-    )
     images = [v.load_image() for v in scene.views]
     has_gt = len(scene.instances) > 0
-    context = detection_context(scene, obj, seed=scene.scene_number, load_depth=oracle)
+    context = DetectionContext.from_scene(scene, obj, seed=scene.scene_number,
+                                          load_depth=oracle)
     t0 = time.perf_counter()
     obs = estimator.observe(images, scene.K, scene.T_cam_world, context)
     est = estimator.solve(obs)
@@ -185,10 +209,10 @@ def infer_scene(cfg, out_dir: str | Path) -> InferResult:
     files: list[Path] = []
     poses_json = {
         "scene": str(scene.scene_dir), "object": obj.name, "obj_id": obj.obj_id,
-        "sensor": cfg.sensor.name, "views": scene.view_stems,
+        "sensor": sensor.name, "views": scene.view_stems,
         "checkpoint": None if ckpt is None else str(ckpt),
         "keypoints": keypoints_label(kp_node), "keypoints_config": kp_node or {"name": "network"},
-        "solver": OmegaConf.to_container(cfg.solver, resolve=True), "seconds": seconds,
+        "solver": to_container(cfg.solver), "seconds": seconds,
         "timings_ms": est.timings_ms,
         "objects": [
             {"T_world_obj": o.T_world_obj.tolist(), "score": o.score,

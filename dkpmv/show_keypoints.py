@@ -37,7 +37,7 @@ class ShowKeypointsConfig:
     Attributes:
         object: the object's ``configs/object`` node, or its short name.
         sensor: the ``configs/sensor`` node, or a sensor name (``ensenso``, ``realsense``).
-        checkpoints: what :func:`dkpmv.evaluate.find_checkpoint` resolves: ``pretrained``
+        checkpoints: what :func:`dkpmv.build.find_checkpoint` resolves: ``pretrained``
             (weights/<object>.pt), a training run folder, or a ``.pt`` file. One column each.
         labels: a column title per checkpoint; empty: derived from ``checkpoints``.
         num_crops: rows of the grid (test crops).
@@ -223,12 +223,12 @@ def _scene_dirs(obj, data_root: str, sensor: str, max_scenes: int | None) -> lis
 def _scene_detections(scene_dir: Path, obj, sensor: str) -> list[ShownCrop]:
     """Every ground-truth detection (with an instance id) of one scene's views."""
     from dkpmv.data.robi import read_robi_scene
+    from dkpmv.detection.base import DetectionContext
     from dkpmv.detection.gt import GtDetector
-    from dkpmv.evaluate import detection_context
 
     scene = read_robi_scene(scene_dir, sensor)
     images = [v.load_image() for v in scene.views]
-    context = detection_context(scene, obj, seed=scene.scene_number)
+    context = DetectionContext.from_scene(scene, obj, seed=scene.scene_number)
     row = {int(i): g for g, i in enumerate(np.asarray(context.instance_ids).reshape(-1))}
     out = []
     for v, dets in enumerate(GtDetector().detect(images, context)):
@@ -280,7 +280,7 @@ def collect_test_crops(cfg: ShowKeypointsConfig, obj) -> list[ShownCrop]:
 # ------------------------------------------------------------------ checkpoints
 def load_predictor(obj, checkpoint: str, index: int, device: str):
     """The :class:`dkpmv.models.KeypointPredictor` of ``checkpoints[index]``."""
-    from dkpmv.evaluate import find_checkpoint
+    from dkpmv.build import find_checkpoint
     from dkpmv.models import KeypointPredictor
 
     path = find_checkpoint(obj.name, str(checkpoint), None)

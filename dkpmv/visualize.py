@@ -9,15 +9,14 @@ RGB uint8; outputs are (H, W, 3) RGB uint8.
 
 from __future__ import annotations
 
-import os
 from collections.abc import Sequence
-from pathlib import Path
 
 import cv2
 import numpy as np
 
 from dkpmv.data.crops import rasterize_silhouette
 from dkpmv.geometry.crop import CropWindow
+from dkpmv.io import atomic_write_bytes
 
 __all__ = ["COLORS", "ERROR_BOUNDS_CELLS", "ERROR_COLORS", "LABEL_COLOR", "UNSCORED_COLOR",
            "to_rgb", "silhouette_mask", "draw_pose_contours", "draw_tracks", "error_colors",
@@ -359,12 +358,8 @@ def draw_keypoint_grid(
 
 
 def write_png(path, image_rgb: np.ndarray) -> None:
-    """Write an RGB image as PNG atomically (temp file + rename)."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
+    """Write an RGB image as PNG atomically (:func:`dkpmv.io.atomic_write_bytes`)."""
     ok, buf = cv2.imencode(".png", cv2.cvtColor(np.asarray(image_rgb), cv2.COLOR_RGB2BGR))
     if not ok:
         raise ValueError(f"could not encode PNG for {path}")
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_bytes(buf.tobytes())
-    os.replace(tmp, path)
+    atomic_write_bytes(path, buf.tobytes())

@@ -17,13 +17,13 @@ import hydra  # noqa: E402
 from hydra.core.config_store import ConfigStore  # noqa: E402
 from omegaconf import MISSING, DictConfig, OmegaConf  # noqa: E402
 
+from dkpmv.data.sensors import register_configs as register_sensors  # noqa: E402
 from dkpmv.data.synthetic.config import (  # noqa: E402
     CameraConfig,
     EngineConfig,
     RenderConfig,
     SceneConfig,
 )
-from dkpmv.data.sensors import register_configs as register_sensors  # noqa: E402
 from dkpmv.data.synthetic.engine import DatasetConfig, render_dataset  # noqa: E402
 
 DEFAULT_VIEWS = {"train": 4, "test": 8}

@@ -19,7 +19,6 @@ from integration_helpers import (
 
 from dkpmv.geometry.transforms import invert_transform
 from dkpmv.infer import bop_rows, infer_scene, register_configs
-from dkpmv.models import KeypointPredictor
 from dkpmv.objects import get_object
 from dkpmv.visualize import COLORS
 
@@ -42,13 +41,10 @@ def compose_infer(overrides):
         return compose("infer", overrides=overrides)
 
 
-def _oracle(monkeypatch, scene, **kw):
+def _oracle(scene, **kw):
     gear = get_object("gear")
-    oracle = OracleKeypoints(gear.keypoints(32), gear.mesh.vertices, {scene.scene_number: scene},
-                             **kw)
-    monkeypatch.setattr(KeypointPredictor, "from_checkpoint",
-                        classmethod(lambda cls, path, device=None, batch_size=64: oracle))
-    return oracle
+    return OracleKeypoints(gear.keypoints(32), gear.mesh.vertices, {scene.scene_number: scene},
+                           **kw)
 
 
 def _parse_bop(path: Path) -> list[dict]:
@@ -70,12 +66,11 @@ def _colour_pixels(img_rgb: np.ndarray, colour) -> int:
     return int(np.all(np.abs(img_rgb.astype(int) - np.array(colour)) <= 10, axis=-1).sum())
 
 
-def test_infer_writes_every_file(scene_fixture, tmp_path, monkeypatch):
+def test_infer_writes_every_file(scene_fixture, tmp_path):
     scene_dir, scene, ckpt = scene_fixture
-    _oracle(monkeypatch, scene, noise_px=0.2)
     out = tmp_path / "out"
     res = infer_scene(compose_infer([f"scene={scene_dir}", f"checkpoint={ckpt.parent}",
-                                     "views=4"]), out)
+                                     "views=4"]), out, keypoint_source=_oracle(scene, noise_px=0.2))
     assert res.status == ["correct"] * 3
     poses = json.loads((out / "poses.json").read_text())
     assert poses["object"] == "gear" and poses["obj_id"] == 4 and len(poses["views"]) == 4
@@ -112,11 +107,12 @@ def test_infer_writes_every_file(scene_fixture, tmp_path, monkeypatch):
     assert {p.name for p in res.files} >= {"poses.json", "poses_bop.csv", "tracks.png"}
 
 
-def test_wrong_poses_are_drawn_red(scene_fixture, tmp_path, monkeypatch):
+def test_wrong_poses_are_drawn_red(scene_fixture, tmp_path):
     scene_dir, scene, ckpt = scene_fixture
-    _oracle(monkeypatch, scene, noise_px=0.2, pose_error=pose_error_transform(25.0, 20.0))
+    wrong = _oracle(scene, noise_px=0.2, pose_error=pose_error_transform(25.0, 20.0))
     out = tmp_path / "out"
-    res = infer_scene(compose_infer([f"scene={scene_dir}", f"checkpoint={ckpt}"]), out)
+    res = infer_scene(compose_infer([f"scene={scene_dir}", f"checkpoint={ckpt}"]), out,
+                      keypoint_source=wrong)
     assert res.status == ["wrong"] * 3
     img = cv2.imread(str(out / "overlay_view_0.png"))[..., ::-1]
     assert _colour_pixels(img, COLORS["wrong"]) > 50

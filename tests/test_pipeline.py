@@ -295,7 +295,7 @@ def test_end_to_end_rendered_scene_tiny_model(tmp_path):
     from dkpmv.data.robi import list_robi_scenes, read_robi_scene
     from dkpmv.data.synthetic.config import EngineConfig
     from dkpmv.data.synthetic.engine import DatasetConfig, render_dataset
-    from dkpmv.evaluate import detection_context
+    from dkpmv.detection.base import DetectionContext
     from dkpmv.models import KeypointPredictor
 
     engine = EngineConfig(sensor="ensenso", views=4)
@@ -313,7 +313,8 @@ def test_end_to_end_rendered_scene_tiny_model(tmp_path):
         GtDetector(), predictor, MultiViewMatcher(), predictor.keypoints_3d,
         make_solver("dkpmv"), class_id=obj.obj_id - 1)
     images = [v.load_image() for v in scene.views]
-    obs = est.observe(images, scene.K, scene.T_cam_world, detection_context(scene, obj, 0))
+    context = DetectionContext.from_scene(scene, obj, 0)
+    obs = est.observe(images, scene.K, scene.T_cam_world, context)
     n_det = [len(d) for d in obs.detections]
     assert sum(n_det) > 0  # mask boxes of the rendered instances
     for vk, n in zip(obs.keypoints, n_det):

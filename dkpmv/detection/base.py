@@ -60,6 +60,7 @@ class DetectionContext:
         visibility: (G, V) visibility fractions, NaN = unknown.
         model_vertices: (P, 3) mesh vertices (object frame, mm) for projected boxes.
         seed: per-scene seed, combined with the detector's own, for simulated noise.
+        extra: source-specific extras (``depths``: per view (H, W) mm or None).
     """
 
     class_id: int = 0
@@ -73,6 +74,40 @@ class DetectionContext:
     model_vertices: np.ndarray | None = None
     seed: int = 0
     extra: dict = field(default_factory=dict)
+
+    @classmethod
+    def from_scene(cls, scene, obj, seed: int = 0, load_depth: bool = False
+                   ) -> DetectionContext:
+        """The ground truth of a (view-selected) ``dkpmv.data.robi.RobiScene`` of object
+        ``obj`` (an ``ObjectModel``): the one builder of a scene's context (simulated
+        detectors, the keypoint oracle, the evaluation).
+
+        The rule: ``masks`` is the per-view list (None where a view has no mask) when any
+        view has an instance mask, else None (projected boxes); ``visibility`` is always
+        (G, V), NaN where a view's file gives no score (G may be 0); ``model_vertices`` are
+        the object's mesh vertices (mm). ``load_depth`` puts the views' depth images (mm,
+        None where a view has none) in ``extra["depths"]`` (the oracle's occlusion test).
+        """
+        ids = np.array([inst.instance_id for inst in scene.instances], dtype=np.int64)
+        masks = [v.load_mask() for v in scene.views]
+        visibility = np.full((len(ids), len(scene.views)), np.nan)
+        for v, view in enumerate(scene.views):
+            for g, i in enumerate(ids.tolist()):
+                if i in view.visibility:
+                    visibility[g, v] = float(view.visibility[i])
+        extra = {"depths": [v.load_depth() for v in scene.views]} if load_depth else {}
+        return cls(
+            class_id=int(obj.obj_id) - 1,
+            K=scene.K,
+            T_cam_world=scene.T_cam_world,
+            T_world_obj=scene.T_world_obj,
+            instance_ids=ids,
+            masks=masks if any(m is not None for m in masks) else None,
+            visibility=visibility,
+            model_vertices=np.asarray(obj.mesh.vertices, dtype=np.float64),
+            seed=int(seed),
+            extra=extra,
+        )
 
 
 @runtime_checkable

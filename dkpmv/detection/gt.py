@@ -15,7 +15,7 @@ import numpy as np
 from dkpmv.data.boxes import boxes_from_mask, boxes_from_projection, clip_boxes
 from dkpmv.detection.base import Detection, DetectionContext
 
-__all__ = ["GtDetectorConfig", "GtDetector", "SOURCES", "context_from_robi_scene"]
+__all__ = ["GtDetectorConfig", "GtDetector", "SOURCES"]
 
 SOURCES = ("auto", "mask", "projection")
 
@@ -171,35 +171,3 @@ class GtDetector:
                 )
         order = np.argsort([-d.score for d in dets], kind="stable")
         return [dets[i] for i in order]
-
-
-def context_from_robi_scene(
-    scene,
-    class_id: int,
-    model_vertices: np.ndarray | None = None,
-    seed: int = 0,
-    load_masks: bool = True,
-) -> DetectionContext:
-    """A :class:`DetectionContext` holding a ``dkpmv.data.robi.RobiScene``'s ground truth.
-
-    Args:
-        scene: the (view-selected) RobiScene.
-        class_id: BOP obj_id - 1 of its object.
-        model_vertices: (P, 3) mesh vertices for projected boxes (views without masks).
-        seed: per-scene seed (e.g. the scene number) for simulated detector noise.
-        load_masks: read the views' instance masks where they exist (DKPMV extension; the
-            mask value is the instance id).
-    """
-    ids = np.array([i.instance_id for i in scene.instances], dtype=np.int64)
-    masks = [v.load_mask() for v in scene.views] if load_masks else None
-    return DetectionContext(
-        class_id=int(class_id),
-        K=scene.K,
-        T_cam_world=scene.T_cam_world,
-        T_world_obj=scene.T_world_obj if len(ids) else np.zeros((0, 4, 4)),
-        instance_ids=ids,
-        masks=masks,
-        visibility=np.stack([scene.visibility(i) for i in ids]) if len(ids) else None,
-        model_vertices=model_vertices,
-        seed=int(seed),
-    )

@@ -24,7 +24,7 @@ from tqdm import tqdm
 
 from dkpmv.data.boxes import boxes_from_mask
 from dkpmv.data.robi import list_synthetic_frames, read_synthetic_frame
-from dkpmv.eval.tables import atomic_write_text
+from dkpmv.io import atomic_write_text
 from dkpmv.objects import OBJECT_NAMES, resolve_name
 
 __all__ = ["YoloExportConfig", "YoloExportSummary", "export_yolo_dataset", "yolo_label_lines"]

@@ -10,7 +10,7 @@ else the shipped weights of that architecture; without either the row says "no c
 — nothing is trained here).
 
 Every (rung, sensor, views) cell is evaluated per object with
-:func:`dkpmv.evaluate.evaluate` on configs composed like the ablation runner's
+:func:`dkpmv.eval.runner.evaluate` on configs composed like the ablation runner's
 (:func:`dkpmv.ablation.compose_config`), detector=gt, every solver on the same tracks, into
 ``<out>/runs/<rung>/<sensor>_<V>views/<object>/`` (skipped when that folder already holds
 the tables of the same overrides). The cells are ``rungs x sensors x views`` plus
@@ -35,7 +35,9 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
-from dkpmv.eval.tables import ALL_ROW, atomic_write_text
+from dkpmv.eval.tables import ALL_ROW
+from dkpmv.io import atomic_write_text
+from dkpmv.paths import PathsConfig
 
 log = logging.getLogger(__name__)
 
@@ -112,6 +114,8 @@ class LadderConfig:
         extra_eval: overrides added to every evaluation (data roots, device ...).
         out_dir: the ladder's folder (stable, so a rerun skips finished cells).
         reevaluate: evaluate again even where a cell's tables exist.
+        paths: the ``configs/paths`` node (``checkpoints_dir`` and ``out_dir`` default
+            under ``paths.outputs_root``).
     """
 
     objects: list[str] | None = None
@@ -122,11 +126,12 @@ class LadderConfig:
     extra_rows: list[LadderRowConfig] = field(default_factory=list)
     rung_specs: dict[str, RungSpec] = field(default_factory=dict)
     solvers: list[str] | None = None
-    checkpoints_dir: str = "outputs/train"
+    checkpoints_dir: str = "${paths.outputs_root}/train"
     workers: int = 1
     extra_eval: list[str] = field(default_factory=list)
-    out_dir: str = "outputs/ladder"
+    out_dir: str = "${paths.outputs_root}/ladder"
     reevaluate: bool = False
+    paths: PathsConfig = field(default_factory=PathsConfig)
 
 
 def register_configs() -> None:
@@ -292,7 +297,7 @@ def _read_cell(eval_dir: Path, object_name: str) -> tuple[dict[str, dict[str, fl
 
 def _evaluate_cell(overrides: list[str], eval_dir: Path, reevaluate: bool) -> None:
     from dkpmv.ablation import compose_config
-    from dkpmv.evaluate import evaluate
+    from dkpmv.eval.runner import evaluate
 
     stamp = eval_dir / "ladder_cell.json"
     if (not reevaluate and (eval_dir / "solvers.json").is_file() and stamp.is_file()

@@ -12,33 +12,16 @@ import io
 import json
 import math
 import os
-import tempfile
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from dkpmv.eval.protocol import DEFAULT_CRITERIA, RecallAccumulator
+from dkpmv.io import atomic_write_text
 
-__all__ = ["ResultTable", "atomic_write_text", "table_from_accumulator", "ALL_ROW"]
+__all__ = ["ResultTable", "table_from_accumulator", "ALL_ROW"]
 
 ALL_ROW = "ALL"
-
-
-def atomic_write_text(path: str | os.PathLike, text: str) -> Path:
-    """Write ``text`` to ``path`` atomically (temp file in the same folder + os.replace)."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8", newline="") as f:
-            f.write(text)
-        os.chmod(tmp, 0o644)  # mkstemp's 0600 would make results unreadable to others
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-    return path
 
 
 def _nanmean(values: Sequence[float]) -> float:

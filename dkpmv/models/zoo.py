@@ -213,7 +213,7 @@ def update_detector_manifest(object_name: str, provenance: dict[str, Any],
 
 def _write_section(root: Path, key: str, entries: dict[str, Any]) -> Path:
     """Replace one top-level section of the manifest, keeping the others."""
-    from dkpmv.eval.tables import atomic_write_text
+    from dkpmv.io import atomic_write_text
 
     root.mkdir(parents=True, exist_ok=True)
     path = root / MANIFEST_NAME

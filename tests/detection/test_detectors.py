@@ -154,27 +154,29 @@ def test_yolo_adapter_requires_weights_file(tmp_path):
         YoloDetector(YoloDetectorConfig(weights=str(tmp_path / "missing.pt")))
 
 
-def test_context_from_robi_scene_duck_typed():
+def test_context_from_scene_one_rule_for_masks_and_visibility():
+    """DetectionContext.from_scene: masks when any view has one (per-view None kept),
+    visibility (G, V) with NaN where a view gives none, the object's class and vertices."""
     from types import SimpleNamespace
 
-    from dkpmv.detection.gt import context_from_robi_scene
-
     masks = two_view_masks()
-    views = [SimpleNamespace(load_mask=lambda m=m: m) for m in masks]
-    vis = {3: np.array([0.9, 0.2]), 5: np.array([np.nan, 0.8])}
+    vis = [{3: 0.9}, {3: 0.2, 5: 0.8}]
     scene = SimpleNamespace(
         instances=[SimpleNamespace(instance_id=3), SimpleNamespace(instance_id=5)],
-        views=views,
-        K=np.zeros((2, 3, 3)),
-        T_cam_world=np.zeros((2, 4, 4)),
-        T_world_obj=np.zeros((2, 4, 4)),
-        visibility=lambda i: vis[i],
-    )
-    ctx = context_from_robi_scene(scene, class_id=3, seed=7)
+        views=[SimpleNamespace(load_mask=lambda m=m: m, visibility=v)
+               for m, v in zip(masks, vis)],
+        K=np.zeros((2, 3, 3)), T_cam_world=np.zeros((2, 4, 4)), T_world_obj=np.zeros((2, 4, 4)))
+    obj = SimpleNamespace(obj_id=4, mesh=SimpleNamespace(vertices=np.ones((5, 3))))
+    ctx = DetectionContext.from_scene(scene, obj, seed=7)
     assert ctx.instance_ids.tolist() == [3, 5] and ctx.seed == 7 and ctx.class_id == 3
     assert ctx.visibility.shape == (2, 2) and np.isnan(ctx.visibility[1, 0])
+    assert ctx.model_vertices.shape == (5, 3) and ctx.extra == {}
     dets = GtDetector().detect([np.zeros((60, 80))] * 2, ctx)
     assert [sorted(d.gt_instance_id for d in v) for v in dets] == [[3, 5], [5]]
+    no_masks = SimpleNamespace(**{**vars(scene), "instances": [], "views": [
+        SimpleNamespace(load_mask=lambda: None, visibility={}) for _ in range(2)]})
+    empty = DetectionContext.from_scene(no_masks, obj)
+    assert empty.masks is None and empty.visibility.shape == (0, 2)
 
 
 class _Arr:

@@ -10,7 +10,7 @@ import pytest
 import torch
 from integration_helpers import tiny_model_config
 
-from dkpmv.evaluate import find_checkpoint, is_pretrained_path
+from dkpmv.build import find_checkpoint, is_pretrained_path
 from dkpmv.models import KeypointNetSAT, KeypointPredictor, load_checkpoint
 from dkpmv.models.checkpoint import model_checkpoint_entries
 from dkpmv.models.zoo import (

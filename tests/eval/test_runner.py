@@ -1,9 +1,10 @@
-"""ROBI-protocol evaluation (dkpmv.evaluate) on fixtures in the exact ROBI test layout.
+"""ROBI-protocol evaluation (dkpmv.eval.runner, .report) on fixtures in the ROBI test layout.
 
 - With a random-init tiny checkpoint: the whole run (Hydra compose of configs/eval_robi.yaml,
   reading the layout, network, matching, every solver, tables, TensorBoard) is well-formed.
-- With the oracle keypoint source patched in: a correct pipeline scores 100 %, a
-  consistently wrong one 0 %, and the visibility rule decides the denominator.
+- With an oracle keypoint source injected (``evaluate(..., keypoint_source=)``): a correct
+  pipeline scores 100 %, a consistently wrong one 0 %, and the visibility rule decides the
+  denominator.
 """
 
 from __future__ import annotations
@@ -23,17 +24,19 @@ from integration_helpers import (
     write_tiny_checkpoint,
 )
 
-import dkpmv.evaluate as ev
-from dkpmv.models import KeypointPredictor
+from dkpmv.build import build_pipeline
+from dkpmv.eval import runner as ev
+from dkpmv.eval.config import register_configs
+from dkpmv.eval.report import summarize
 from dkpmv.objects import OBJECT_NAMES, get_object
 
-CONFIGS = Path(__file__).resolve().parents[1] / "configs"
+CONFIGS = Path(__file__).resolve().parents[2] / "configs"
 METRICS = ("add", "rt_5_10", "rt_2_3")
 N_KP = 32
 
 
 def compose_eval(overrides: list[str]):
-    ev.register_configs()
+    register_configs()
     with initialize_config_dir(config_dir=str(CONFIGS), version_base="1.3"):
         return compose("eval_robi", overrides=overrides)
 
@@ -52,17 +55,15 @@ def robi_fixture(tmp_path_factory):
     return root, scenes, ckpt
 
 
-@pytest.fixture
-def fresh_cache(monkeypatch):
-    monkeypatch.setattr(ev, "_ESTIMATORS", {})
-
-
-def _use_oracle(monkeypatch, scenes, **kw) -> OracleKeypoints:
+def _oracle(scenes, **kw) -> OracleKeypoints:
     gear = get_object("gear")
-    oracle = OracleKeypoints(gear.keypoints(N_KP), gear.mesh.vertices, scenes, **kw)
-    monkeypatch.setattr(KeypointPredictor, "from_checkpoint",
-                        classmethod(lambda cls, path, device=None, batch_size=64: oracle))
-    return oracle
+    return OracleKeypoints(gear.keypoints(N_KP), gear.mesh.vertices, scenes, **kw)
+
+
+def _built(cfg, keypoint_source=None):
+    """The pipeline the run builds for its (one) object's jobs."""
+    plan = ev.plan_jobs(cfg)
+    return build_pipeline(plan.jobs[0].build, keypoint_source)
 
 
 def _base(root, ckpt, out_solvers="[dkpmv,pnp_fusion]") -> list[str]:
@@ -88,7 +89,7 @@ def _check_table_files(out: Path, stem: str, solvers=None) -> dict:
     return data
 
 
-def test_tiny_checkpoint_run_writes_well_formed_tables(robi_fixture, tmp_path, fresh_cache):
+def test_tiny_checkpoint_run_writes_well_formed_tables(robi_fixture, tmp_path):
     root, _, ckpt = robi_fixture
     cfg = compose_eval(_base(root, ckpt))
     report = ev.evaluate(cfg, tmp_path / "out")
@@ -114,14 +115,13 @@ def test_tiny_checkpoint_run_writes_well_formed_tables(robi_fixture, tmp_path, f
         assert set(rec["solvers"]) == {"dkpmv", "pnp_fusion"}
     assert json.loads((out / "config.json").read_text())["views"] == 4
     assert any((out / "tb").glob("events.out.tfevents.*"))
-    assert "ALL" in ev.summarize(report)
+    assert "ALL" in summarize(report)
 
 
-def test_oracle_pipeline_scores_100_and_wrong_poses_0(robi_fixture, tmp_path, monkeypatch,
-                                                      fresh_cache):
+def test_oracle_pipeline_scores_100_and_wrong_poses_0(robi_fixture, tmp_path):
     root, scenes, ckpt = robi_fixture
-    _use_oracle(monkeypatch, scenes, noise_px=0.2, seed=0)
-    report = ev.evaluate(compose_eval(_base(root, ckpt)), tmp_path / "good")
+    report = ev.evaluate(compose_eval(_base(root, ckpt)), tmp_path / "good",
+                         keypoint_source=_oracle(scenes, noise_px=0.2, seed=0))
     for s in ("dkpmv", "pnp_fusion"):
         row = report.tables[s].rows["gear"]
         assert row["add"] == 100.0 and row["rt_5_10"] == 100.0, (s, row)
@@ -133,49 +133,45 @@ def test_oracle_pipeline_scores_100_and_wrong_poses_0(robi_fixture, tmp_path, mo
     assert rec["Scene_1"].results["dkpmv"].n_estimates == 4
     assert rec["Scene_2"].results["dkpmv"].n_valid == 3
 
-    monkeypatch.setattr(ev, "_ESTIMATORS", {})
-    _use_oracle(monkeypatch, scenes, noise_px=0.2, seed=0,
-                pose_error=pose_error_transform(25.0, 20.0))
-    bad = ev.evaluate(compose_eval(_base(root, ckpt)), tmp_path / "bad")
+    wrong = _oracle(scenes, noise_px=0.2, seed=0, pose_error=pose_error_transform(25.0, 20.0))
+    bad = ev.evaluate(compose_eval(_base(root, ckpt)), tmp_path / "bad", keypoint_source=wrong)
     for s in ("dkpmv", "pnp_fusion"):
         row = bad.tables[s].rows["gear"]
         assert all(row[m] == 0.0 for m in METRICS), (s, row)
         assert row["match_p"] == 100.0  # the tracks are right, only the poses are wrong
 
 
-def test_visibility_rule_is_configurable(robi_fixture, tmp_path, monkeypatch, fresh_cache):
+def test_visibility_rule_is_configurable(robi_fixture, tmp_path):
     root, scenes, ckpt = robi_fixture
-    _use_oracle(monkeypatch, scenes, noise_px=0.2)
     cfg = compose_eval(_base(root, ckpt, "[dkpmv]") + ["protocol.visibility_threshold=0.4"])
-    report = ev.evaluate(cfg, tmp_path / "out")
+    report = ev.evaluate(cfg, tmp_path / "out", keypoint_source=_oracle(scenes, noise_px=0.2))
     assert report.tables["dkpmv"].meta["n_valid"] == {"gear": 7}
     assert report.tables["dkpmv"].rows["gear"]["add"] == 100.0
 
 
-def test_every_object_with_a_checkpoint_and_shards(robi_fixture, tmp_path, monkeypatch,
-                                                   fresh_cache):
+def test_every_object_with_a_checkpoint_and_shards(robi_fixture, tmp_path):
     """object=null evaluates the objects that have <checkpoints_dir>/<obj>/*/best.pt; the
     others are skipped (named in the meta). shard/num_shards split the scenes."""
     root, scenes, _ = robi_fixture
-    _use_oracle(monkeypatch, scenes, noise_px=0.2)
+    oracle = _oracle(scenes, noise_px=0.2)
     common = [f"data.robi_root={root}", f"checkpoints_dir={root / 'train'}", "workers=1",
               "solvers=[dkpmv]", "views=4"]
-    report = ev.evaluate(compose_eval(common), tmp_path / "all")
+    report = ev.evaluate(compose_eval(common), tmp_path / "all", keypoint_source=oracle)
     table = report.tables["dkpmv"]
     # every object keeps its row; the skipped ones are empty and the ALL row is gear's
     assert list(table.rows) == list(OBJECT_NAMES)
     assert all(np.isnan(v) for v in table.rows["zigzag"].values())
     assert table.all_row()["add"] == table.rows["gear"]["add"]
-    assert "Not evaluated: zigzag: no trained run" in ev.summarize(report)
+    assert "Not evaluated: zigzag: no trained run" in summarize(report)
     assert set(table.meta["skipped"]) == {"tube_fitting", "chrome_screw", "eye_bolt", "zigzag",
                                           "din_connector", "dsub_connector"}
     shards = [ev.evaluate(compose_eval(common + [f"shard={i}", "num_shards=2"]),
-                          tmp_path / f"shard{i}") for i in range(2)]
+                          tmp_path / f"shard{i}", keypoint_source=oracle) for i in range(2)]
     assert [len(r.records) for r in shards] == [1, 1]
     assert {Path(r.records[0].scene_dir).name for r in shards} == {"Scene_1", "Scene_2"}
 
 
-def test_errors_name_the_problem(robi_fixture, tmp_path, fresh_cache):
+def test_errors_name_the_problem(robi_fixture, tmp_path):
     root, _, ckpt = robi_fixture
     with pytest.raises(FileNotFoundError, match="checkpoint"):
         ev.evaluate(compose_eval(_base(root, tmp_path / "missing.pt")), tmp_path / "a")
@@ -191,15 +187,16 @@ def test_errors_name_the_problem(robi_fixture, tmp_path, fresh_cache):
                                   f"checkpoints_dir={tmp_path / 'none'}"]), tmp_path / "d")
 
 
-def test_solvers_come_from_the_solver_configs(robi_fixture, tmp_path, monkeypatch, fresh_cache):
+def test_solvers_come_from_the_solver_configs(robi_fixture, tmp_path):
     """``solvers`` picks configs/solver nodes; their overrides reach the solver objects."""
     root, scenes, ckpt = robi_fixture
-    _use_oracle(monkeypatch, scenes, noise_px=0.2)
+    oracle = _oracle(scenes, noise_px=0.2)
     cfg = compose_eval(_base(root, ckpt, "[dkpmv,dkpmv_fast]")
                        + ["solver_configs.dkpmv.config.tau1_px=6.5",
                           "+solver@solver_configs.dkpmv_fast=dkpmv_fast"])
-    report = ev.evaluate(cfg, tmp_path / "out")
-    (_, _, solvers, _), = ev._ESTIMATORS.values()
+    report = ev.evaluate(cfg, tmp_path / "out", keypoint_source=oracle)
+    solvers = _built(cfg, oracle).solvers
+    assert list(solvers) == ["dkpmv", "dkpmv_fast"]
     assert solvers["dkpmv"].config.tau1_px == 6.5
     assert list(report.solver_table.rows) == ["dkpmv", "dkpmv_fast"]
     assert report.tables["dkpmv_fast"].rows["gear"]["add"] == 100.0
@@ -207,7 +204,7 @@ def test_solvers_come_from_the_solver_configs(robi_fixture, tmp_path, monkeypatc
         ev.evaluate(compose_eval(_base(root, ckpt, "[dkpmv,nope]")), tmp_path / "bad")
 
 
-def test_symmetric_fusion_in_the_evaluation(robi_fixture, tmp_path, monkeypatch, fresh_cache):
+def test_symmetric_fusion_in_the_evaluation(robi_fixture, tmp_path):
     """Perfect SAT keypoints: symmetric_fusion=true gives the solvers the symmetry group and
     every pose is found; false scores lower; auto follows the checkpoint (this one has no
     SAT flag: off); the mode is in the meta."""
@@ -216,27 +213,23 @@ def test_symmetric_fusion_in_the_evaluation(robi_fixture, tmp_path, monkeypatch,
     root, scenes, ckpt = robi_fixture
     gear = get_object("gear")
     oracle = SatOracle(gear, gear.keypoints(64), gear.mesh.vertices, scenes, noise_px=0.5)
-    monkeypatch.setattr(KeypointPredictor, "from_checkpoint",
-                        classmethod(lambda cls, path, device=None, batch_size=64: oracle))
     res = {}
-    for mode in ("false", "true", "auto"):
-        monkeypatch.setattr(ev, "_ESTIMATORS", {})
-        cfg = compose_eval(_base(root, ckpt, "[dkpmv]") + [f"symmetric_fusion={mode}"])
-        report = ev.evaluate(cfg, tmp_path / mode)
-        (_, estimator, _, _), = ev._ESTIMATORS.values()
-        assert (getattr(estimator, "symmetries", None) is not None) == (mode == "true")
+    for mode, value in (("false", "false"), ("true", "true"), ("auto", "null")):
+        cfg = compose_eval(_base(root, ckpt, "[dkpmv]") + [f"symmetric_fusion={value}"])
+        report = ev.evaluate(cfg, tmp_path / mode, keypoint_source=oracle)
+        estimator = _built(cfg, oracle).estimator
+        assert (estimator.symmetries is not None) == (mode == "true")
         assert report.tables["dkpmv"].meta["symmetric_fusion"] == mode
         res[mode] = report.tables["dkpmv"].rows["gear"]
+    assert compose_eval(_base(root, ckpt)).symmetric_fusion is None  # auto by default
     assert all(res["true"][m] == 100.0 for m in METRICS)
     assert res["false"]["rt_2_3"] < 100.0
     assert all(res["auto"][m] == res["false"][m] for m in METRICS)
-    with pytest.raises(ValueError, match="symmetric_fusion"):
-        ev.evaluate(compose_eval(_base(root, ckpt, "[dkpmv]") + ["symmetric_fusion=maybe"]),
-                    tmp_path / "bad")
+    with pytest.raises(Exception, match="symmetric_fusion"):  # a bool or null, typed
+        compose_eval(_base(root, ckpt, "[dkpmv]") + ["symmetric_fusion=maybe"])
 
 
-def test_oracle_keypoints_evaluate_every_object_without_a_checkpoint(robi_fixture, tmp_path,
-                                                                      fresh_cache):
+def test_oracle_keypoints_evaluate_every_object_without_a_checkpoint(robi_fixture, tmp_path):
     """keypoints=oracle needs no checkpoint (object=null: every object with scenes), scores
     100 % on exact keypoints, names the source in the title, and reports estimates per
     valid GT; a typo in the oracle's options fails at composition."""
@@ -262,7 +255,7 @@ def test_oracle_keypoints_evaluate_every_object_without_a_checkpoint(robi_fixtur
     # 7 instances estimated (one of them not a valid GT) over 6 valid ones
     assert row["est_per_gt"] == pytest.approx(7 / 6)
     assert "| est/GT |" in table.to_markdown() and "| 1.17 |" in table.to_markdown()
-    (_, estimator, _, _), = ev._ESTIMATORS.values()
+    estimator = _built(cfg).estimator
     assert estimator.symmetries is not None  # gear is symmetric, the oracle labels with SAT
     assert estimator.keypoint_source.object_name == "gear"
     with pytest.raises(Exception, match="sigma"):
@@ -270,7 +263,7 @@ def test_oracle_keypoints_evaluate_every_object_without_a_checkpoint(robi_fixtur
 
 
 @pytest.mark.slow
-def test_multiprocess_workers_match_in_process(robi_fixture, tmp_path, fresh_cache):
+def test_multiprocess_workers_match_in_process(robi_fixture, tmp_path):
     """workers=2 (spawned processes) gives the same records as workers=1."""
     root, _, ckpt = robi_fixture
     one = ev.evaluate(compose_eval(_base(root, ckpt, "[dkpmv]")), tmp_path / "one")
@@ -306,3 +299,29 @@ def test_eval_robi_script_every_object_and_multirun(robi_fixture, tmp_path):
     for sub in ("ensenso_3views_0", "ensenso_4views_1"):
         data = json.loads((tmp_path / "sweep" / sub / "solvers.json").read_text())
         assert data["meta"]["views"] == int(sub.split("_")[1][0])
+
+
+def test_sensor_override_reaches_the_jobs_and_the_reader(robi_fixture, tmp_path):
+    """``sensor.cx=...`` is in every job's SensorSpec, and a scene read with it (views
+    without ``cam_K``, as real ROBI ships them) has that principal point."""
+    import shutil
+
+    from dkpmv.data.robi import read_robi_scene
+
+    root, _, ckpt = robi_fixture
+    plan = ev.plan_jobs(compose_eval(_base(root, ckpt) + ["sensor.cx=400.25"]))
+    assert {j.sensor.cx for j in plan.jobs} == {400.25}
+    scene_dir = Path(shutil.copytree(plan.jobs[0].scene_dir, tmp_path / "Gear" / "Scene_1"))
+    for f in (scene_dir / "Ensenso" / "Stereo").glob("*.json"):
+        lines = f.read_text().splitlines()
+        head = json.loads(lines[0])
+        head.pop("cam_K", None)
+        f.write_text("\n".join([json.dumps(head), *lines[1:]]) + "\n")
+    scene = read_robi_scene(scene_dir, plan.jobs[0].sensor)
+    assert np.all(scene.K[:, 0, 2] == 400.25)
+
+
+def test_retired_models_root_key_names_the_new_one(robi_fixture):
+    root, _, ckpt = robi_fixture
+    with pytest.raises(ValueError, match="paths.models_root"):
+        ev.plan_jobs(compose_eval(_base(root, ckpt) + ["data.models_root=/x"]))
