@@ -9,6 +9,10 @@ so baselines are compared on identical inputs.
 
 Frames and units: world mm, ``T_cam_world`` (V, 4, 4) world -> camera, ``K`` (V, 3, 3),
 image pixels with integer pixel centres.
+
+Length (~530 lines): one class and its result types; about a third is the documentation
+of :class:`PipelineConfig`'s scoring, deduplication and relabelling rules, which the
+estimator's methods implement. Construction from configs is :mod:`dkpmv.build`.
 """
 
 from __future__ import annotations

@@ -17,12 +17,71 @@ from typing import Any
 import numpy as np
 
 from dkpmv.build import is_pretrained_path
-from dkpmv.eval.protocol import DEFAULT_CRITERIA, RecallAccumulator
+from dkpmv.eval.keypoint_error import keypoint_error_summary
+from dkpmv.eval.protocol import DEFAULT_CRITERIA, RecallAccumulator, SceneResult
 from dkpmv.eval.tables import ResultTable, table_from_accumulator
 from dkpmv.io import atomic_write_text
 
-__all__ = ["EvalReport", "TABLE_DECIMALS", "build_tables", "write_tensorboard",
+__all__ = ["SceneRecord", "EvalReport", "TABLE_DECIMALS", "build_tables", "write_tensorboard",
            "write_report", "summarize"]
+
+
+@dataclass
+class SceneRecord:
+    """What one scene contributed.
+
+    Fields:
+        object_name, scene_dir, view_stems: which scene and views.
+        results: solver -> :class:`SceneResult` (per-criterion correct counts, matches).
+        poses: solver -> (E, 4, 4) estimated T_world_obj; scores: solver -> (E,).
+        timings_ms: {"detection", "keypoints", "matching"} plus "solver/<name>", ms.
+        matching: matching precision/recall against the detector's ground-truth ids
+            (None when the detector gives none).
+        n_detections: per view.
+        detection: the scene's :class:`dkpmv.eval.detection_metrics.DetectionAccumulator`
+            (None without ground truth).
+        keypoint_errors: (E,) symmetry-aware image errors (px) of the keypoints of the
+            detections with a ground-truth instance (:mod:`dkpmv.eval.keypoint_error`;
+            None when the detector gives no ids). Not written to ``scenes.json``.
+    """
+
+    object_name: str
+    scene_dir: str
+    view_stems: list[str]
+    results: dict[str, SceneResult]
+    poses: dict[str, np.ndarray]
+    scores: dict[str, np.ndarray]
+    timings_ms: dict[str, float]
+    matching: dict[str, float] | None
+    n_detections: list[int]
+    keypoint_errors: np.ndarray | None = None
+    detection: Any = None
+
+    def to_json(self) -> dict:
+        return {
+            "object": self.object_name,
+            "scene": self.scene_dir,
+            "views": self.view_stems,
+            "n_detections": self.n_detections,
+            "timings_ms": self.timings_ms,
+            "matching": self.matching,
+            "keypoint_error_px": (None if self.keypoint_errors is None
+                                  else keypoint_error_summary(self.keypoint_errors)),
+            "detection": (None if self.detection is None
+                          else self.detection.summary().scalars()),
+            "solvers": {
+                s: {
+                    "n_gt": r.n_gt,
+                    "n_valid": r.n_valid,
+                    "n_estimates": r.n_estimates,
+                    "correct": r.correct,
+                    "T_world_obj": self.poses[s].tolist(),
+                    "scores": self.scores[s].tolist(),
+                }
+                for s, r in self.results.items()
+            },
+        }
+
 
 
 @dataclass
@@ -32,13 +91,13 @@ class EvalReport:
     Fields:
         tables: solver -> objects x metrics :class:`ResultTable` (recall %).
         solver_table: solvers x metrics (ALL row of each), the Table V shape.
-        records: per-scene :class:`dkpmv.eval.runner.SceneRecord`.
+        records: per-scene :class:`SceneRecord`.
         out_dir: where the files are. data_source: "robi" or "synthetic".
     """
 
     tables: dict[str, ResultTable]
     solver_table: ResultTable
-    records: list[Any] = field(default_factory=list)
+    records: list[SceneRecord] = field(default_factory=list)
     out_dir: Path | None = None
     data_source: str = ""
 
@@ -77,7 +136,7 @@ TABLE_DECIMALS = {"est_per_gt": 2, "kp_err": 2, "ms_det_view": 1, "s_net": 2, "s
                   "s_solver": 2}
 
 
-def build_tables(records: Sequence[Any], solvers: Sequence[str], objects: Sequence[str],
+def build_tables(records: Sequence[SceneRecord], solvers: Sequence[str], objects: Sequence[str],
                  meta: dict) -> tuple[dict[str, ResultTable], ResultTable]:
     """Per-solver objects x metrics tables and the solvers x metrics comparison.
 
@@ -148,7 +207,7 @@ def write_tensorboard(out_dir: Path, tables: dict[str, ResultTable], solver_tabl
 
 
 
-def write_report(out: Path, records: Sequence[Any], solvers: Sequence[str],
+def write_report(out: Path, records: Sequence[SceneRecord], solvers: Sequence[str],
                  objects: Sequence[str], meta: dict, config: dict, data_source: str
                  ) -> EvalReport:
     """Write ``results_<solver>.{md,json,csv}``, ``solvers.{md,json,csv}``,

@@ -29,7 +29,6 @@ import time
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 
@@ -43,20 +42,19 @@ from dkpmv.build import (
     keypoints_label,
 )
 from dkpmv.data.sensors import SensorSpec, sensor_spec
-from dkpmv.eval.keypoint_error import keypoint_error_summary, symmetric_keypoint_errors
+from dkpmv.eval.keypoint_error import symmetric_keypoint_errors
 from dkpmv.eval.protocol import (
     DEFAULT_CRITERIA,
     EvalObject,
-    SceneResult,
     evaluate_scene,
     valid_gt_mask,
 )
-from dkpmv.eval.report import EvalReport, write_report
+from dkpmv.eval.report import EvalReport, SceneRecord, write_report
 from dkpmv.io import to_container
 
 log = logging.getLogger(__name__)
 
-__all__ = ["EvalJob", "SceneRecord", "resolve_test_root", "plan_jobs", "evaluate_scene_job",
+__all__ = ["EvalJob", "resolve_test_root", "plan_jobs", "evaluate_scene_job",
            "run_jobs", "evaluate", "EvalPlan"]
 
 
@@ -90,64 +88,6 @@ class EvalJob:
     @property
     def keypoints(self) -> dict | None:
         return self.build.get("keypoints")
-
-
-@dataclass
-class SceneRecord:
-    """What one scene contributed.
-
-    Fields:
-        object_name, scene_dir, view_stems: which scene and views.
-        results: solver -> :class:`SceneResult` (per-criterion correct counts, matches).
-        poses: solver -> (E, 4, 4) estimated T_world_obj; scores: solver -> (E,).
-        timings_ms: {"detection", "keypoints", "matching"} plus "solver/<name>", ms.
-        matching: matching precision/recall against the detector's ground-truth ids
-            (None when the detector gives none).
-        n_detections: per view.
-        detection: the scene's :class:`dkpmv.eval.detection_metrics.DetectionAccumulator`
-            (None without ground truth).
-        keypoint_errors: (E,) symmetry-aware image errors (px) of the keypoints of the
-            detections with a ground-truth instance (:mod:`dkpmv.eval.keypoint_error`;
-            None when the detector gives no ids). Not written to ``scenes.json``.
-    """
-
-    object_name: str
-    scene_dir: str
-    view_stems: list[str]
-    results: dict[str, SceneResult]
-    poses: dict[str, np.ndarray]
-    scores: dict[str, np.ndarray]
-    timings_ms: dict[str, float]
-    matching: dict[str, float] | None
-    n_detections: list[int]
-    keypoint_errors: np.ndarray | None = None
-    detection: Any = None
-
-    def to_json(self) -> dict:
-        return {
-            "object": self.object_name,
-            "scene": self.scene_dir,
-            "views": self.view_stems,
-            "n_detections": self.n_detections,
-            "timings_ms": self.timings_ms,
-            "matching": self.matching,
-            "keypoint_error_px": (None if self.keypoint_errors is None
-                                  else keypoint_error_summary(self.keypoint_errors)),
-            "detection": (None if self.detection is None
-                          else self.detection.summary().scalars()),
-            "solvers": {
-                s: {
-                    "n_gt": r.n_gt,
-                    "n_valid": r.n_valid,
-                    "n_estimates": r.n_estimates,
-                    "correct": r.correct,
-                    "T_world_obj": self.poses[s].tolist(),
-                    "scores": self.scores[s].tolist(),
-                }
-                for s, r in self.results.items()
-            },
-        }
-
 
 
 def resolve_test_root(robi_root: str | None, synthetic_root: str) -> tuple[Path, str]:
