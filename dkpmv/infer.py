@@ -76,11 +76,13 @@ def register_configs() -> None:
     from dkpmv.data.sensors import register_configs as register_sensors
     from dkpmv.oracle import register_configs as register_keypoints
     from dkpmv.paths import register_configs as register_paths
+    from dkpmv.pose.schemas import register_solver_schemas
 
     ConfigStore.instance().store(name="infer_schema", node=InferConfig)
     register_keypoints()
     register_sensors()
     register_paths()
+    register_solver_schemas()
 
 
 @dataclass

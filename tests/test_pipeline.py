@@ -92,8 +92,8 @@ def test_solvers_share_the_observations(gear):
     est = _estimator(gear, oracle)
     obs = est.observe(scene.images(), scene.K, scene.T_cam_world, _context(scene, gear))
     calls = oracle.calls
-    for name in ("dkpmv_no_refine", "pnp_fusion"):
-        res = est.solve(obs, make_solver(name))
+    for name, overrides in (("dkpmv", {"refine": False}), ("pnp_fusion", {})):
+        res = est.solve(obs, make_solver(name, **overrides))
         _, rot, trans = _nearest_gt_errors(res.poses, scene.T_world_obj)
         assert len(res.objects) == 3
         assert np.all(rot < 2.0) and np.all(trans < 2.0), name

@@ -1,56 +1,96 @@
-"""Pick a solver by name or by config: ``make_solver("min3p_refine")``."""
+"""The one solver registry: a solver name -> (solver class, config class).
+
+``make_solver("dkpmv")``, ``make_solver("min3p", refine=True)``,
+``make_solver(SolverConfig(refine=False))``. The shipped variants
+(``configs/solver/<variant>.yaml``) do not repeat this table: each selects a registered
+``name`` and overrides only the config fields it changes, backed by the schemas that
+:func:`dkpmv.pose.schemas.register_solver_schemas` generates from :data:`SOLVERS`.
+
+NumPy/SciPy only (the baselines import PoseLib / OpenCV when constructed).
+"""
 
 from __future__ import annotations
 
-from dataclasses import replace
+import dataclasses
+from collections.abc import Mapping
+from dataclasses import dataclass, replace
+from typing import Any
 
 from dkpmv.pose.baselines import Min3PConfig, Min3PSolver, PnPFusionConfig, PnPFusionSolver
 from dkpmv.pose.solver import DKPMVSolver, Solver
 from dkpmv.pose.types import SolverConfig
 
-__all__ = ["SOLVER_NAMES", "make_solver"]
-
-SOLVER_NAMES = (
-    "dkpmv",
-    "dkpmv_fast",
-    "dkpmv_no_refine",
-    "min3p",
-    "min3p_refine",
-    "min3p_plain",
-    "min3p_plain_refine",
-    "pnp_fusion",
-    "pnp_fusion_refine",
-)
+__all__ = ["SOLVERS", "SOLVER_NAMES", "SolverKind", "make_solver", "solver_config"]
 
 
-def make_solver(
-    name_or_config: str | SolverConfig | Min3PConfig | PnPFusionConfig | Solver,
-) -> Solver:
-    """A solver from its name (one of SOLVER_NAMES), its config dataclass, or a solver."""
-    spec = name_or_config
-    if isinstance(spec, str):
-        if spec not in SOLVER_NAMES:
-            raise ValueError(f"solver: expected one of {SOLVER_NAMES}, got {spec!r}")
-        if spec == "dkpmv":
-            return DKPMVSolver(SolverConfig())
-        if spec == "dkpmv_fast":
-            return DKPMVSolver(SolverConfig(refine_rounds=1))
-        if spec == "dkpmv_no_refine":
-            return DKPMVSolver(SolverConfig(refine=False))
-        if spec.startswith("min3p"):
-            refinement = "none" if spec.startswith("min3p_plain") else "lo+bundle"
-            return Min3PSolver(Min3PConfig(refine=spec.endswith("_refine"),
-                                           refinement=refinement))
-        return PnPFusionSolver(PnPFusionConfig(refine=spec.endswith("_refine")))
-    if isinstance(spec, SolverConfig):
-        return DKPMVSolver(replace(spec))
-    if isinstance(spec, Min3PConfig):
-        return Min3PSolver(spec)
-    if isinstance(spec, PnPFusionConfig):
-        return PnPFusionSolver(spec)
-    if isinstance(spec, Solver):
-        return spec
+@dataclass(frozen=True)
+class SolverKind:
+    """A registered solver: its class and the dataclass it is configured with."""
+
+    solver: type
+    config: type
+
+
+#: name -> (solver class, config class); the only place a solver name is defined.
+SOLVERS: dict[str, SolverKind] = {
+    "dkpmv": SolverKind(DKPMVSolver, SolverConfig),
+    "min3p": SolverKind(Min3PSolver, Min3PConfig),
+    "pnp_fusion": SolverKind(PnPFusionSolver, PnPFusionConfig),
+}
+SOLVER_NAMES = tuple(SOLVERS)
+
+
+def _config_from_mapping(cls: type, values: Mapping[str, Any], where: str) -> Any:
+    """``cls(**values)``, nested dataclass fields (``stage3``) built from mappings too;
+    an unknown field raises ValueError naming it."""
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    kwargs = {}
+    for key, value in values.items():
+        key = str(key)
+        if key == "_target_":
+            continue
+        if key not in fields:
+            raise ValueError(f"{where}: unknown field {key!r} of {cls.__name__} "
+                             f"(have {sorted(fields)})")
+        default = fields[key].default_factory if fields[key].default_factory \
+            is not dataclasses.MISSING else None
+        nested = default() if default is not None else None
+        if isinstance(value, Mapping) and dataclasses.is_dataclass(nested):
+            value = _config_from_mapping(type(nested), value, f"{where}.{key}")
+        kwargs[key] = value
+    return cls(**kwargs)
+
+
+def solver_config(name: str, config: Any = None, **overrides: Any) -> Any:
+    """The config dataclass of the registered solver ``name``: its defaults, updated by
+    ``config`` (an instance of the config class or a mapping of fields) and ``overrides``.
+    """
+    if name not in SOLVERS:
+        raise ValueError(f"solver: expected one of {SOLVER_NAMES}, got {name!r}")
+    cls = SOLVERS[name].config
+    if isinstance(config, cls):
+        return replace(config, **overrides)
+    if config is None:
+        config = {}
+    if not isinstance(config, Mapping):
+        raise ValueError(f"solver {name!r}: config must be a {cls.__name__} or a mapping, "
+                         f"got {type(config).__name__}")
+    return _config_from_mapping(cls, {**config, **overrides}, f"solver {name!r} config")
+
+
+def make_solver(name: str | SolverConfig | Min3PConfig | PnPFusionConfig | Solver,
+                config: Any = None, **overrides: Any) -> Solver:
+    """A solver from a registered name (+ ``config`` / field ``overrides``), from a config
+    dataclass of :data:`SOLVERS`, or a solver (returned as is)."""
+    if isinstance(name, str):
+        built = solver_config(name, config, **overrides)  # raises for an unknown name
+        return SOLVERS[name].solver(built)
+    for kind in SOLVERS.values():
+        if isinstance(name, kind.config):
+            return kind.solver(replace(name, **overrides))
+    if isinstance(name, Solver):
+        return name
     raise ValueError(
         "solver: expected a name, SolverConfig, Min3PConfig, PnPFusionConfig or a Solver, "
-        f"got {type(spec).__name__}"
+        f"got {type(name).__name__}"
     )

@@ -1,7 +1,7 @@
-from pathlib import Path
 
 import numpy as np
 import pytest
+from shipped_solvers import SHIPPED_SOLVERS, compose_solver, shipped_solver
 
 from dkpmv.geometry.transforms import rotation_angle_deg
 from dkpmv.pose import (
@@ -13,9 +13,8 @@ from dkpmv.pose import (
     SolverConfig,
     make_solver,
 )
+from dkpmv.pose.factory import SOLVERS
 from dkpmv.pose.simulation import SimulationConfig, simulate_case
-
-CONFIGS = Path(__file__).resolve().parents[2] / "configs"
 
 
 @pytest.fixture(scope="module")
@@ -24,13 +23,13 @@ def case():
                          np.random.default_rng(0))
 
 
-@pytest.mark.parametrize("name", SOLVER_NAMES)
+@pytest.mark.parametrize("name", SHIPPED_SOLVERS)
 def test_every_solver_recovers_the_pose(name, case):
     if name.startswith("min3p"):
         pytest.importorskip("poselib")
     if name.startswith("pnp"):
         pytest.importorskip("cv2")
-    solver = make_solver(name)
+    solver = shipped_solver(name)
     assert isinstance(solver, Solver)
     est = solver.estimate(case.obs, case.model_points)
     assert est.success, est.message
@@ -67,28 +66,39 @@ def test_make_solver_inputs():
     assert make_solver(Min3PConfig(refine=True)).config.refine
 
 
-@pytest.mark.parametrize("name", SOLVER_NAMES)
+@pytest.mark.parametrize("name", SHIPPED_SOLVERS)
 def test_hydra_solver_configs_instantiate(name, case):
-    pytest.importorskip("hydra")
     if name.startswith("min3p"):
         pytest.importorskip("poselib")
     if name.startswith("pnp"):
         pytest.importorskip("cv2")
-    from hydra import compose, initialize_config_dir
-    from hydra.utils import instantiate
-
-    with initialize_config_dir(config_dir=str(CONFIGS / "solver"), version_base="1.3"):
-        cfg = compose(config_name=name)
-    solver = instantiate(cfg)
-    assert isinstance(solver, Solver)
-    expected_refine = name in ("dkpmv", "dkpmv_fast") or (
-        name.endswith("_refine") and "no_refine" not in name
-    )
+    node = compose_solver(name)
+    assert node.name in SOLVER_NAMES  # a yaml selects a registered solver by name
+    solver = shipped_solver(name)
+    assert isinstance(solver, SOLVERS[node.name].solver)
+    expected_refine = name != "dkpmv_no_refine" if name.startswith("dkpmv") \
+        else name.endswith("_refine")
     assert solver.config.refine == expected_refine
-    if name == "dkpmv":
-        assert solver.config == SolverConfig()  # the YAML mirrors the dataclass defaults
-    if name in ("dkpmv_fast", "dkpmv_no_refine"):
-        assert solver.config == make_solver(name).config  # YAML and factory agree
+    if name in SOLVER_NAMES:  # the base yamls are the dataclass defaults
+        assert solver.config == SOLVERS[name].config()
+    if name == "dkpmv_fast":
+        assert solver.config == SolverConfig(refine_rounds=1)
+
+
+def test_solver_yaml_overrides_are_typed():
+    assert shipped_solver("dkpmv", ["solver.config.tau1_px=6.5"]).config.tau1_px == 6.5
+    with pytest.raises(Exception, match="tau1"):
+        compose_solver("dkpmv", ["solver.config.tau1=6.5"])
+
+
+def test_make_solver_from_a_name_and_overrides():
+    assert make_solver("dkpmv", refine=False).config == SolverConfig(refine=False)
+    assert make_solver("dkpmv", {"tau1_px": 5.0}, refine=False).config.tau1_px == 5.0
+    with pytest.raises(ValueError, match="unknown field 'tau1'"):
+        make_solver("dkpmv", tau1=5.0)
+    pytest.importorskip("poselib")
+    solver = make_solver("min3p", {"refine": True, "stage3": {"loss": "cauchy"}})
+    assert solver.config.refine and solver.config.stage3 == SolverConfig(loss="cauchy")
 
 
 def test_min3p_variants_and_their_refinement_option(case):
@@ -100,8 +110,8 @@ def test_min3p_variants_and_their_refinement_option(case):
         assert est.success, est.message
         assert rotation_angle_deg(est.T_world_obj[:3, :3], case.T_world_obj[:3, :3]) < 3
         assert np.linalg.norm(est.T_world_obj[:3, 3] - case.T_world_obj[:3, 3]) < 3
-    assert make_solver("min3p_plain").config.refinement == "none"
-    assert make_solver("min3p_plain_refine").config.refine
+    assert shipped_solver("min3p_plain").config.refinement == "none"
+    assert shipped_solver("min3p_plain_refine").config.refine
 
 
 def test_plain_gp3p_ransac_is_exact_without_noise():

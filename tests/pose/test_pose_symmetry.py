@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from shipped_solvers import SHIPPED_SOLVERS, shipped_solver
 
 from dkpmv.geometry.transforms import (
     invert_transform,
@@ -11,7 +12,7 @@ from dkpmv.geometry.transforms import (
     random_rotation,
     rotation_angle_deg,
 )
-from dkpmv.pose import SOLVER_NAMES, MultiViewKeypoints, SolverConfig, estimate_pose, make_solver
+from dkpmv.pose import MultiViewKeypoints, SolverConfig, estimate_pose
 from dkpmv.pose.refine import _Problem, refine_pose
 from dkpmv.pose.simulation import SimulationConfig, part_symmetries, simulate_case
 from dkpmv.pose.stage1 import reprojection_errors
@@ -203,7 +204,7 @@ def test_trivial_group_is_the_plain_solver():
     assert a.view_symmetries is None and set(b.view_symmetries) <= {0, -1}
 
 
-@pytest.mark.parametrize("name", SOLVER_NAMES)
+@pytest.mark.parametrize("name", SHIPPED_SOLVERS)
 def test_every_solver_takes_symmetries(name):
     if name.startswith("min3p"):
         pytest.importorskip("poselib")
@@ -211,7 +212,7 @@ def test_every_solver_takes_symmetries(name):
         pytest.importorskip("cv2")
     case = _case(2, V=6, N=96, noise_px=1.0, outlier_ratio=0.2)
     assert _has_consistent_pair(case) and len(np.unique(case.view_symmetries)) > 1
-    est = make_solver(name).estimate(case.obs, case.model_points, symmetries=case.symmetries)
+    est = shipped_solver(name).estimate(case.obs, case.model_points, symmetries=case.symmetries)
     assert est.success, est.message
     rot, trans = _sym_errors(est.T_world_obj, case.T_world_obj, case.symmetries)
     tol = 3.0 if name in ("dkpmv_no_refine", "min3p", "min3p_plain", "pnp_fusion") else 1.5
