@@ -1,21 +1,23 @@
-"""Smoke test of scripts/bench_solver.py: composes its Hydra config and runs two cases."""
+"""dkpmv.bench.solver / dkpmv.bench.fig4: composes configs/bench_solver.yaml and runs a few
+cases; the benchmark's errors are the evaluation's."""
 
 import importlib.util
 import json
-import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
+from dkpmv.bench import solver as bench
+from dkpmv.bench.fig4 import run_fig4
+from dkpmv.pose.simulation import SimulationConfig, simulate_case
+
 ROOT = Path(__file__).resolve().parents[2]
+bench.register_configs()
 
 
 def test_bench_solver_quick_runs(tmp_path):
     pytest.importorskip("hydra")
-    spec = importlib.util.spec_from_file_location("bench_solver", ROOT / "scripts/bench_solver.py")
-    bench = importlib.util.module_from_spec(spec)
-    sys.modules["bench_solver"] = bench  # dataclasses resolve their module by name
-    spec.loader.exec_module(bench)
     from hydra import compose, initialize_config_dir
 
     with initialize_config_dir(config_dir=str(ROOT / "configs"), version_base="1.3"):
@@ -39,10 +41,6 @@ def test_bench_solver_quick_runs(tmp_path):
 
 def test_bench_solver_symmetric_setting(tmp_path):
     pytest.importorskip("hydra")
-    spec = importlib.util.spec_from_file_location("bench_solver", ROOT / "scripts/bench_solver.py")
-    bench = importlib.util.module_from_spec(spec)
-    sys.modules["bench_solver"] = bench
-    spec.loader.exec_module(bench)
     from hydra import compose, initialize_config_dir
 
     with initialize_config_dir(config_dir=str(ROOT / "configs"), version_base="1.3"):
@@ -59,17 +57,8 @@ def test_bench_solver_symmetric_setting(tmp_path):
     assert rows["dkpmv"]["recall_5mm_10deg"] >= rows["dkpmv_nosym"]["recall_5mm_10deg"]
 
 
-def _bench_module():
-    spec = importlib.util.spec_from_file_location("bench_solver", ROOT / "scripts/bench_solver.py")
-    bench = importlib.util.module_from_spec(spec)
-    sys.modules["bench_solver"] = bench
-    spec.loader.exec_module(bench)
-    return bench
-
-
 def test_bench_solver_fig4_writes_table_json_and_plot(tmp_path):
     pytest.importorskip("hydra")
-    bench = _bench_module()
     from hydra import compose, initialize_config_dir
 
     with initialize_config_dir(config_dir=str(ROOT / "configs"), version_base="1.3"):
@@ -77,7 +66,7 @@ def test_bench_solver_fig4_writes_table_json_and_plot(tmp_path):
             "fig4=true", "fig4_instances=2", "fig4_num_points=[24,48]", "views=[3]",
             "fig4_solvers=[dkpmv,dkpmv_no_refine]", f"output_dir={tmp_path}",
         ])
-    results, table = bench.run_fig4(cfg)
+    results, table = run_fig4(cfg)
     rows = results["rows"]["noisy"][3]
     assert set(rows) == {"dkpmv", "dkpmv_no_refine", "oracle"}
     assert set(rows["dkpmv"]) == {"24", "48"} and rows["dkpmv"]["48"]["median_cpu_ms"] > 0
@@ -102,3 +91,14 @@ def test_bench_solver_harsh_settings_exist():
     assert (noisy.noise_px, noisy.outlier_ratio, noisy.structured_rot_deg) == (3.0, 0.2, 3.0)
     assert {"clean", "outliers", "structured", "symmetric", "hard"} <= set(cfg.settings)
     assert {"min3p_plain", "dkpmv_fixed", "dkpmv_coord", "dkpmv_scipy"} <= set(cfg.solvers)
+
+
+def test_errors_are_the_evaluations_up_to_symmetry():
+    """A symmetry-equivalent pose is exact under every criterion (ADD over the equivalent
+    ground truths, (mm, deg) jointly per element), and a failure counts as wrong."""
+    case = simulate_case(SimulationConfig(num_views=3, num_points=32, symmetry_order=6),
+                         np.random.default_rng(0))
+    T = case.T_world_obj @ case.symmetries[2]
+    e = bench._case_errors([case, case], [T, None])
+    assert e["rt_2_3"].tolist() == [True, False] and e["add_01d"].tolist() == [True, False]
+    assert e["rot"][0] < 1e-6 and e["success"].tolist() == [True, False]
