@@ -1,15 +1,22 @@
 """Typed configuration of the synthetic scene engine (physics, cameras, rendering).
 
 All lengths in mm, angles in degrees. These dataclasses are also the Hydra schema of
-``configs/render_synthetic.yaml`` (see ``scripts/render_synthetic.py``), so a typo in a
-key fails at composition.
+``configs/render_synthetic.yaml`` (see :mod:`dkpmv.data.synthetic.render_synthetic`), so a
+typo in a key fails at composition.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-__all__ = ["SceneConfig", "CameraConfig", "RenderConfig", "EngineConfig"]
+__all__ = ["SceneConfig", "CameraConfig", "RenderConfig", "EngineConfig", "SPLIT_BASE_SEED",
+           "SPLIT_VIEWS"]
+
+#: Scene i of a split is rendered from seed ``SPLIT_BASE_SEED[split] + i``: the test piles
+#: (100000+) never repeat training piles (0+). The one definition of the test split's seed.
+SPLIT_BASE_SEED = {"train": 0, "test": 100_000}
+#: Views per pile when not configured: one frame each of 4 for training, 8 for test scenes.
+SPLIT_VIEWS = {"train": 4, "test": 8}
 
 
 @dataclass

@@ -2,10 +2,8 @@
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import shutil
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -115,26 +113,20 @@ def test_test_split_resumes_and_ignores_half_written_scenes(tmp_path):
     assert np.concatenate(inside).mean() > 0.9
 
 
-def _load_script():
-    spec = importlib.util.spec_from_file_location(
-        "render_synthetic_script", REPO / "scripts" / "render_synthetic.py")
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = mod  # dataclasses resolve annotations through sys.modules
-    spec.loader.exec_module(mod)
-    return mod
-
-
 def test_hydra_config_composes_to_dataset_config():
     from hydra import compose, initialize_config_dir
     from hydra.errors import ConfigCompositionException
 
-    mod = _load_script()
+    from dkpmv.data.synthetic import render_synthetic as mod
+    from dkpmv.data.synthetic.config import SPLIT_BASE_SEED
+
+    mod.register_configs()
     with initialize_config_dir(config_dir=str(REPO / "configs"), version_base="1.3"):
         cfg = compose("render_synthetic", overrides=["object=zigzag", "split=test",
                                                      "num_scenes=9", "sensor=realsense"])
         dc = mod.dataset_config(cfg)
         assert (dc.object, dc.split, dc.num_scenes, dc.engine.views) == ("zigzag", "test", 9, 8)
-        assert dc.engine.sensor == "realsense" and dc.base_seed == 100000
+        assert dc.engine.sensor == "realsense" and dc.base_seed == SPLIT_BASE_SEED["test"] == 100000
         assert isinstance(dc.engine.scene, SceneConfig) and dc.engine.render.scale == 0.5
         train = mod.dataset_config(compose("render_synthetic", overrides=["views=2"]))
         assert (train.object, train.split, train.engine.views, train.base_seed) == (
