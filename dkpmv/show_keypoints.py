@@ -165,7 +165,8 @@ def _object_model(node: Any):
             return get_object(node)
         except ValueError as err:
             raise ValueError(f"object: {err}") from err
-    return object_config(node).load()
+    cfg = object_config(node)
+    return get_object(cfg.name, cfg.models_root)
 
 
 def _sensor_name(node: Any) -> str:

@@ -2,21 +2,24 @@
 
 Each yaml names one ROBI object; :func:`object_config` validates a composed node against
 :class:`ObjectConfig` (unknown keys or wrong types fail, naming the field) and against the
-catalogue (name, robi_name, obj_id, symmetric must agree), and
-:meth:`ObjectConfig.load` returns the :class:`~dkpmv.objects.catalog.ObjectModel`.
-:func:`register_object_schema` stores the schema as ``object/schema`` in Hydra's
-ConfigStore for yamls that list ``schema`` in their defaults.
+catalogue (name, robi_name, obj_id, symmetric must agree); ``get_object(cfg.name,
+cfg.models_root)`` then gives the :class:`~dkpmv.objects.catalog.ObjectModel`.
+:func:`write_models_info_main` is ``scripts/write_models_info.py``.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import logging
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from dkpmv.objects.catalog import OBJECT_NAMES, ObjectModel, get_object, resolve_name
+from dkpmv.objects.catalog import OBJECT_NAMES, get_object, resolve_name
 
-__all__ = ["ObjectConfig", "object_config", "register_object_schema"]
+__all__ = ["ObjectConfig", "WriteModelsInfoConfig", "object_config", "register_configs",
+           "write_models_info_main"]
+
+log = logging.getLogger("write_models_info")
 
 
 @dataclass
@@ -49,16 +52,9 @@ class ObjectConfig:
                              f"got {self.robi_name!r}")
         if int(self.obj_id) != obj_id:
             raise ValueError(f"object.obj_id: expected {obj_id} for {short}, got {self.obj_id}")
-
-    def load(self, models_root: str | Path | None = None) -> ObjectModel:
-        """The object model; ``models_root`` (if given) overrides the configured one.
-        Checks the configured ``symmetric`` flag against the model's symmetries."""
-        root = models_root if models_root not in (None, "") else self.models_root
-        obj = get_object(self.name, root)
-        if obj.symmetric != bool(self.symmetric):
-            raise ValueError(f"object.symmetric: configured {self.symmetric} for {self.name}, "
-                             f"but the model ({obj.source}) has symmetric={obj.symmetric}")
-        return obj
+        if bool(self.symmetric) != get_object(short).symmetric:
+            raise ValueError(f"object.symmetric: configured {self.symmetric} for {short}, "
+                             f"but the catalogue has symmetric={get_object(short).symmetric}")
 
 
 def object_config(node: Any) -> ObjectConfig:
@@ -74,8 +70,37 @@ def object_config(node: Any) -> ObjectConfig:
     return OmegaConf.to_object(merged)
 
 
-def register_object_schema() -> None:
-    """Register :class:`ObjectConfig` as ``object/schema`` in Hydra's ConfigStore."""
+@dataclass
+class WriteModelsInfoConfig:
+    """Schema of ``scripts/write_models_info.py`` (no yaml: ``out_dir=... objects=[...]``).
+
+    Attributes:
+        out_dir: folder receiving ``<Obj>.stl`` (mm, object frame) and ``models_info.json``.
+        models_root: real ROBI meshes to export instead of the procedural ones.
+        objects: short or ROBI names; default every catalogue object.
+    """
+
+    out_dir: str = "data/models"
+    models_root: str | None = None
+    objects: list[str] = field(default_factory=lambda: list(OBJECT_NAMES))
+
+
+def register_configs() -> None:
+    """Register :class:`WriteModelsInfoConfig` as the config ``write_models_info``."""
     from hydra.core.config_store import ConfigStore
 
-    ConfigStore.instance().store(group="object", name="schema", node=ObjectConfig)
+    ConfigStore.instance().store(name="write_models_info", node=WriteModelsInfoConfig)
+
+
+def write_models_info_main(cfg: WriteModelsInfoConfig) -> Path:
+    """Export the meshes and ``models_info.json`` (atomically, via
+    :func:`dkpmv.objects.models_info.export_models`) and log one line per object."""
+    from dkpmv.objects.models_info import export_models
+
+    path = export_models(cfg.out_dir, list(cfg.objects), cfg.models_root)
+    for name in cfg.objects:
+        obj = get_object(name, cfg.models_root)
+        log.info("%-15s obj_id %d  %s  diameter %.1f mm  |G| = %d", obj.robi_name, obj.obj_id,
+                 obj.source, obj.diameter, len(obj.symmetry_transforms()))
+    log.info("wrote %s", path)
+    return path

@@ -221,13 +221,8 @@ def test_split_holds_out_whole_scenes(rendered_gear):
 
 
 def test_show_dataset_writes_a_grid(rendered_gear, tmp_path):
-    import importlib.util
-    from pathlib import Path
+    from dkpmv.data import show_dataset as mod
 
-    script = Path(__file__).resolve().parents[2] / "scripts" / "show_dataset.py"
-    spec = importlib.util.spec_from_file_location("show_dataset", script)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
     obj_dir, _ = rendered_gear
     out = tmp_path / "grid.png"
     mod.main(["--obj-dir", str(obj_dir), "--object", "gear", "--out", str(out), "--num", "5",

@@ -172,8 +172,7 @@ def test_object_yaml_validates_and_loads(name):
     node = OmegaConf.load(CONFIG_DIR / f"{name}.yaml")
     cfg = object_config(node)
     assert isinstance(cfg, ObjectConfig) and cfg.name == name
-    obj = cfg.load()
-    assert obj is get_object(name) and obj.symmetric == cfg.symmetric
+    assert get_object(cfg.name, cfg.models_root).symmetric == cfg.symmetric
 
 
 def test_object_config_errors():
@@ -183,7 +182,7 @@ def test_object_config_errors():
     with pytest.raises(ValueError, match="obj_id"):
         object_config(OmegaConf.merge(node, {"obj_id": 3}))
     with pytest.raises(ValueError, match="symmetric"):
-        object_config(OmegaConf.merge(node, {"symmetric": False})).load()
+        object_config(OmegaConf.merge(node, {"symmetric": False}))
 
 
 def test_write_models_info_script(tmp_path):
