@@ -1,6 +1,8 @@
 """Typed configuration of KeypointNet-SAT and its loss (DESIGN.md §4).
 
-``configs/model/*.yaml`` map 1:1 onto :class:`KeypointNetConfig` (the ConfigStore schema
+The dataclass defaults are the paper's model (``configs/model/full.yaml``); the model
+yamls set only what differs from them. ``configs/model/*.yaml`` map onto
+:class:`KeypointNetConfig` (the ConfigStore schema
 ``model/schema`` registered by :func:`register_model_schema` backs them, so a typo fails at
 composition). Components receive these dataclasses, never a Hydra cfg.
 """
@@ -62,7 +64,7 @@ class KeypointNetConfig:
     gnn: str = "attention"
     num_heads: int = 4
     initial_gnn_layers: int = 3
-    refine_gnn_layers: int = 1
+    refine_gnn_layers: int = 2
     position_encoding: bool = True
     mask_head: bool = True
     embed_stride: int = 32
