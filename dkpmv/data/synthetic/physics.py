@@ -21,6 +21,7 @@ import trimesh
 
 from dkpmv.data.synthetic.config import SceneConfig
 from dkpmv.geometry.transforms import make_transform, random_rotation
+from dkpmv.io import atomic_path
 
 __all__ = ["BinGeometry", "PileResult", "bin_geometry", "convex_decomposition", "simulate_pile"]
 
@@ -126,10 +127,9 @@ def convex_decomposition(mesh: trimesh.Trimesh, method: str = "vhacd",
         return out
     scaled = mesh.copy()
     scaled.apply_scale(MM)
-    with tempfile.TemporaryDirectory(dir=cache_dir) as tmp:
-        tmp_out = Path(tmp) / "out.obj"
+    with tempfile.TemporaryDirectory(dir=cache_dir) as tmp, atomic_path(out) as tmp_out:
         if method == "hull":
-            scaled.convex_hull.export(tmp_out)
+            scaled.convex_hull.export(tmp_out, file_type="obj")
         else:
             src = Path(tmp) / "in.obj"
             scaled.export(src)
@@ -142,7 +142,6 @@ def convex_decomposition(mesh: trimesh.Trimesh, method: str = "vhacd",
                 p.disconnect(cid)
             if not tmp_out.is_file() or tmp_out.stat().st_size == 0:
                 raise RuntimeError(f"V-HACD produced no output for mesh {out.stem}")
-        os.replace(tmp_out, out)
     return out
 
 

@@ -37,12 +37,11 @@ from pathlib import Path
 import numpy as np
 
 from dkpmv.data.sensors import SensorSpec
+from dkpmv.io import atomic_write_bytes, atomic_write_text
 
 __all__ = [
     "DEPTH_UNIT_MM",
     "SyntheticInstanceRecord",
-    "atomic_write_bytes",
-    "atomic_write_text",
     "write_png",
     "write_synthetic_frame",
     "synthetic_dir_name",
@@ -55,20 +54,6 @@ __all__ = [
 
 #: ROBI depth PNGs store depth in units of 1/32 mm.
 DEPTH_UNIT_MM = 0.03125
-
-
-def atomic_write_bytes(path: Path, data: bytes) -> None:
-    """Write ``data`` to ``path`` through a hidden temporary file and ``os.replace``."""
-    path = Path(path)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    with open(tmp, "wb") as f:
-        f.write(data)
-    os.replace(tmp, path)
-
-
-def atomic_write_text(path: Path, text: str) -> None:
-    """Atomic text write (UTF-8)."""
-    atomic_write_bytes(path, text.encode("utf-8"))
 
 
 def write_png(path: Path, image: np.ndarray) -> None:
