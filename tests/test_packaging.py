@@ -8,6 +8,7 @@ package index / wheel folder as configured for pip, offline here): ``make test-a
 from __future__ import annotations
 
 import os
+import shutil
 import subprocess
 import sys
 import venv
@@ -39,12 +40,17 @@ def test_install_without_extras_reads_a_robi_scene(tmp_path):
     # torch first, pinned to the local CPU build (as the Makefile does); then the package.
     subprocess.run([str(py), "-m", "pip", "install", "-q", "torch==2.13.0"], check=True,
                    env=env, cwd=tmp_path)
-    subprocess.run([str(py), "-m", "pip", "install", "-q", str(REPO)], check=True, env=env,
+    # a copy of the sources: pip builds in-tree (build/, *.egg-info) and must not touch REPO
+    src = tmp_path / "src"
+    shutil.copytree(REPO, src, ignore=shutil.ignore_patterns(
+        ".git", ".venv", "outputs", "multirun", "build", "*.egg-info", "__pycache__", "data"))
+    subprocess.run([str(py), "-m", "pip", "install", "-q", str(src)], check=True, env=env,
                    cwd=tmp_path)
     scene = make_scene(2, 3, np.random.default_rng(0))
     scene_dir = write_robi_scene(tmp_path / "robi", "Gear", scene)
-    out = subprocess.run([str(py), "-c", READ_SCENE, str(scene_dir), str(REPO)], check=True,
-                         env=env, cwd=tmp_path, capture_output=True, text=True)
+    out = subprocess.run([str(py), "-c", READ_SCENE, str(scene_dir), str(src)], env=env,
+                         cwd=tmp_path, capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr
     views, instances, _ = out.stdout.split(" ", 2)
     assert (int(views), int(instances)) == (3, 2), out.stdout
     assert sys.executable != str(py)

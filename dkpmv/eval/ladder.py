@@ -194,8 +194,13 @@ def _model_arch(kind: str) -> dict:
     path = CONFIG_DIR / "model" / f"{kind}.yaml"
     if not path.is_file():
         raise ValueError(f"rung_specs.*.model: no configs/model/{kind}.yaml")
-    node = OmegaConf.load(path)
-    return {k: OmegaConf.to_container(node, resolve=False).get(k) for k in _ARCH_KEYS}
+    # a model yaml sets only what differs from the schema's defaults
+    from dataclasses import asdict
+
+    from dkpmv.models.config import KeypointNetConfig
+
+    arch = {**asdict(KeypointNetConfig()), **OmegaConf.to_container(OmegaConf.load(path))}
+    return {k: arch.get(k) for k in _ARCH_KEYS}
 
 
 def checkpoint_model_kind(path: str | Path, kinds: Sequence[str] = ("tiny", "full")
