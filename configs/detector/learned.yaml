@@ -1,4 +1,4 @@
-# The built-in CenterNet detector (torch only; dkpmv/detection/centernet.py), one network
+# The built-in CenterNet detector (torch only; dkpmv/detection/centernet/), one network
 # per object, trained with scripts/train_detector.py. dkpmv.detection.learned.LearnedDetectorConfig;
 # tables made with it say detector=learned.
 # hydra.utils.instantiate(cfg.detector) -> LearnedDetector(config=LearnedDetectorConfig(...)).

@@ -1,4 +1,4 @@
-"""CenterNet detector (dkpmv/detection/centernet.py): shapes, targets <-> decoding, loss,
+"""CenterNet detector (dkpmv/detection/centernet/): shapes, targets <-> decoding, loss,
 BN fusion, preprocessing, and an overfit of a few synthetic images."""
 
 from __future__ import annotations
@@ -16,7 +16,6 @@ from dkpmv.detection.centernet import (
     PreprocessConfig,
     box_nms,
     centernet_loss,
-    collate_targets,
     decode_output,
     encode_targets,
     preprocess_images,
@@ -25,6 +24,12 @@ from dkpmv.eval.detection_metrics import DetectionAccumulator
 
 MICRO = CenterNetConfig(stem_width=8, widths=(8, 16, 16, 16), depths=(1, 1, 1, 1),
                         kernel_size=3, fpn_width=16, head_width=16)
+
+
+def _batch(targets) -> dict[str, torch.Tensor]:
+    """Per-image targets stacked into (B, ...) tensors, as the DataLoader collates them."""
+    return {name: torch.from_numpy(np.stack([getattr(t, name) for t in targets]))
+            for name in ("heatmap", "weight", "size", "offset", "reg_mask")}
 
 
 def _perfect_output(targets, eps: float = 1e-4) -> CenterNetOutput:
@@ -100,7 +105,7 @@ def test_loss_gradients_and_perfect_prediction():
     cfg = MICRO
     boxes = np.array([[8.0, 8.0, 40.0, 30.0]])
     t = encode_targets(boxes, (64, 64), cfg)
-    targets = collate_targets([t])
+    targets = _batch([t])
     net = CenterNet(cfg)
     losses = centernet_loss(net(torch.zeros(1, 1, 64, 64)), targets, cfg)
     assert losses.total.item() > 0 and losses.num_objects == 1
@@ -189,7 +194,7 @@ def test_overfit_a_batch_reaches_ap50_one():
     pre = PreprocessConfig()
     images, boxes = _blob_images(4, rng)
     x = preprocess_images(images, pre, scale=1.0).tensor
-    targets = collate_targets([encode_targets(b, (64, 64), cfg) for b in boxes])
+    targets = _batch([encode_targets(b, (64, 64), cfg) for b in boxes])
     net = CenterNet(cfg)
     opt = torch.optim.Adam(net.parameters(), lr=1e-2)
     first = None
