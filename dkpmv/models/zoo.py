@@ -9,8 +9,9 @@ casts the halves back to the model's float32).
 ``weights/manifest.json`` maps each object's short name to its entry
 (:class:`PretrainedEntry`): the file, its SHA-256, the exact training command, code
 commit, training time and machine, validation keypoint error and the end-to-end recalls
-it gives on the embedded test set; its ``detectors`` section does the same for the
-built-in detectors' ``detector_<object>.pt``. :func:`pretrained_checkpoint` checks the file against
+it gives on the embedded test set; its ``detectors`` section (kept as it is by
+:func:`update_manifest`) does the same for the built-in detectors' ``detector_<object>.pt``.
+:func:`pretrained_checkpoint` checks the file against
 the manifest, so a truncated or replaced file fails with a message that names it.
 
 The folder is ``<repository>/weights``; the environment variable ``DKPMV_WEIGHTS``
@@ -29,17 +30,16 @@ from typing import Any
 
 import torch
 
-from dkpmv.models.checkpoint import MODEL_CHECKPOINT_KEYS, load_checkpoint
+from dkpmv.io import atomic_write_text
+from dkpmv.models.checkpoint import MODEL_CHECKPOINT_KEYS
 
 __all__ = [
     "MANIFEST_NAME",
     "PretrainedEntry",
     "available_pretrained",
     "pretrained_checkpoint",
-    "read_detector_manifest",
     "read_manifest",
     "slim_checkpoint",
-    "update_detector_manifest",
     "update_manifest",
     "weights_dir",
 ]
@@ -196,25 +196,8 @@ def update_manifest(entry: PretrainedEntry, root: str | Path | None = None) -> P
     return _write_section(root, "weights", entries)
 
 
-def read_detector_manifest(root: str | Path | None = None) -> dict[str, dict[str, Any]]:
-    """The ``detectors`` section of the manifest: object -> how ``detector_<object>.pt``
-    (``detector=learned weights=pretrained``) was made ({} when there is none)."""
-    path = Path(root or weights_dir()) / MANIFEST_NAME
-    return dict(json.loads(path.read_text()).get("detectors", {})) if path.is_file() else {}
-
-
-def update_detector_manifest(object_name: str, provenance: dict[str, Any],
-                             root: str | Path | None = None) -> Path:
-    """Add or replace a detector's provenance in the manifest (written atomically)."""
-    entries = read_detector_manifest(root)
-    entries[object_name] = dict(provenance)
-    return _write_section(Path(root or weights_dir()), "detectors", entries)
-
-
 def _write_section(root: Path, key: str, entries: dict[str, Any]) -> Path:
     """Replace one top-level section of the manifest, keeping the others."""
-    from dkpmv.io import atomic_write_text
-
     root.mkdir(parents=True, exist_ok=True)
     path = root / MANIFEST_NAME
     data = json.loads(path.read_text()) if path.is_file() else {}
@@ -222,7 +205,3 @@ def _write_section(root: Path, key: str, entries: dict[str, Any]) -> Path:
     atomic_write_text(path, json.dumps(data, indent=1, ensure_ascii=False) + "\n")
     return path
 
-
-def load_pretrained(object_name: str, root: str | Path | None = None) -> dict[str, Any]:
-    """The shipped checkpoint dict of ``object_name`` (verified, on the CPU)."""
-    return load_checkpoint(pretrained_checkpoint(object_name, root))

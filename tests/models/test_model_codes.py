@@ -1,4 +1,4 @@
-"""Torch binary codes agree with the NumPy reference (dkpmv.models.binary_codes)."""
+"""Torch decoding of binary codes agrees with the NumPy reference (dkpmv.models.binary_codes)."""
 
 import numpy as np
 import pytest
@@ -22,14 +22,14 @@ def test_encode_decode_match_numpy(levels, size_exp, seed):
     uv = rng.uniform(-3.0, crop + 3.0, size=(5, 7, 2))
     uv[0, 0] = [-0.5, crop - 0.5 - 1e-9]  # the two extent borders
     codes_np = bc.encode_locations(uv, crop, levels)
-    codes_t = ct.encode_locations(torch.from_numpy(uv), crop, levels)
-    np.testing.assert_array_equal(codes_t.numpy().astype(np.uint8), codes_np)
+    codes_t = torch.from_numpy(codes_np).float()  # labels reach the network as floats
     dec_np = bc.decode_codes(codes_np, crop)
     dec_t = ct.decode_codes(codes_t, crop)
     np.testing.assert_allclose(dec_t.numpy(), dec_np, atol=1e-5)
     # Round trip: a cell centre re-encodes to the same code, and any in-crop point is
     # within half a cell of its decoded centre.
-    np.testing.assert_array_equal(ct.encode_locations(dec_t, crop, levels), codes_t)
+    np.testing.assert_array_equal(bc.encode_locations(dec_t.double().numpy(), crop, levels),
+                                  codes_np)
     inside = np.all((uv >= -0.5) & (uv < crop - 0.5), axis=-1)
     cell = crop / 2**levels
     assert np.all(np.abs(dec_np - uv)[inside] <= cell / 2 + 1e-9)
@@ -37,7 +37,7 @@ def test_encode_decode_match_numpy(levels, size_exp, seed):
 
 def test_prefix_decodes_to_coarse_cell_centre():
     uv = torch.tensor([[10.3, 200.0]])
-    codes = ct.encode_locations(uv, 256, 6)
+    codes = torch.from_numpy(bc.encode_locations(uv.double().numpy(), 256, 6))
     for level in range(1, 7):
         coarse = ct.decode_codes(codes[..., :level], 256)
         cell = 256 / 2**level

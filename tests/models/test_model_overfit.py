@@ -7,7 +7,7 @@ import torch
 from model_helpers import random_keypoints, small_config
 
 from dkpmv.models import KeypointNetSAT, LossConfig, keypoint_loss
-from dkpmv.models.codes_torch import encode_locations
+from dkpmv.models.binary_codes import encode_locations
 
 
 def _overfit(cfg, steps: int, lr: float = 3e-3, seed: int = 0):
@@ -18,7 +18,8 @@ def _overfit(cfg, steps: int, lr: float = 3e-3, seed: int = 0):
     images = torch.randn(b, 3, s, s, generator=g)
     uv = torch.rand(b, n, 2, generator=g) * s - 0.5
     roi = (torch.rand(b, n, generator=g) > 0.2).float()
-    batch = {"roi": roi, "codes": encode_locations(uv, s, cfg.levels)}
+    codes = torch.from_numpy(encode_locations(uv.double().numpy(), s, cfg.levels)).float()
+    batch = {"roi": roi, "codes": codes}
     if cfg.mask_head:
         batch["mask_visible"] = torch.zeros(b, s // 4, s // 4)
         batch["mask_full"] = torch.zeros(b, s // 4, s // 4)

@@ -4,6 +4,7 @@ verification, ``KeypointPredictor.from_pretrained`` and ``checkpoint=pretrained`
 from __future__ import annotations
 
 import dataclasses
+import json
 
 import numpy as np
 import pytest
@@ -14,14 +15,13 @@ from dkpmv.build import find_checkpoint, is_pretrained_path
 from dkpmv.models import KeypointNetSAT, KeypointPredictor, load_checkpoint
 from dkpmv.models.checkpoint import model_checkpoint_entries
 from dkpmv.models.zoo import (
+    MANIFEST_NAME,
     PretrainedEntry,
     available_pretrained,
     pretrained_checkpoint,
-    read_detector_manifest,
     read_manifest,
     sha256_of,
     slim_checkpoint,
-    update_detector_manifest,
     update_manifest,
     weights_dir,
 )
@@ -113,10 +113,14 @@ def test_update_manifest_replaces_one_entry(zoo):
     entry = read_manifest(root)["gear"]
     update_manifest(dataclasses.replace(entry, steps=7), root)
     assert read_manifest(root)["gear"].steps == 7 and list(read_manifest(root)) == ["gear"]
-    # the detectors' section and the keypoint weights' section leave each other alone
-    update_detector_manifest("gear", {"file": "detector_gear.pt", "steps": 3}, root)
+    # the manifest's other sections (the detectors') are kept as they are
+    manifest = root / "manifest.json"
+    data = json.loads(manifest.read_text())
+    data["detectors"] = {"gear": {"file": "detector_gear.pt", "steps": 3}}
+    manifest.write_text(json.dumps(data))
     update_manifest(dataclasses.replace(entry, steps=8), root)
-    assert read_detector_manifest(root) == {"gear": {"file": "detector_gear.pt", "steps": 3}}
+    assert json.loads(manifest.read_text())["detectors"] == {
+        "gear": {"file": "detector_gear.pt", "steps": 3}}
     assert read_manifest(root)["gear"].steps == 8
 
 
@@ -200,7 +204,7 @@ def test_shipped_detector_matches_its_provenance_and_detects(name, monkeypatch):
     from dkpmv.objects import OBJECT_NAMES
 
     monkeypatch.delenv("DKPMV_WEIGHTS", raising=False)
-    prov = read_detector_manifest()[name]
+    prov = json.loads((weights_dir() / MANIFEST_NAME).read_text())["detectors"][name]
     assert prov["object"] == name
     assert sha256_of(weights_dir() / prov["file"]) == prov["sha256"]
     assert prov["val"]["ap50"] > 0.8  # the bar for shipping a detector (Zigzag missed it)
