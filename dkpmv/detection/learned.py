@@ -321,13 +321,9 @@ def assign_gt_instance_ids(detections: Sequence[Sequence[Detection]],
     """
     from dkpmv.eval.detection_metrics import match_detections
 
-    gts = list(ground_truth) if ground_truth is not None else view_ground_truth(
-        context, images_or_sizes)
-    if len(gts) != len(detections):
-        raise ValueError(f"detections: expected {len(gts)} views, got {len(detections)}")
     out = []
-    for dets, gt in zip(detections, gts):
-        boxes, scores, _ = detections_to_arrays(list(dets))
+    for dets, (boxes, scores, gt) in zip(detections, _per_view(detections, context,
+                                                               images_or_sizes, ground_truth)):
         m = match_detections(boxes, scores, gt.boxes, None, iou_threshold)
         ids: list[int | None] = [None] * len(dets)
         for g, d in enumerate(m.gt_match):
@@ -346,15 +342,21 @@ def accumulate_detections(accumulator, detections: Sequence[Sequence[Detection]]
     visibility > the accumulator's ``visibility_threshold`` are the positives; the others
     ignore regions). Returns the per-view ``ViewDetectionResult`` list.
     """
+    return [accumulator.add_view(boxes, scores, gt.boxes, gt.visibility)
+            for boxes, scores, gt in _per_view(detections, context, images_or_sizes,
+                                               ground_truth)]
+
+
+def _per_view(detections: Sequence[Sequence[Detection]], context: DetectionContext,
+              images_or_sizes: Sequence, ground_truth: Sequence[GroundTruthBoxes] | None
+              ) -> list[tuple[np.ndarray, np.ndarray, GroundTruthBoxes]]:
+    """Per view, the detections' (K, 4) boxes and (K,) scores with the view's ground truth
+    (``ground_truth``, else :func:`view_ground_truth`); ValueError on a view-count mismatch."""
     gts = list(ground_truth) if ground_truth is not None else view_ground_truth(
         context, images_or_sizes)
     if len(gts) != len(detections):
         raise ValueError(f"detections: expected {len(gts)} views, got {len(detections)}")
-    results = []
-    for dets, gt in zip(detections, gts):
-        boxes, scores, _ = detections_to_arrays(list(dets))
-        results.append(accumulator.add_view(boxes, scores, gt.boxes, gt.visibility))
-    return results
+    return [(*detections_to_arrays(list(dets))[:2], gt) for dets, gt in zip(detections, gts)]
 
 
 # --------------------------------------------------------------------------- timing
