@@ -8,7 +8,7 @@ of override values (:func:`expand_variants`). For every variant the runner
 1. trains a model into a stable folder ``<out>/train/<key>`` (variants with the same
    training overrides share one model; a folder holding ``metrics.json`` is already
    trained and skipped, one holding only ``last.pt`` is resumed) with
-   :func:`dkpmv.train.train`;
+   :func:`dkpmv.training.keypoints.train`;
 2. evaluates it with :func:`dkpmv.eval.runner.evaluate` into ``<out>/eval/<variant>`` (skipped
    when that folder already holds the tables of the same overrides and checkpoint);
 3. collects one row per (variant, solver): the ALL-row recalls of the evaluation and the
@@ -200,7 +200,7 @@ def register_configs() -> None:
 
     from dkpmv.eval.config import register_configs as register_eval
     from dkpmv.models import register_model_schema
-    from dkpmv.train import register_configs as register_train
+    from dkpmv.training.config import register_configs as register_train
 
     cs = ConfigStore.instance()
     cs.store(name="ablations_schema", node=AblationRunConfig)
@@ -463,7 +463,7 @@ def compose_config(config_name: str, overrides: Sequence[str]):
 
 
 def _train_variant(v: Variant, train_dir: Path, retrain: bool) -> None:
-    from dkpmv.train import train
+    from dkpmv.training.keypoints import train
 
     finished = (train_dir / "metrics.json").is_file()
     if finished and not retrain:

@@ -1,7 +1,8 @@
 """Train KeypointNet-SAT for one object: ``python scripts/train.py object=gear``.
 
-Thin Hydra wrapper around :func:`dkpmv.train.train` (configs/train.yaml documents the
-overrides). Also runs unchanged under ``torchrun --nproc_per_node=2 scripts/train.py ...``.
+Thin Hydra wrapper around :func:`dkpmv.training.keypoints.train` (configs/train.yaml
+documents the overrides). Also runs unchanged under
+``torchrun --nproc_per_node=2 scripts/train.py ...``.
 """
 
 from __future__ import annotations
@@ -12,7 +13,8 @@ import hydra
 from omegaconf import DictConfig
 
 from dkpmv.models import register_model_schema
-from dkpmv.train import register_configs, train
+from dkpmv.training.config import register_configs
+from dkpmv.training.keypoints import train
 
 register_configs()
 register_model_schema()

@@ -18,7 +18,7 @@ import dkpmv.show_keypoints as sk
 from dkpmv.data.image_ops import to_network_input
 from dkpmv.models import KeypointPredictor
 from dkpmv.objects import get_object
-from dkpmv.train import draw_keypoint_panels
+from dkpmv.training.metrics import draw_keypoint_panels
 from dkpmv.visualize import (
     ERROR_COLORS,
     LABEL_COLOR,

@@ -31,7 +31,7 @@ from dkpmv.detection.learned import (
     view_ground_truth,
 )
 from dkpmv.eval.detection_metrics import DetectionAccumulator
-from dkpmv.train import save_checkpoint_atomic
+from dkpmv.io import atomic_torch_save
 
 CONFIGS = Path(__file__).resolve().parents[2] / "configs" / "detector"
 MICRO = CenterNetConfig(stem_width=8, widths=(8, 8, 8, 8), depths=(1, 1, 1, 1),
@@ -42,7 +42,7 @@ GEAR = 3  # class id of gear (BOP obj_id 4)
 def _write_checkpoint(path: Path, class_id: int = GEAR, name: str = "gear") -> Path:
     torch.manual_seed(0)
     net = CenterNet(MICRO)
-    return save_checkpoint_atomic(
+    return atomic_torch_save(
         checkpoint_entries(net, PreprocessConfig(train_width=64), name, class_id), path)
 
 
@@ -82,7 +82,7 @@ def test_weights_errors_name_the_file(tmp_path, zoo):
     bad.write_bytes(b"not a checkpoint")
     with pytest.raises(ValueError, match="corrupt.pt"):
         LearnedDetector(LearnedDetectorConfig(weights=str(bad)))
-    other = save_checkpoint_atomic({"model": {}}, tmp_path / "keypoints.pt")
+    other = atomic_torch_save({"model": {}}, tmp_path / "keypoints.pt")
     with pytest.raises(ValueError, match="keypoints.pt: not a detector checkpoint"):
         LearnedDetector(LearnedDetectorConfig(weights=str(other)))
     with pytest.raises(ValueError, match="needs the object"):
