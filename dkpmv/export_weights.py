@@ -18,7 +18,6 @@ import logging
 import os
 import re
 import subprocess
-import tempfile
 from dataclasses import dataclass, field
 from datetime import datetime
 from pathlib import Path
@@ -28,6 +27,7 @@ import numpy as np
 import torch
 
 from dkpmv.eval.ladder import model_config_kind
+from dkpmv.io import atomic_torch_save
 from dkpmv.models.checkpoint import build_model_from_checkpoint, load_checkpoint
 from dkpmv.models.zoo import (
     PretrainedEntry,
@@ -37,7 +37,8 @@ from dkpmv.models.zoo import (
     weights_dir,
 )
 
-__all__ = ["ExportConfig", "export_run", "end_to_end_from_eval", "training_provenance"]
+__all__ = ["ExportConfig", "export_run", "end_to_end_from_eval", "register_configs",
+           "training_provenance"]
 
 log = logging.getLogger(__name__)
 _LOG_TIME = re.compile(r"^\[(\d{4}-\d\d-\d\d \d\d:\d\d:\d\d),\d+\]")
@@ -72,6 +73,13 @@ class ExportConfig:
     commit: str | None = None
     eval_dirs: list[str] = field(default_factory=list)
     weights_dir: str | None = None
+
+
+def register_configs() -> None:
+    """Register :class:`ExportConfig` as ``export_weights_schema``."""
+    from hydra.core.config_store import ConfigStore
+
+    ConfigStore.instance().store(name="export_weights_schema", node=ExportConfig)
 
 
 def training_provenance(run_dir: str | Path) -> dict[str, Any]:
@@ -144,7 +152,8 @@ def _validation_loader(ckpt: dict[str, Any], run_cfg: dict[str, Any], max_crops:
     """The run's own validation crops (its recorded split), unaugmented."""
     from dkpmv.data.crops import CropConfig, KeypointCropDataset, load_frames
     from dkpmv.objects import get_object
-    from dkpmv.train import DataConfig, training_set_dir
+    from dkpmv.training.config import DataConfig
+    from dkpmv.training.data import training_set_dir
 
     data = DataConfig(**{k: v for k, v in run_cfg.get("data", {}).items()
                          if k in {f.name for f in dataclasses.fields(DataConfig)}})
@@ -153,8 +162,7 @@ def _validation_loader(ckpt: dict[str, Any], run_cfg: dict[str, Any], max_crops:
     frames = load_frames(training_set_dir(data, obj, sensor), sensor)
     val = set(ckpt["data_split"]["val"])
     val_frames = [(o, f) for o, f in frames if f.stem in val]
-    config = dataclasses.replace(CropConfig.from_dict(ckpt["crop_config"]), augment=False,
-                                 jitter=0.0)
+    config = dataclasses.replace(CropConfig(**ckpt["crop_config"]), augment=False, jitter=0.0)
     # label with the network's own keypoints, not a fresh FPS of the running code
     dataset = KeypointCropDataset(val_frames, obj, config,
                                   keypoints_3d=np.asarray(ckpt["keypoints_3d"], np.float64))
@@ -165,7 +173,7 @@ def _validation_loader(ckpt: dict[str, Any], run_cfg: dict[str, Any], max_crops:
 
 def export_run(cfg: ExportConfig) -> PretrainedEntry:
     """Write ``<weights>/<object>.pt`` from ``cfg.run`` and its manifest entry."""
-    from dkpmv.train import evaluate_keypoints
+    from dkpmv.training.metrics import evaluate_keypoints
 
     name = cfg.object if isinstance(cfg.object, str) else str(cfg.object["name"])
     cfg = dataclasses.replace(cfg, object=name)
@@ -213,15 +221,7 @@ def export_run(cfg: ExportConfig) -> PretrainedEntry:
     root.mkdir(parents=True, exist_ok=True)
     target = root / f"{cfg.object}.pt"
     slim["zoo"] = {"run": str(run), "command": provenance["command"]}
-    fd, tmp = tempfile.mkstemp(dir=root, prefix=f".{cfg.object}.", suffix=".tmp")
-    os.close(fd)
-    try:
-        torch.save(slim, tmp)
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, target)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
+    atomic_torch_save(slim, target)
     trainer = run_cfg.get("trainer", {})
     model_cfg = ckpt["model_config"]
     machine = cfg.machine or (f"{os.cpu_count()} CPU cores, no GPU, "

@@ -11,12 +11,11 @@ import dataclasses
 import json
 
 import hydra
-from hydra.core.config_store import ConfigStore
 from omegaconf import DictConfig, OmegaConf
 
-from dkpmv.export_weights import ExportConfig, export_run
+from dkpmv.export_weights import ExportConfig, export_run, register_configs
 
-ConfigStore.instance().store(name="export_weights_schema", node=ExportConfig)
+register_configs()
 
 
 @hydra.main(version_base="1.3", config_path="../configs", config_name="export_weights")
