@@ -5,6 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Any
 
+from dkpmv.data.synthetic.config import SPLIT_BASE_SEED, SPLIT_VIEWS
 from dkpmv.paths import PathsConfig
 from dkpmv.pipeline import PipelineSchema
 
@@ -29,8 +30,8 @@ class EvalDataConfig:
     models_root: str | None = None
     render_if_missing: bool = True
     test_scenes: int = 10
-    test_views: int = 8
-    test_seed: int = 100000
+    test_views: int = SPLIT_VIEWS["test"]
+    test_seed: int = SPLIT_BASE_SEED["test"]
     render_scale: float = 0.5
 
 
