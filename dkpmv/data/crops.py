@@ -38,8 +38,8 @@ from dkpmv.data.robi import (
     read_synthetic_frame,
 )
 from dkpmv.geometry.camera import project_points
+from dkpmv.geometry.codes import encode_locations
 from dkpmv.geometry.crop import CropWindow, crop_window_from_box
-from dkpmv.models.binary_codes import encode_locations
 
 __all__ = [
     "AugmentConfig",

@@ -1,4 +1,4 @@
-"""Torch decoding of the binary codes of :mod:`dkpmv.models.binary_codes` (same
+"""Torch decoding of the binary codes of :mod:`dkpmv.geometry.codes` (same
 conventions, on tensors; encoding happens once, in NumPy, when labels are made).
 
 Cell index at level l = floor((u + 0.5) / cell), cell = S / 2^l; codes (..., 2, l) MSB

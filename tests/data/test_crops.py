@@ -15,9 +15,9 @@ from dkpmv.data.crops import (
 )
 from dkpmv.data.image_ops import extract_crop
 from dkpmv.geometry.camera import project_points
+from dkpmv.geometry.codes import decode_codes
 from dkpmv.geometry.crop import CropWindow
 from dkpmv.geometry.transforms import invert_transform
-from dkpmv.models.binary_codes import decode_codes
 from dkpmv.objects import get_object
 from dkpmv.objects.symmetry import rotation_symmetries
 

@@ -1,4 +1,4 @@
-"""Torch decoding of binary codes agrees with the NumPy reference (dkpmv.models.binary_codes)."""
+"""Torch decoding of binary codes agrees with the NumPy reference (dkpmv.geometry.codes)."""
 
 import numpy as np
 import pytest
@@ -6,7 +6,7 @@ import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from dkpmv.models import binary_codes as bc
+from dkpmv.geometry import codes as bc
 from dkpmv.models import codes_torch as ct
 
 

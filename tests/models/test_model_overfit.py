@@ -6,8 +6,8 @@ import pytest
 import torch
 from model_helpers import random_keypoints, small_config
 
+from dkpmv.geometry.codes import encode_locations
 from dkpmv.models import KeypointNetSAT, LossConfig, keypoint_loss
-from dkpmv.models.binary_codes import encode_locations
 
 
 def _overfit(cfg, steps: int, lr: float = 3e-3, seed: int = 0):

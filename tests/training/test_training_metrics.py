@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 import torch
 
+from dkpmv.geometry.codes import encode_locations
 from dkpmv.geometry.crop import CropWindow
 from dkpmv.geometry.transforms import make_transform, random_rotation
 from dkpmv.models import KeypointNetOutput
-from dkpmv.models.binary_codes import encode_locations
 from dkpmv.objects import get_object
 from dkpmv.training.metrics import draw_keypoint_panels, evaluate_keypoints, symmetric_labels
 
