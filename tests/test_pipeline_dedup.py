@@ -9,7 +9,7 @@ from integration_helpers import OracleKeypoints, make_scene
 from dkpmv.detection.base import DetectionContext
 from dkpmv.detection.gt import GtDetector, GtDetectorConfig
 from dkpmv.geometry.transforms import make_transform, rotation_from_axis_angle
-from dkpmv.matching.multiview import MatchResult, MultiViewMatcher, Track
+from dkpmv.matching import MatchResult, MultiViewMatcher, Track
 from dkpmv.objects import get_object
 from dkpmv.pipeline import MultiViewPoseEstimator, PipelineConfig
 from dkpmv.pose import make_solver

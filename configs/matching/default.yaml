@@ -12,8 +12,6 @@ config:
   quantile: 0.25                   # used by statistic=quantile
   assignment: hungarian            # hungarian | greedy, in the non-seed views
   seed_all_pairs: true             # seed tracks from further view pairs for leftovers
-  retriangulate: true              # (plain scoring only) re-triangulate after every view
   candidate_triangulation: true    # score candidates with the track re-triangulated with them
-  worst_view: false                # worst error over candidate + member views (clean keypoints)
   max_keypoints: 64                # evenly spread keypoint subset for the distances (null = all)
   min_baseline_mm: 1.0             # skip degenerate view pairs

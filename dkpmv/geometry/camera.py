@@ -13,7 +13,6 @@ from dkpmv.geometry.transforms import check_transforms
 __all__ = [
     "make_intrinsics",
     "check_intrinsics",
-    "projection_matrices",
     "camera_centers",
     "project_points",
     "project_world_points",
@@ -33,13 +32,6 @@ def check_intrinsics(K: np.ndarray, name: str = "K") -> np.ndarray:
     return K
 
 
-def projection_matrices(K: np.ndarray, T_cam_world: np.ndarray) -> np.ndarray:
-    """Camera matrices P = K [R | t], (*, 3, 4), from K (*, 3, 3) and T_cam_world (*, 4, 4)."""
-    K = check_intrinsics(K)
-    T_cam_world = check_transforms(T_cam_world, "T_cam_world")
-    return K @ T_cam_world[..., :3, :]
-
-
 def camera_centers(T_cam_world: np.ndarray) -> np.ndarray:
     """Camera centres in the world frame (*, 3), mm: c = -R^T t."""
     T_cam_world = check_transforms(T_cam_world, "T_cam_world")
@@ -48,41 +40,46 @@ def camera_centers(T_cam_world: np.ndarray) -> np.ndarray:
     return -np.einsum("...ji,...j->...i", R, t)
 
 
+def _dehomogenise(h: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Pixels (..., 2) and depth (...) of homogeneous image points h (..., 3) = K x_cam.
+
+    The pixel is NaN unless the depth is > 0 (behind the camera, or a NaN point)."""
+    z = h[..., 2]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        uv = h[..., :2] / z[..., None]
+    uv[~(z > 0)] = np.nan
+    return uv, z
+
+
 def project_points(K: np.ndarray, x_cam: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Project camera-frame points (..., N, 3) through K (..., 3, 3).
+    """Project camera-frame points (..., N, 3) through K (..., 3, 3) (leading dims broadcast).
 
     Returns ``(uv, depth)``: pixels (..., N, 2) and z (..., N) in mm. Points with
     z <= 0 get NaN pixels (they are behind the camera).
     """
     K = check_intrinsics(K)
     x_cam = np.asarray(x_cam, dtype=np.float64)
-    z = x_cam[..., 2]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        xy = x_cam[..., :2] / z[..., None]
-    fx = K[..., None, 0, 0]
-    fy = K[..., None, 1, 1]
-    s = K[..., None, 0, 1]
-    cx = K[..., None, 0, 2]
-    cy = K[..., None, 1, 2]
-    u = fx * xy[..., 0] + s * xy[..., 1] + cx
-    v = fy * xy[..., 1] + cy
-    uv = np.stack([u, v], axis=-1)
-    uv[z <= 0] = np.nan
-    return uv, z
+    if x_cam.ndim < 1 or x_cam.shape[-1] != 3:
+        raise ValueError(f"x_cam: expected shape (..., N, 3), got {x_cam.shape}")
+    return _dehomogenise(np.einsum("...ij,...nj->...ni", K, x_cam))
 
 
 def project_world_points(
-    x_world: np.ndarray, K: np.ndarray, T_cam_world: np.ndarray
+    x_world: np.ndarray, K: np.ndarray, T_cam_world: np.ndarray, per_view: bool = False
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Project world points into V views.
+    """Project world points into V views: the one world -> pixel routine of the project.
 
     Args:
-        x_world: (N, 3) points shared by all views, or (V, N, 3) per view, mm.
+        x_world: world points, mm: (..., N, 3) shared by all views (any leading batch,
+            e.g. P hypotheses), or with ``per_view`` (..., V, N, 3), view v's own points.
         K: (V, 3, 3) intrinsics.
         T_cam_world: (V, 4, 4) world -> camera.
+        per_view: whether axis -3 of ``x_world`` is the view axis.
 
     Returns:
-        ``(uv, depth)`` of shapes (V, N, 2) px and (V, N) mm; NaN pixels behind a camera.
+        ``(uv, depth)`` of shapes (..., V, N, 2) px and (..., V, N) mm; NaN pixels where
+        the depth is not > 0. Shared points go through one GEMM against the stacked camera
+        matrices P_v = K_v [R_v | t_v] (the hot path of the pose solver's stages 1 and 3).
     """
     K = check_intrinsics(K)
     T_cam_world = check_transforms(T_cam_world, "T_cam_world")
@@ -91,12 +88,19 @@ def project_world_points(
             f"K and T_cam_world: expected (V, 3, 3) and (V, 4, 4) with equal V, "
             f"got {K.shape} and {T_cam_world.shape}"
         )
+    V = K.shape[0]
     x_world = np.asarray(x_world, dtype=np.float64)
-    if x_world.ndim == 2:
-        x_world = np.broadcast_to(x_world, (K.shape[0],) + x_world.shape)
-    if x_world.ndim != 3 or x_world.shape[-1] != 3 or x_world.shape[0] != K.shape[0]:
-        raise ValueError(f"x_world: expected shape (N, 3) or (V, N, 3), got {x_world.shape}")
-    R = T_cam_world[:, :3, :3]
-    t = T_cam_world[:, None, :3, 3]
-    x_cam = np.einsum("vij,vnj->vni", R, x_world) + t
-    return project_points(K, x_cam)
+    P = K @ T_cam_world[:, :3, :]  # (V, 3, 4)
+    if per_view:
+        if x_world.ndim < 3 or x_world.shape[-3] != V or x_world.shape[-1] != 3:
+            raise ValueError(f"x_world: expected shape (..., {V}, N, 3) with per_view, "
+                             f"got {x_world.shape}")
+        h = np.einsum("vij,...vnj->...vni", P[:, :, :3], x_world) + P[:, None, :, 3]
+        return _dehomogenise(h)
+    if x_world.ndim < 2 or x_world.shape[-1] != 3:
+        raise ValueError(f"x_world: expected shape (..., N, 3), got {x_world.shape}")
+    A = P[:, :, :3].reshape(3 * V, 3).T  # (3, 3V)
+    with np.errstate(invalid="ignore"):  # NaN points (unknown) stay NaN
+        h = (x_world.reshape(-1, 3) @ A + P[:, :, 3].reshape(3 * V)).reshape(
+            x_world.shape[:-1] + (V, 3))
+    return _dehomogenise(np.swapaxes(h, -2, -3))

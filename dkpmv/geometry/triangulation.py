@@ -6,6 +6,10 @@
   usable views and optional weights, batched over points: the homogeneous system is
   preconditioned (world shifted and scaled to the cameras, pixels mapped by K^-1) and
   its least singular vector taken from the 4x4 normal matrix.
+* :func:`dlt_normal_matrices` and :func:`solve_normal_equations` — the DLT's building
+  blocks: one view's normal matrices A^T A (..., N, 4, 4), which add up over views, so a
+  caller can triangulate incrementally (the multi-view matcher adds one candidate view to
+  a track's summed matrices), and the inhomogeneous solve (X_h = [X, 1]) of a sum.
 
 Views are ``K`` (V, 3, 3) and ``T_cam_world`` (V, 4, 4); points are world mm.
 """
@@ -25,6 +29,9 @@ __all__ = [
     "viewing_rays",
     "triangulate_two_view",
     "triangulate_multiview",
+    "dlt_normal_matrices",
+    "solve_normal_equations",
+    "solve3x3",
 ]
 
 
@@ -169,12 +176,7 @@ def triangulate_multiview(
     scale = max(float(np.mean(np.linalg.norm(centers - c0, axis=1))), 1e-9)
     P = np.concatenate([R * scale, (t + R @ c0)[:, :, None]], axis=2)  # (V, 3, 4)
 
-    xn = normalized_coordinates(K, np.where(use[..., None], x, 0.0))  # (V, N, 2)
-    sw = np.sqrt(w)[..., None]  # (V, N, 1)
-    rows = np.empty((N, 2 * V, 4))
-    rows[:, :V] = np.swapaxes(sw * (xn[..., 0:1] * P[:, None, 2, :] - P[:, None, 0, :]), 0, 1)
-    rows[:, V:] = np.swapaxes(sw * (xn[..., 1:2] * P[:, None, 2, :] - P[:, None, 1, :]), 0, 1)
-    M = np.swapaxes(rows, 1, 2) @ rows  # (N, 4, 4) normal matrices
+    M = sum(_normal_matrices(x[v], w[v], K[v], P[v]) for v in range(V))  # (N, 4, 4)
     _, vecs = np.linalg.eigh(M)
     X = vecs[:, :, 0]  # (N, 4) least eigenvector
     count = np.sum(w > 0, axis=0)
@@ -186,3 +188,77 @@ def triangulate_multiview(
     valid = (count >= 2) & front & np.all(np.isfinite(points), axis=1)
     points = np.where(valid[:, None], points, np.nan)
     return TriangulationResult(points=points, valid=valid)
+
+
+def _normal_matrices(x: np.ndarray, w: np.ndarray, K: np.ndarray, P: np.ndarray) -> np.ndarray:
+    """Weighted normal matrices (..., N, 4, 4) of pixels x (..., N, 2) (weights w (..., N),
+    zero = unused, its pixel ignored) in one view with K (3, 3) and normalised camera
+    matrix P = [R | t] (3, 4): sum over the two DLT rows a = x_n P_2 - P_0, y_n P_2 - P_1
+    (normalised coordinates x_n = K^-1 [u, v, 1]) of w a a^T."""
+    x = np.where((w > 0)[..., None], x, 0.0)
+    xn = normalized_coordinates(K, x)
+    a1 = xn[..., 0:1] * P[2] - P[0]
+    a2 = xn[..., 1:2] * P[2] - P[1]
+    Q = a1[..., :, None] * a1[..., None, :] + a2[..., :, None] * a2[..., None, :]
+    return Q * w[..., None, None]
+
+
+def dlt_normal_matrices(
+    K: np.ndarray, T_cam_world: np.ndarray, x: np.ndarray, visible: np.ndarray
+) -> np.ndarray:
+    """DLT normal matrices A^T A (..., N, 4, 4) of keypoints seen in one view.
+
+    Args:
+        K: (3, 3) intrinsics; T_cam_world: (4, 4) world -> camera of the view.
+        x: (..., N, 2) pixels.
+        visible: (..., N) bool; unseen (False or non-finite pixel) keypoints give zero.
+
+    The rows use normalised camera coordinates (K^-1 [u, v, 1]) and the world frame, so
+    matrices of different views add up: :func:`solve_normal_equations` of the sum over a
+    point's views is its multi-view DLT point.
+    """
+    K = check_intrinsics(K)
+    T_cam_world = check_transforms(T_cam_world, "T_cam_world")
+    if K.shape != (3, 3) or T_cam_world.shape != (4, 4):
+        raise ValueError(f"K, T_cam_world: expected (3, 3) and (4, 4), got {K.shape} and "
+                         f"{T_cam_world.shape}")
+    x = np.asarray(x, dtype=np.float64)
+    vis = np.asarray(visible, dtype=bool) & np.all(np.isfinite(x), axis=-1)
+    return _normal_matrices(x, vis.astype(np.float64), K, T_cam_world[:3, :])
+
+
+def solve_normal_equations(Q: np.ndarray) -> np.ndarray:
+    """World points (..., 3), mm, of summed DLT normal matrices Q (..., 4, 4), solving the
+    inhomogeneous system (X_h = [X, 1]) in closed form; non-finite where Q is singular
+    (fewer than two views, or parallel rays)."""
+    Q = np.asarray(Q, dtype=np.float64)
+    return solve3x3(Q[..., :3, :3], -Q[..., :3, 3])
+
+
+def solve3x3(M: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Solve batched 3x3 systems M x = b, (..., 3, 3) and (..., 3), by the adjugate.
+
+    Much faster than LAPACK for many tiny systems; singular systems give non-finite x.
+    """
+    m = [[M[..., i, j] for j in range(3)] for i in range(3)]
+    # Columns of adj(M): r1 x r2, r2 x r0, r0 x r1 (r_i the rows of M).
+    c0 = (
+        m[1][1] * m[2][2] - m[1][2] * m[2][1],
+        m[1][2] * m[2][0] - m[1][0] * m[2][2],
+        m[1][0] * m[2][1] - m[1][1] * m[2][0],
+    )
+    c1 = (
+        m[2][1] * m[0][2] - m[2][2] * m[0][1],
+        m[2][2] * m[0][0] - m[2][0] * m[0][2],
+        m[2][0] * m[0][1] - m[2][1] * m[0][0],
+    )
+    c2 = (
+        m[0][1] * m[1][2] - m[0][2] * m[1][1],
+        m[0][2] * m[1][0] - m[0][0] * m[1][2],
+        m[0][0] * m[1][1] - m[0][1] * m[1][0],
+    )
+    det = m[0][0] * c0[0] + m[0][1] * c0[1] + m[0][2] * c0[2]
+    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
+    adj_b = np.stack([c0[k] * b0 + c1[k] * b1 + c2[k] * b2 for k in range(3)], axis=-1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return adj_b / det[..., None]

@@ -4,15 +4,10 @@
 >>> result = match_instances(keypoints, visible, K, T_cam_world, MatchingConfig())  # doctest: +SKIP
 """
 
-from dkpmv.matching.multiview import (
-    MatchingConfig,
-    MatchingScores,
-    MatchResult,
-    MultiViewMatcher,
-    Track,
-    match_instances,
-    matching_precision_recall,
-)
+from dkpmv.matching.config import MatchingConfig, MatchResult, Track
+from dkpmv.matching.multiview import MultiViewMatcher, match_instances
+from dkpmv.matching.relabel import keypoint_relabelings
+from dkpmv.matching.scores import MatchingScores, matching_precision_recall
 
 __all__ = [
     "MatchingConfig",
@@ -20,6 +15,7 @@ __all__ = [
     "MatchResult",
     "MultiViewMatcher",
     "Track",
+    "keypoint_relabelings",
     "match_instances",
     "matching_precision_recall",
 ]

@@ -22,14 +22,13 @@ from functools import lru_cache
 
 import numpy as np
 
-from dkpmv.geometry.camera import make_intrinsics
+from dkpmv.geometry.camera import make_intrinsics, project_world_points
 from dkpmv.geometry.transforms import (
     invert_transform,
     make_transform,
     random_rotation,
     rotation_from_axis_angle,
 )
-from dkpmv.pose.stage1 import reproject
 from dkpmv.pose.types import MultiViewKeypoints
 
 __all__ = [
@@ -241,15 +240,12 @@ def simulate_case(config: SimulationConfig, rng: np.random.Generator) -> Simulat
         view_sym = canonical_symmetry_index(T_cw[:, :3, :3] @ T_world_obj[:3, :3], G)
         Rs = G[view_sym, :3, :3]  # (V, 3, 3)
         Xv = (P @ np.swapaxes(Rs, 1, 2)) @ T_world_obj[:3, :3].T + T_world_obj[:3, 3]
-        Pm = K @ T_cw[:, :3, :]
-        h = Xv @ np.swapaxes(Pm[:, :, :3], 1, 2) + Pm[:, None, :, 3]
-        uv_true = h[..., :2] / h[..., 2:]
-        uv_true[~(h[..., 2] > 0)] = np.nan
+        uv_true = project_world_points(Xv, K, T_cw, per_view=True)[0]  # (V, N, 2)
         n_world = (normals @ np.swapaxes(Rs, 1, 2)) @ T_world_obj[:3, :3].T  # (V, N, 3)
         facing = np.einsum("vnj,vnj->vn", n_world, centers[:, None, :] - Xv) > 0
     else:
         X = P @ T_world_obj[:3, :3].T + T_world_obj[:3, 3]
-        uv_true = reproject(K, T_cw, X)  # (V, N, 2)
+        uv_true = project_world_points(X, K, T_cw)[0]  # (V, N, 2)
         # Self-occlusion: visible when the surface faces the camera.
         n_world = normals @ T_world_obj[:3, :3].T
         facing = np.einsum("nj,vnj->vn", n_world, centers[:, None, :] - X[None]) > 0
@@ -273,7 +269,8 @@ def simulate_case(config: SimulationConfig, rng: np.random.Generator) -> Simulat
         T_err[:3, :3] = T_cam_obj[:3, :3] @ dR
         T_err[:3, 3] += dt_cam
         Xw = Xv[v] if sym_k else X
-        uv[v] = reproject(K[v : v + 1], (T_err @ invert_transform(T_world_obj))[None], Xw)[0]
+        uv[v] = project_world_points(Xw, K[v : v + 1],
+                                     (T_err @ invert_transform(T_world_obj))[None])[0][0]
     uv += rng.normal(0, config.noise_px, uv.shape)
 
     clean = visible.copy()

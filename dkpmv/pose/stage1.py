@@ -14,11 +14,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from dkpmv.geometry.camera import project_world_points
 from dkpmv.geometry.ransac import all_pairs, sample_pairs
 from dkpmv.geometry.triangulation import triangulate_multiview, triangulate_two_view
 from dkpmv.pose.types import MultiViewKeypoints, SolverConfig
 
-__all__ = ["Stage1Result", "reproject", "reprojection_errors", "reconstruct_points"]
+__all__ = ["Stage1Result", "reprojection_errors", "reconstruct_points"]
 
 
 @dataclass
@@ -40,28 +41,12 @@ class Stage1Result:
     message: str = ""
 
 
-def reproject(K: np.ndarray, T_cam_world: np.ndarray, X: np.ndarray) -> np.ndarray:
-    """Pixels (..., V, N, 2) of world points X (..., N, 3) in V views; NaN behind a camera.
-
-    One GEMM against the stacked camera matrices (the hot path of stages 1 and 3).
-    """
-    V = K.shape[0]
-    Pm = K @ T_cam_world[:, :3, :]  # (V, 3, 4)
-    A = Pm[:, :, :3].reshape(3 * V, 3).T  # (3, 3V)
-    h = (X.reshape(-1, 3) @ A + Pm[:, :, 3].reshape(3 * V)).reshape(X.shape[:-1] + (V, 3))
-    z = h[..., 2]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        uv = h[..., :2] / z[..., None]
-    uv[~(z > 0)] = np.nan
-    return np.swapaxes(uv, -2, -3)
-
-
 def reprojection_errors(
     K: np.ndarray, T_cam_world: np.ndarray, X: np.ndarray, keypoints: np.ndarray,
     usable: np.ndarray,
 ) -> np.ndarray:
     """Reprojection errors (..., V, N), px, of X (..., N, 3); inf where unusable or NaN."""
-    d = reproject(K, T_cam_world, X) - keypoints
+    d = project_world_points(X, K, T_cam_world)[0] - keypoints
     e = np.sqrt(d[..., 0] ** 2 + d[..., 1] ** 2)
     e[~(usable & np.isfinite(e))] = np.inf
     return e

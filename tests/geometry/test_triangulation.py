@@ -88,3 +88,25 @@ def test_shape_errors():
         triangulate_multiview(K, T, np.zeros((3, 5, 2)), weights=np.ones(5))
     with pytest.raises(ValueError, match="x_a, x_b"):
         triangulate_two_view(K[0], T[0], np.zeros((4, 2)), K[1], T[1], np.zeros((3, 2)))
+
+
+@settings(max_examples=30, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.integers(2, 6))
+def test_summed_normal_matrices_are_the_multiview_dlt(seed, V):
+    """The incremental building blocks (per-view normal matrices, summed, solved) give the
+    points of :func:`triangulate_multiview`: exactly without noise, closely with it."""
+    from dkpmv.geometry.triangulation import dlt_normal_matrices, solve_normal_equations
+
+    rng = np.random.default_rng(seed)
+    K, T = _cameras(rng, V)
+    X = rng.uniform(-60, 60, (2, 20, 3))  # a leading batch of two point sets
+    uv, _ = project_world_points(X, K, T)  # (2, V, 20, 2)
+    vis = rng.random((2, V, 20)) < 0.8
+    vis[..., :2, :] = True
+    Q = sum(dlt_normal_matrices(K[v], T[v], uv[:, v], vis[:, v]) for v in range(V))
+    np.testing.assert_allclose(solve_normal_equations(Q), X, atol=1e-6)
+    noisy = uv + rng.normal(0, 0.5, uv.shape)
+    Q = sum(dlt_normal_matrices(K[v], T[v], noisy[:, v], vis[:, v]) for v in range(V))
+    for b in range(2):
+        ref = triangulate_multiview(K, T, noisy[b], mask=vis[b])
+        np.testing.assert_allclose(solve_normal_equations(Q[b]), ref.points, atol=0.5)

@@ -12,14 +12,9 @@ from dkpmv.geometry.transforms import (
     rotation_from_axis_angle,
     transform_points,
 )
-from dkpmv.matching.multiview import (
-    MatchingConfig,
-    MatchResult,
-    match_instances,
-    matching_precision_recall,
-    mutual_nearest_pairs,
-    triangulate_tracks,
-)
+from dkpmv.matching import MatchingConfig, MatchResult, match_instances, matching_precision_recall
+from dkpmv.matching.costs import mutual_nearest_pairs, reduce_errors
+from dkpmv.matching.tracks import triangulate_tracks
 
 K_ENSENSO = make_intrinsics(1083.097046, 1083.097046, 379.326874, 509.437195)
 W, H = 1280, 1024
@@ -154,7 +149,6 @@ def test_greedy_assignment_and_median_statistic_also_work():
     for cfg in (
         MatchingConfig(assignment="greedy"),
         MatchingConfig(statistic="median"),
-        MatchingConfig(retriangulate=False),
     ):
         s = matching_precision_recall(match_instances(kps, vis, K, T, cfg), gts)
         assert s.precision == 1.0 and s.recall >= 0.95, cfg
@@ -282,8 +276,6 @@ def test_robust_statistics_survive_outlier_keypoints(frac, cfg, min_score):
 def test_masked_reductions_match_numpy():
     import warnings
 
-    from dkpmv.matching.multiview import _reduce
-
     rng = np.random.default_rng(0)
     err = rng.random((6, 4, 20))
     mask = rng.random((6, 4, 20)) < 0.6
@@ -296,8 +288,8 @@ def test_masked_reductions_match_numpy():
             ("median", np.nanmedian(masked, -1)),
             (0.25, np.nanquantile(masked, 0.25, axis=-1)),
         ]:
-            got = _reduce(err, mask, stat, 1)
+            got = reduce_errors(err, mask, stat, 1)
             assert got[0, 0] == np.inf
             np.testing.assert_allclose(got[mask.any(-1)], ref[mask.any(-1)])
-    few = _reduce(err, mask, "median", 13)
+    few = reduce_errors(err, mask, "median", 13)
     assert np.all(np.isinf(few[mask.sum(-1) < 13]))

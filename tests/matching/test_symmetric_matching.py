@@ -9,7 +9,7 @@ from integration_helpers import make_scene
 
 from dkpmv.data.crops import canonicalize_pose
 from dkpmv.geometry.camera import project_points
-from dkpmv.matching.multiview import (
+from dkpmv.matching import (
     MatchingConfig,
     keypoint_relabelings,
     match_instances,
