@@ -259,7 +259,7 @@ def test_training_labels_and_predictor_share_crop_geometry(tmp_path):
     from dkpmv.data.synthetic.engine import DatasetConfig, render_dataset
     from dkpmv.geometry.camera import project_points
     from dkpmv.models import KeypointNetSAT, KeypointPredictor
-    from dkpmv.models.predictor import crops_to_image
+    from dkpmv.geometry.crop import crops_to_image
 
     gear = get_object("gear")
     engine = EngineConfig(sensor="ensenso", views=1)

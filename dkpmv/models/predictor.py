@@ -15,7 +15,7 @@ import numpy as np
 import torch
 
 from dkpmv.data.image_ops import extract_crop, to_network_input
-from dkpmv.geometry.crop import CropWindow, crop_window_from_box
+from dkpmv.geometry.crop import CropWindow, crop_window_from_box, crops_to_image
 from dkpmv.models.calibration import ConfidenceCalibration
 from dkpmv.models.checkpoint import build_model_from_checkpoint, load_checkpoint, unwrap_model
 from dkpmv.models.keypoint_net import KeypointNetSAT
@@ -54,17 +54,6 @@ class KeypointPrediction:
 
     def __len__(self) -> int:
         return self.keypoints.shape[0]
-
-
-def crops_to_image(uv_crop: np.ndarray, windows: np.ndarray) -> np.ndarray:
-    """Crop pixels (M, N, 2) -> image pixels through windows (M, 4) (cx, cy, side, size).
-
-    Vectorised ``CropWindow.crop_to_image``: u_img = (u + 0.5) / scale + x0 - 0.5.
-    """
-    w = np.asarray(windows, dtype=np.float64)
-    scale = (w[:, 3] / w[:, 2])[:, None, None]
-    origin = np.stack([w[:, 0] - w[:, 2] / 2, w[:, 1] - w[:, 2] / 2], axis=-1)[:, None, :]
-    return (np.asarray(uv_crop, dtype=np.float64) + 0.5) / scale + origin - 0.5
 
 
 class KeypointPredictor:
