@@ -16,13 +16,14 @@ import pytest
 
 PACKAGE = Path(__file__).resolve().parents[1] / "dkpmv"
 
-# Subpackage -> the dkpmv subpackages it may import (besides itself).
+# Subpackage -> the dkpmv subpackages it may import (besides itself); ``dkpmv.io`` (atomic
+# writes, standard library only) is a leaf every layer above geometry may use.
 ALLOWED = {
     "geometry": set(),
     "pose": {"geometry"},
     "matching": {"geometry", "pose"},
-    "objects": {"geometry"},
-    "data": {"geometry", "objects"},
+    "objects": {"geometry", "io"},
+    "data": {"geometry", "objects", "io"},
 }
 
 
@@ -73,7 +74,8 @@ def test_lower_layers_have_no_cycle():
         visit(u, ())
 
 
-@pytest.mark.parametrize("module", ["dkpmv.pose", "dkpmv.geometry.codes", "dkpmv.matching"])
+@pytest.mark.parametrize("module", ["dkpmv.pose", "dkpmv.geometry.codes", "dkpmv.matching",
+                                    "dkpmv.io"])
 def test_numpy_layers_import_without_torch(module):
     """A fresh interpreter with torch (and hydra) made unimportable still imports them."""
     code = (

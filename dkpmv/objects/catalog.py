@@ -16,6 +16,7 @@ import hashlib
 import json
 import warnings
 from collections import OrderedDict
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -32,7 +33,8 @@ from dkpmv.objects.symmetry import (
     rotation_symmetries,
 )
 
-__all__ = ["OBJECT_NAMES", "ObjectModel", "get_object", "resolve_name", "mesh_diameter"]
+__all__ = ["OBJECT_NAMES", "ObjectModel", "get_object", "resolve_name", "mesh_diameter",
+           "read_models_info"]
 
 #: Short name -> ROBI folder name, in BOP obj_id order (obj_id = position + 1).
 OBJECT_NAMES: OrderedDict[str, str] = OrderedDict(
@@ -221,7 +223,8 @@ def _get_object_cached(short: str, root: str | None, stamp: tuple | None) -> Obj
     if stl is not None and stl.is_file():
         mesh = _load_mesh(stl)
         info_path = Path(root) / "models_info.json"
-        entry = _read_info_entry(info_path, obj_id) if info_path.is_file() else None
+        entry = (read_models_info(info_path, required=()).get(obj_id)
+                 if info_path.is_file() else None)
         if entry is not None:
             discrete = discrete_from_bop(entry.get("symmetries_discrete", []))
             continuous = [dict(s) for s in entry.get("symmetries_continuous", [])]
@@ -245,11 +248,33 @@ def _load_mesh(path: Path) -> trimesh.Trimesh:
     return mesh
 
 
-def _read_info_entry(path: Path, obj_id: int) -> dict | None:
+_INFO_SIZES = ("diameter", "min_x", "min_y", "min_z", "size_x", "size_y", "size_z")
+
+
+def read_models_info(path: str | Path, required: Sequence[str] = _INFO_SIZES) -> dict[int, dict]:
+    """Read a BOP ``models_info.json`` into ``{obj_id: entry}``.
+
+    Every key must be an integer obj_id, every entry hold the ``required`` fields (default:
+    diameter, min_* and size_*; the catalogue itself needs only the symmetries, so it passes
+    none) and every ``symmetries_discrete`` item 16 floats (row-major 4x4, mm). Raises
+    ``ValueError`` naming the file and the entry.
+    """
+    path = Path(path)
     try:
         data = json.loads(path.read_text())
     except (OSError, json.JSONDecodeError) as err:
         raise ValueError(f"{path}: expected a BOP models_info.json ({err})") from err
     if not isinstance(data, dict):
         raise ValueError(f"{path}: expected a JSON object keyed by obj_id")
-    return data.get(str(obj_id))
+    out: dict[int, dict] = {}
+    for key, entry in data.items():
+        missing = [f for f in required if not isinstance(entry, dict) or f not in entry]
+        if not key.isdigit() or missing or not isinstance(entry, dict):
+            raise ValueError(f"{path}: entry {key!r} must be keyed by an integer obj_id and "
+                             f"hold {', '.join(required) or 'a JSON object'}; missing {missing}")
+        for i, sym in enumerate(entry.get("symmetries_discrete", [])):
+            if len(sym) != 16:
+                raise ValueError(f"{path}: entry {key} symmetries_discrete[{i}]: expected 16 "
+                                 f"floats (row-major 4x4), got {len(sym)}")
+        out[int(key)] = entry
+    return out

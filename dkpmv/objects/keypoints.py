@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import hashlib
 import os
-import tempfile
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -27,6 +26,7 @@ from dkpmv.geometry.sampling import (
     orbit_farthest_point_sampling,
     sample_surface_points,
 )
+from dkpmv.io import atomic_path
 
 if TYPE_CHECKING:
     from dkpmv.objects.catalog import ObjectModel
@@ -118,15 +118,11 @@ def object_keypoints(obj: ObjectModel, n: int, seed: int = 0, use_disk: bool = T
 
 
 def _atomic_save(path: Path, array: np.ndarray) -> None:
+    """Write the cache entry atomically; a read-only cache location keeps only the
+    in-memory result."""
     try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
-        try:
-            with os.fdopen(fd, "wb") as f:
+        with atomic_path(path) as tmp:
+            with open(tmp, "wb") as f:
                 np.save(f, array)
-            os.replace(tmp, path)
-        except BaseException:
-            Path(tmp).unlink(missing_ok=True)
-            raise
     except OSError:
-        pass  # read-only cache location: keep the in-memory result only
+        pass

@@ -11,9 +11,10 @@ from scipy.spatial.distance import pdist
 from dkpmv.objects import OBJECT_NAMES, ObjectModel, get_object, resolve_name
 from dkpmv.objects import keypoints as kpmod
 from dkpmv.objects.cad import build_procedural_mesh
+from dkpmv.objects.catalog import read_models_info
 from dkpmv.objects.checks import point_surface_distance
 from dkpmv.objects.config import ObjectConfig, object_config
-from dkpmv.objects.models_info import export_models, read_models_info, write_models_info
+from dkpmv.objects.models_info import export_models, write_models_info
 
 CONFIG_DIR = Path(__file__).resolve().parents[2] / "configs" / "object"
 
