@@ -7,7 +7,7 @@ context)`` returns, for each detection of view ``v``, the N model keypoints
 (``obj.keypoints(N)``, object frame, mm) projected with the instance's ground-truth pose.
 
 Labels are exactly a SAT-trained network's: the pose projected is the SAT canonical pose
-``T_canon = canonicalize_pose(T_cam_world[v] @ T_world_obj)`` of each view (the call the
+``obj.canonical_pose(T_cam_world[v] @ T_world_obj).T_canon`` of each view (the call the
 training labels of :class:`dkpmv.data.crops.KeypointCropDataset` make), so the views of a
 symmetric object label different symmetry elements; ``sat=False`` projects the raw pose.
 
@@ -273,15 +273,12 @@ class OracleKeypointSource:
 
     def canonical(self, T_cam_obj: np.ndarray) -> np.ndarray:
         """The labelled pose of (B, 4, 4) camera-frame poses: SAT-canonical when
-        :attr:`sat` (``dkpmv.data.crops.canonicalize_pose``, the training labels' call),
+        :attr:`sat` (``ObjectModel.canonical_pose``, the training labels' call),
         else the poses themselves."""
         T = np.asarray(T_cam_obj, dtype=np.float64)
         if not self.sat:
             return T
-        from dkpmv.data.crops import canonicalize_pose
-
-        return canonicalize_pose(T, self._obj.symmetries_discrete,
-                                 self._obj.symmetries_continuous, self.config.n_continuous)
+        return self._obj.canonical_pose(T, self.config.n_continuous).T_canon
 
     def predict(self, image: np.ndarray, boxes: np.ndarray):
         raise TypeError("OracleKeypointSource needs the scene: call predict_view(image, "

@@ -193,10 +193,7 @@ class SatOracle(OracleKeypoints):
         self.obj = obj
 
     def canonical(self, T_cam_obj):
-        from dkpmv.data.crops import canonicalize_pose
-
-        return canonicalize_pose(T_cam_obj, self.obj.symmetries_discrete,
-                                 self.obj.symmetries_continuous)
+        return self.obj.canonical_pose(T_cam_obj).T_canon
 
     def predict(self, image, boxes):
         from dkpmv.geometry.camera import project_points

@@ -56,8 +56,6 @@ def projection(src, K, T):
 
 
 def test_clean_oracle_reproduces_the_exact_projections(gear, sim):
-    from dkpmv.data.crops import canonicalize_pose
-
     for sat in (False, True):
         src, preds = run(gear, sim, sat=sat, sigma_px=0.0, visibility="roi")
         assert src.object_name == "gear" and src.keypoints_3d.shape == (N_KP, 3)
@@ -67,8 +65,7 @@ def test_clean_oracle_reproduces_the_exact_projections(gear, sim):
             for m, det in enumerate(dets):
                 T = raw_pose(sim, v, det)
                 if sat:
-                    T = canonicalize_pose(T, gear.symmetries_discrete,
-                                          gear.symmetries_continuous)
+                    T = gear.canonical_pose(T).T_canon
                 np.testing.assert_allclose(pred.T_cam_obj[m], T, atol=1e-12)
                 uv, z = projection(src, sim[0].K[v], T)
                 np.testing.assert_allclose(pred.keypoints[m], uv, atol=1e-9)

@@ -258,8 +258,8 @@ def test_training_labels_and_predictor_share_crop_geometry(tmp_path):
     from dkpmv.data.synthetic.config import EngineConfig
     from dkpmv.data.synthetic.engine import DatasetConfig, render_dataset
     from dkpmv.geometry.camera import project_points
-    from dkpmv.models import KeypointNetSAT, KeypointPredictor
     from dkpmv.geometry.crop import crops_to_image
+    from dkpmv.models import KeypointNetSAT, KeypointPredictor
 
     gear = get_object("gear")
     engine = EngineConfig(sensor="ensenso", views=1)

@@ -47,8 +47,6 @@ __all__ = [
     "KeypointCropDataset",
     "MASK_STRIDE",
     "augment_crop",
-    "canonicalize_pose",
-    "sat_group",
     "keypoint_labels",
     "KeypointLabels",
     "jitter_window",
@@ -113,7 +111,7 @@ class CropConfig:
         augmentation: the photometric augmentation parameters.
         min_visibility: instances with a smaller visible fraction are skipped.
         n_continuous: steps per continuous symmetry axis when more than one axis exists
-            (one axis is solved in closed form by ``canonical_pose``).
+            (one axis is solved in closed form, see ``ObjectModel.canonical_pose``).
         max_raster_faces: meshes with more triangles are simplified (vertex clustering)
             for the full-silhouette label, see :func:`simplify_for_raster`.
         sensor: intrinsics for frames whose JSON has no ``cam_K``.
@@ -166,36 +164,6 @@ class CropConfig:
 
 
 # --------------------------------------------------------------------------- pieces
-
-
-def sat_group(symmetries_discrete: Sequence[np.ndarray], symmetries_continuous: Sequence[dict],
-              n_continuous: int = 360) -> tuple[np.ndarray, list[dict]]:
-    """The arguments ``(symmetries, continuous)`` of ``canonical_pose`` for BOP symmetries.
-
-    One continuous axis is solved exactly by ``canonical_pose``'s closed form over the
-    discrete elements (identity included); several are discretised (``n_continuous``
-    steps each) and the enumerated group is searched.
-    """
-    from dkpmv.objects.symmetry import enumerate_symmetries
-
-    discrete = [np.asarray(S, dtype=np.float64) for S in symmetries_discrete]
-    if len(symmetries_continuous) == 1:
-        return enumerate_symmetries(discrete, [], n_continuous=1), list(symmetries_continuous)
-    return enumerate_symmetries(discrete, list(symmetries_continuous),
-                                n_continuous=n_continuous), []
-
-
-def canonicalize_pose(T_cam_obj: np.ndarray, symmetries_discrete: Sequence[np.ndarray],
-                      symmetries_continuous: Sequence[dict], n_continuous: int = 360
-                      ) -> np.ndarray:
-    """SAT-canonical pose (4, 4) or (B, 4, 4) of ``T_cam_obj`` for an object's BOP
-    symmetries (see :func:`sat_group`); the pose itself when it has none."""
-    from dkpmv.objects.symmetry import canonical_pose
-
-    if not len(symmetries_discrete) and not len(symmetries_continuous):
-        return np.asarray(T_cam_obj, dtype=np.float64)
-    G, continuous = sat_group(symmetries_discrete, symmetries_continuous, n_continuous)
-    return canonical_pose(T_cam_obj, G, continuous=continuous or None).T_canon
 
 
 @dataclass(frozen=True, eq=False)
@@ -431,9 +399,8 @@ class KeypointCropDataset(torch.utils.data.Dataset):
         # the full-silhouette label fills triangles one by one: bound their number
         self.raster_vertices, self.raster_faces = simplify_for_raster(
             self.vertices, obj.mesh.faces, config.max_raster_faces)
-        self.symmetric = bool(obj.symmetries_discrete or obj.symmetries_continuous)
-        self._sat = (sat_group(obj.symmetries_discrete, obj.symmetries_continuous,
-                               config.n_continuous) if self.symmetric else None)
+        self.symmetric = bool(obj.symmetric)
+        self._obj = obj
         self.frames = load_frames(source, config.sensor)
         self.items: list[tuple[int, int]] = [
             (f, k)
@@ -458,12 +425,9 @@ class KeypointCropDataset(torch.utils.data.Dataset):
 
     def canonical(self, T_cam_obj: np.ndarray) -> np.ndarray:
         """SAT-canonical pose of (4, 4) or (B, 4, 4) poses of this object."""
-        if self._sat is None:
+        if not self.symmetric:
             return np.asarray(T_cam_obj, dtype=np.float64)
-        from dkpmv.objects.symmetry import canonical_pose
-
-        G, continuous = self._sat
-        return canonical_pose(T_cam_obj, G, continuous=continuous or None).T_canon
+        return self._obj.canonical_pose(T_cam_obj, self.config.n_continuous).T_canon
 
     def item_rng(self, index: int) -> np.random.Generator:
         """The generator of item ``index`` in the current epoch."""

@@ -145,12 +145,27 @@ class ObjectModel:
         return enumerate_symmetries(self.symmetries_discrete, self.symmetries_continuous,
                                     n_continuous=n_continuous)
 
-    def canonical_pose(self, T_cam_obj: np.ndarray) -> CanonicalPose:
+    def canonical_pose(self, T_cam_obj: np.ndarray, n_continuous: int = 360) -> CanonicalPose:
         """SAT canonical pose of (4, 4) or (B, 4, 4) poses under this object's symmetries:
-        exact (closed form) for one continuous axis, else over the discrete group (or the
-        continuous axes discretised finely, see :func:`canonical_pose`)."""
-        G = enumerate_symmetries(self.symmetries_discrete)
-        return canonical_pose(T_cam_obj, G, continuous=self.symmetries_continuous or None)
+        the one entry point for an object's BOP symmetries (training labels, the oracle,
+        tests). One continuous axis is solved in closed form over the discrete group;
+        several are discretised into ``n_continuous`` steps each and searched (see
+        :func:`~dkpmv.objects.symmetry.canonical_pose`). Without symmetries T_canon = T."""
+        G, continuous = self._sat_group(int(n_continuous))
+        return canonical_pose(T_cam_obj, G, continuous=continuous or None)
+
+    def _sat_group(self, n_continuous: int) -> tuple[np.ndarray, list[dict]]:
+        """``(symmetries, continuous)`` arguments of ``canonical_pose``, cached per
+        ``n_continuous`` (the enumerated group is reused for every label)."""
+        cache = self.__dict__.setdefault("_sat_groups", {})
+        if n_continuous not in cache:
+            cont = list(self.symmetries_continuous)
+            if len(cont) <= 1:
+                cache[n_continuous] = (enumerate_symmetries(self.symmetries_discrete), cont)
+            else:
+                cache[n_continuous] = (enumerate_symmetries(
+                    self.symmetries_discrete, cont, n_continuous=n_continuous), [])
+        return cache[n_continuous]
 
     def keypoints(self, n: int = 256, seed: int = 0) -> np.ndarray:
         """(n, 3) float64 FPS keypoints on the mesh surface, mm, object frame.

@@ -8,7 +8,6 @@ from dkpmv.data.crops import (
     CropConfig,
     KeypointCropDataset,
     augment_crop,
-    canonicalize_pose,
     load_frames,
     scene_key,
     split_frames,
@@ -76,7 +75,7 @@ def test_keypoints_of_visible_surface_fall_inside_instance_masks(rendered_gear, 
         m = int(key.split("_")[1]) - 2  # instance index; keys start at Object_2
         # independent ground truth: the fixture's own camera and (canonical) pose
         T_cam_obj = invert_transform(pile.T_world_cam) @ pile.T_world_obj[m]
-        T = canonicalize_pose(T_cam_obj, gear.symmetries_discrete, gear.symmetries_continuous)
+        T = gear.canonical_pose(T_cam_obj).T_canon
         np.testing.assert_allclose(item["T_cam_obj"].numpy(), T, atol=1e-3)
         uv_true, z = project_points(pile.K, kp @ T[:3, :3].T + T[:3, 3])
         px = np.round(uv_true).astype(int)
@@ -232,25 +231,6 @@ def test_show_dataset_writes_a_grid(rendered_gear, tmp_path):
     assert img.shape == (2 * (128 + 4), 3 * (128 + 4), 3)
     green = (img[..., 1] > 200) & (img[..., 0] < 30) & (img[..., 2] < 30)
     assert green.sum() > 50  # keypoints with ROI bit 1 are drawn
-
-
-def test_canonical_pose_continuous_symmetry(rng):
-    """A pose turned about a continuous symmetry axis has the same canonical pose (exact,
-    closed form), also combined with a discrete flip; asymmetric objects keep their pose."""
-    from dkpmv.geometry.transforms import make_transform, random_rotation, rotation_from_axis_angle
-
-    axis = np.array([0.0, 0.0, 1.0])
-    cont = [{"axis": axis.tolist(), "offset": [0.0, 0.0, 2.0]}]
-    flip = make_transform(np.diag([1.0, -1.0, -1.0]), np.array([0.0, 0.0, 4.0]))
-    T = make_transform(random_rotation(rng, 5), rng.uniform(-50, 50, (5, 3)))
-    for discrete in ([], [flip]):
-        base = canonicalize_pose(T, discrete, cont)
-        for angle in (0.3, 2.0, -1.1):
-            R = rotation_from_axis_angle(angle * axis)
-            C = make_transform(R, cont[0]["offset"] - R @ cont[0]["offset"])
-            moved = T @ C @ (flip if discrete else np.eye(4))
-            np.testing.assert_allclose(canonicalize_pose(moved, discrete, cont), base, atol=1e-8)
-    np.testing.assert_array_equal(canonicalize_pose(T, [], []), T)
 
 
 def test_dataloader_workers_give_the_same_items(rendered_gear, gear):

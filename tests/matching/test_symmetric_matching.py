@@ -7,7 +7,6 @@ import numpy as np
 import pytest
 from integration_helpers import make_scene
 
-from dkpmv.data.crops import canonicalize_pose
 from dkpmv.geometry.camera import project_points
 from dkpmv.matching import (
     MatchingConfig,
@@ -26,8 +25,7 @@ def sat_views(obj, scene, model_points, noise_px, rng, sat=True):
     chosen = []
     for v in range(scene.num_views):
         T = scene.T_cam_world[v] @ scene.T_world_obj  # (G, 4, 4)
-        Tc = canonicalize_pose(T, obj.symmetries_discrete, obj.symmetries_continuous) if sat \
-            else T
+        Tc = obj.canonical_pose(T).T_canon if sat else T
         chosen.append(np.linalg.inv(T) @ Tc)
         x = np.einsum("gij,nj->gni", Tc[:, :3, :3], model_points) + Tc[:, None, :3, 3]
         uv, _ = project_points(scene.K[v], x.reshape(-1, 3))

@@ -138,3 +138,30 @@ def test_object_canonical_pose_uses_its_group():
         np.testing.assert_allclose(a.T_canon, b.T_canon, atol=1e-9)
         if name == "zigzag":  # no symmetry: the pose is kept
             np.testing.assert_allclose(a.T_canon, T)
+
+
+def test_object_canonical_pose_continuous_axis_with_and_without_a_flip():
+    """A pose turned about an object's continuous symmetry axis has the same canonical pose
+    (exact, closed form), also combined with a discrete flip; an asymmetric object keeps its
+    pose exactly."""
+    import trimesh
+
+    from dkpmv.geometry.transforms import rotation_from_axis_angle
+    from dkpmv.objects.catalog import ObjectModel
+
+    rng = np.random.default_rng(3)
+    axis = np.array([0.0, 0.0, 1.0])
+    cont = [{"axis": axis.tolist(), "offset": [0.0, 0.0, 2.0]}]
+    flip = make_transform(np.diag([1.0, -1.0, -1.0]), np.array([0.0, 0.0, 4.0]))
+    T = make_transform(random_rotation(rng, 5), rng.uniform(-50, 50, (5, 3)))
+    box = trimesh.creation.box()
+    for discrete in ([], [flip]):
+        obj = ObjectModel("part", "Part", 1, box, discrete, cont)
+        base = obj.canonical_pose(T).T_canon
+        for angle in (0.3, 2.0, -1.1):
+            R = rotation_from_axis_angle(angle * axis)
+            C = make_transform(R, cont[0]["offset"] - R @ cont[0]["offset"])
+            moved = T @ C @ (flip if discrete else np.eye(4))
+            np.testing.assert_allclose(obj.canonical_pose(moved).T_canon, base, atol=1e-8)
+    plain = ObjectModel("part", "Part", 1, box)
+    np.testing.assert_array_equal(plain.canonical_pose(T).T_canon, T)
