@@ -23,9 +23,9 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from dkpmv.geometry.transforms import check_transforms, invert_transform
+from dkpmv.pose.symmetry import check_symmetries
 
 __all__ = [
-    "check_symmetries",
     "rotation_translation_errors",
     "rotation_error_deg",
     "translation_error_mm",
@@ -46,18 +46,6 @@ minimum ADD over the symmetry-equivalent ground truths (``min_sym``)."""
 
 # Upper bound on elements of one (B, M, P) distance block for ADD over symmetries.
 _CHUNK_ELEMENTS = 2_000_000
-
-
-def check_symmetries(symmetries: np.ndarray | None) -> np.ndarray:
-    """Return symmetries as (M, 4, 4) float64; None -> the identity only (1, 4, 4)."""
-    if symmetries is None:
-        return np.eye(4)[None]
-    S = np.asarray(symmetries, dtype=np.float64)
-    if S.ndim == 2:
-        S = S[None]
-    if S.ndim != 3 or S.shape[1:] != (4, 4) or S.shape[0] == 0:
-        raise ValueError(f"symmetries: expected shape (M, 4, 4) with M >= 1, got {S.shape}")
-    return S
 
 
 def _broadcast_poses(T_est: np.ndarray, T_gt: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -96,7 +84,7 @@ def rotation_translation_errors(
         R_gt R_S, and ||t_est - (R_gt t_S + t_gt)||.
     """
     T_est, T_gt = _broadcast_poses(T_est, T_gt)
-    S = check_symmetries(symmetries)
+    S = check_symmetries(symmetries, default_identity=True)
     R_rel = np.swapaxes(T_gt[..., :3, :3], -1, -2) @ T_est[..., :3, :3]  # R_gt^T R_est
     # trace((R_gt R_S)^T R_est) = trace(R_S^T R_rel) = sum_ij R_S[ij] R_rel[ij]
     trace = np.einsum("mij,...ij->...m", S[:, :3, :3], R_rel)
@@ -190,7 +178,7 @@ def symmetric_add_error(
             is all a thresholded criterion needs (the (E, G) matrices of the evaluation).
     """
     P = _check_points(model_points)
-    S = check_symmetries(symmetries)
+    S = check_symmetries(symmetries, default_identity=True)
     T_est, T_gt = _broadcast_poses(T_est, T_gt)
     shape = T_est.shape[:-2]
     T_rel = (invert_transform(T_gt) @ T_est).reshape(-1, 4, 4)  # (B, 4, 4)

@@ -24,13 +24,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from dkpmv.eval.metrics import (
-    adds_error,
-    check_symmetries,
-    rt_normalized_error,
-    symmetric_add_error,
-)
+from dkpmv.eval.metrics import adds_error, rt_normalized_error, symmetric_add_error
 from dkpmv.geometry.transforms import check_transforms
+from dkpmv.pose.symmetry import check_symmetries
 
 __all__ = [
     "VISIBILITY_THRESHOLD",
@@ -176,7 +172,7 @@ class EvalObject:
                 f"EvalObject.add_mode: expected 'min_sym' or 'adds', got {self.add_mode!r}"
             )
         object.__setattr__(self, "points", pts)
-        object.__setattr__(self, "symmetries", check_symmetries(self.symmetries))
+        object.__setattr__(self, "symmetries", check_symmetries(self.symmetries, default_identity=True))
 
     @property
     def symmetric(self) -> bool:

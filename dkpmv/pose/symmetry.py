@@ -35,10 +35,16 @@ __all__ = [
 ]
 
 
-def check_symmetries(symmetries) -> np.ndarray | None:
-    """``symmetries`` as float64 (M, 4, 4) (None stays None); ValueError on a bad array."""
+def check_symmetries(symmetries, default_identity: bool = False) -> np.ndarray | None:
+    """``symmetries`` as a float64 (M, 4, 4) group of finite rigid transforms, M >= 1.
+
+    The one check of a symmetry argument (solver, matcher, metrics). ``None`` means "no
+    symmetry": it stays None, or with ``default_identity`` becomes the identity group
+    (1, 4, 4) (for code that always takes the minimum over a group). ValueError on a bad
+    array, naming ``symmetries``.
+    """
     if symmetries is None:
-        return None
+        return np.eye(4)[None] if default_identity else None
     G = np.asarray(symmetries)
     if G.dtype.kind not in "fiu":
         raise ValueError(f"symmetries: expected a real numeric array, got dtype {G.dtype}")
