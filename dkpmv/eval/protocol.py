@@ -172,7 +172,8 @@ class EvalObject:
                 f"EvalObject.add_mode: expected 'min_sym' or 'adds', got {self.add_mode!r}"
             )
         object.__setattr__(self, "points", pts)
-        object.__setattr__(self, "symmetries", check_symmetries(self.symmetries, default_identity=True))
+        G = check_symmetries(self.symmetries, default_identity=True)
+        object.__setattr__(self, "symmetries", G)
 
     @property
     def symmetric(self) -> bool:
