@@ -154,13 +154,9 @@ class CropConfig:
                              f"{self.min_visibility}")
 
     def to_dict(self) -> dict:
-        """Plain dict (``asdict``), e.g. for checkpoints."""
+        """Plain dict (``asdict``), e.g. for checkpoints; ``CropConfig(**d)`` is its inverse
+        (``__post_init__`` rebuilds the nested augmentation dict)."""
         return asdict(self)
-
-    @classmethod
-    def from_dict(cls, d: dict) -> CropConfig:
-        """Inverse of :meth:`to_dict` (the nested augmentation dict is rebuilt)."""
-        return cls(**dict(d))
 
 
 # --------------------------------------------------------------------------- pieces

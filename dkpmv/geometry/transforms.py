@@ -16,10 +16,8 @@ __all__ = [
     "invert_transform",
     "transform_points",
     "rotation_from_axis_angle",
-    "axis_angle_from_rotation",
     "rotation_angle_deg",
     "random_rotation",
-    "project_to_so3",
 ]
 
 
@@ -113,13 +111,6 @@ def rotation_from_axis_angle(rotvec: np.ndarray) -> np.ndarray:
     return flat.reshape(rotvec.shape[:-1] + (3, 3))
 
 
-def axis_angle_from_rotation(R: np.ndarray) -> np.ndarray:
-    """Axis-angle vectors (*, 3), radians, from rotation matrices (*, 3, 3)."""
-    R = np.asarray(R, dtype=np.float64)
-    flat = Rotation.from_matrix(R.reshape(-1, 3, 3)).as_rotvec()
-    return flat.reshape(R.shape[:-2] + (3,))
-
-
 def rotation_angle_deg(R_a: np.ndarray, R_b: np.ndarray) -> np.ndarray:
     """Geodesic angle (degrees) between rotations (*, 3, 3), numerically safe."""
     R_a = np.asarray(R_a, dtype=np.float64)
@@ -135,12 +126,3 @@ def random_rotation(rng: np.random.Generator, size: int | None = None) -> np.nda
     q = rng.normal(size=(n, 4))
     R = Rotation.from_quat(q / np.linalg.norm(q, axis=1, keepdims=True)).as_matrix()
     return R[0] if size is None else R
-
-
-def project_to_so3(M: np.ndarray) -> np.ndarray:
-    """Nearest rotation (Frobenius) to each matrix (*, 3, 3), via SVD."""
-    M = np.asarray(M, dtype=np.float64)
-    U, _, Vt = np.linalg.svd(M)
-    d = np.sign(np.linalg.det(U @ Vt))
-    U[..., :, 2] *= d[..., None]
-    return U @ Vt

@@ -65,11 +65,6 @@ class KeypointNetOutput:
         """(B, N) ROI-bit probability."""
         return torch.sigmoid(self.roi_logits)
 
-    @property
-    def bit_probs(self) -> torch.Tensor:
-        """(B, N, 2, L) bit probabilities."""
-        return torch.sigmoid(self.bit_logits)
-
 
 def bit_confidence(roi_logits: torch.Tensor, bit_logits: torch.Tensor) -> torch.Tensor:
     """(B, N) confidence: sigmoid(roi) * geometric mean of max(p, 1 - p) over the 2L bits.

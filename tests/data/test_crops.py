@@ -198,7 +198,7 @@ def test_config_validation_and_round_trip():
     with pytest.raises(ValueError, match="contrast"):
         AugmentConfig(contrast=(2.0, 1.0))
     cfg = CropConfig(crop_size=96, levels=4, augmentation=AugmentConfig(blur_prob=0.9))
-    assert CropConfig.from_dict(cfg.to_dict()) == cfg
+    assert CropConfig(**cfg.to_dict()) == cfg
 
 
 def test_split_holds_out_whole_scenes(rendered_gear):
