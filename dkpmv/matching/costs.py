@@ -63,15 +63,9 @@ def reduce_errors(
     return np.where(count >= max(min_count, 1), out, np.inf)
 
 
-def pair_sampson_distances(
-    kp_u: np.ndarray,
-    vis_u: np.ndarray,
-    kp_v: np.ndarray,
-    vis_v: np.ndarray,
-    F_vu: np.ndarray,
-    min_common: int = 1,
-    statistic: str | float = "mean",
-) -> np.ndarray:
+def pair_sampson_distances(kp_u: np.ndarray, vis_u: np.ndarray, kp_v: np.ndarray,
+                           vis_v: np.ndarray, F_vu: np.ndarray, min_common: int = 1,
+                           statistic: str | float = "mean") -> np.ndarray:
     """(A, B) mean (or median) Sampson distance (px) between all instance pairs of two views.
 
     Args:
@@ -96,15 +90,9 @@ def mutual_nearest_pairs(D: np.ndarray, threshold: float) -> np.ndarray:
     return np.stack([i[ok], j_of_i[ok]], axis=1)
 
 
-def reprojection_costs(
-    points: np.ndarray,
-    kp_w: np.ndarray,
-    vis_w: np.ndarray,
-    K_w: np.ndarray,
-    T_w: np.ndarray,
-    min_common: int = 1,
-    statistic: str | float = "mean",
-) -> np.ndarray:
+def reprojection_costs(points: np.ndarray, kp_w: np.ndarray, vis_w: np.ndarray,
+                       K_w: np.ndarray, T_w: np.ndarray, min_common: int = 1,
+                       statistic: str | float = "mean") -> np.ndarray:
     """(T, F) mean (or median) reprojection error (px) of T tracks' points in F instances.
 
     Args:

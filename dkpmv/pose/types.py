@@ -31,6 +31,16 @@ LOSS_ON = ("coordinate", "norm")
 SAMPSON = ("distance", "squared")
 
 
+def _require(cfg, names: tuple[str, ...], ok, expected: str, show=str) -> None:
+    """Raise ``ValueError("<Class>.<name>: expected <expected>, got <value>")`` for the first
+    field in ``names`` whose value fails ``ok``."""
+    for name in names:
+        value = getattr(cfg, name)
+        if not ok(value):
+            raise ValueError(f"{type(cfg).__name__}.{name}: expected {expected}, "
+                             f"got {show(value)}")
+
+
 def _finite_array(value, name: str, shape: tuple, dtype=np.float64) -> np.ndarray:
     arr = np.asarray(value)
     if arr.dtype.kind not in "fiu":
@@ -258,41 +268,21 @@ class SolverConfig:
     sampson: str = "distance"
 
     def __post_init__(self) -> None:
-        positive = ("tau1_px", "tau2_mm", "f_scale_px", "stage2_confidence", "gate_sigmas",
-                    "f_scale_sigmas", "sigma_cut", "sigma_min_px", "sigma_max_px",
-                    "tau2_sigmas", "first_gate_factor")
-        for name in positive:
-            if not float(getattr(self, name)) > 0:
-                raise ValueError(f"SolverConfig.{name}: expected > 0, got {getattr(self, name)}")
-        if not self.stage2_confidence < 1:
-            raise ValueError(
-                f"SolverConfig.stage2_confidence: expected < 1, got {self.stage2_confidence}"
-            )
-        for name in ("max_view_pairs", "stage1_score_points", "stage2_batch",
-                     "stage2_max_hypotheses", "max_nfev", "refine_rounds",
-                     "symmetry_pair_hypotheses"):
-            if int(getattr(self, name)) < 1:
-                raise ValueError(f"SolverConfig.{name}: expected >= 1, got {getattr(self, name)}")
-        for name in ("stage1_refits", "stage2_refits", "refine_coarse_observations",
-                     "stage1_complete_views", "refine_coarse_steps"):
-            if int(getattr(self, name)) < 0:
-                raise ValueError(f"SolverConfig.{name}: expected >= 0, got {getattr(self, name)}")
-        if self.refine_tau_px is not None and not float(self.refine_tau_px) > 0:
-            raise ValueError(
-                f"SolverConfig.refine_tau_px: expected > 0 or None, got {self.refine_tau_px}"
-            )
-        if self.loss not in LOSSES:
-            raise ValueError(f"SolverConfig.loss: expected one of {LOSSES}, got {self.loss!r}")
-        if self.pair_score not in PAIR_SCORES:
-            raise ValueError(
-                f"SolverConfig.pair_score: expected one of {PAIR_SCORES}, got {self.pair_score!r}"
-            )
-        for name, allowed in (("refine_method", REFINE_METHODS), ("loss_on", LOSS_ON),
+        _require(self, ("tau1_px", "tau2_mm", "f_scale_px", "stage2_confidence", "gate_sigmas",
+                        "f_scale_sigmas", "sigma_cut", "sigma_min_px", "sigma_max_px",
+                        "tau2_sigmas", "first_gate_factor"), lambda v: float(v) > 0, "> 0")
+        _require(self, ("stage2_confidence",), lambda v: v < 1, "< 1")
+        _require(self, ("max_view_pairs", "stage1_score_points", "stage2_batch",
+                        "stage2_max_hypotheses", "max_nfev", "refine_rounds",
+                        "symmetry_pair_hypotheses"), lambda v: int(v) >= 1, ">= 1")
+        _require(self, ("stage1_refits", "stage2_refits", "refine_coarse_observations",
+                        "stage1_complete_views", "refine_coarse_steps"),
+                 lambda v: int(v) >= 0, ">= 0")
+        _require(self, ("refine_tau_px",), lambda v: v is None or float(v) > 0, "> 0 or None")
+        for name, allowed in (("loss", LOSSES), ("pair_score", PAIR_SCORES),
+                              ("refine_method", REFINE_METHODS), ("loss_on", LOSS_ON),
                               ("sampson", SAMPSON)):
-            if getattr(self, name) not in allowed:
-                raise ValueError(
-                    f"SolverConfig.{name}: expected one of {allowed}, got {getattr(self, name)!r}"
-                )
+            _require(self, (name,), lambda v, a=allowed: v in a, f"one of {allowed}", repr)
         if self.sigma_max_px < self.sigma_min_px:
             raise ValueError(
                 f"SolverConfig.sigma_max_px: expected >= sigma_min_px ({self.sigma_min_px}),"
