@@ -158,7 +158,8 @@ def infer_scene(cfg, out_dir: str | Path, keypoint_source=None) -> InferResult:
     source used instead of the checkpoint's network, see :func:`dkpmv.build.build_pipeline`).
     """
     from dkpmv.build import PRETRAINED, build_pipeline, find_checkpoint, is_oracle, keypoints_label
-    from dkpmv.data.robi import GT_FILENAME, read_robi_scene
+    from dkpmv.data.robi import read_robi_scene
+    from dkpmv.data.robi_files import GT_FILENAME
     from dkpmv.data.sensors import sensor_spec
     from dkpmv.detection.base import DetectionContext
     from dkpmv.paths import moved_key_error

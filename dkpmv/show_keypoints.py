@@ -206,7 +206,8 @@ def _check_numbers(cfg: ShowKeypointsConfig) -> None:
 
 # ------------------------------------------------------------------ test crops
 def _scene_dirs(obj, data_root: str, sensor: str, max_scenes: int | None) -> list[Path]:
-    from dkpmv.data.robi import RobiFormatError, list_robi_scenes
+    from dkpmv.data.robi import list_robi_scenes
+    from dkpmv.data.robi_files import RobiFormatError
 
     try:
         scenes = list_robi_scenes(Path(data_root), obj.robi_name, sensor)

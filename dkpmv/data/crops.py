@@ -31,12 +31,12 @@ import torch
 from dkpmv.data.boxes import box_from_binary_mask, boxes_from_projection
 from dkpmv.data.image_ops import extract_crop, to_network_input
 from dkpmv.data.robi import (
-    RobiFormatError,
     SyntheticFrame,
     SyntheticInstance,
     list_synthetic_frames,
     read_synthetic_frame,
 )
+from dkpmv.data.robi_files import RobiFormatError
 from dkpmv.geometry.camera import project_points
 from dkpmv.geometry.codes import encode_locations
 from dkpmv.geometry.crop import CropWindow, crop_window_from_box

@@ -4,14 +4,13 @@ import numpy as np
 import pytest
 
 from dkpmv.data.robi import (
-    RobiFormatError,
     list_robi_scenes,
     list_synthetic_frames,
     read_robi_scene,
     read_synthetic_frame,
-    read_view_file,
     select_view_indices,
 )
+from dkpmv.data.robi_files import RobiFormatError, read_view_file
 from dkpmv.data.sensors import get_sensor
 from dkpmv.geometry.camera import project_world_points
 from dkpmv.geometry.transforms import invert_transform
