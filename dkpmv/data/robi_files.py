@@ -216,12 +216,7 @@ def load_image_file(path: Path, grayscale: bool | None = None) -> np.ndarray:
         grayscale: True -> (H, W) (colour files converted); False -> (H, W, 3) RGB
             (gray files repeated); None -> as stored.
     """
-    path = Path(path)
-    if not path.is_file():
-        raise RobiFormatError(f"{path}: image file not found")
-    img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
-    if img is None:
-        raise RobiFormatError(f"{path}: cannot decode as an image")
+    img = _read_unchanged(path, "image")
     if img.dtype != np.uint8:
         raise RobiFormatError(f"{path}: expected an 8-bit image, got {img.dtype}")
     if img.ndim == 3 and img.shape[2] == 4:
