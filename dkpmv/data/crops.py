@@ -15,6 +15,11 @@ The full (unoccluded) silhouette is rasterised from the projected mesh triangles
 renderer needed. Randomness: each item draws from ``default_rng([seed, epoch, index])``,
 so an item is the same in any DataLoader worker; call :meth:`KeypointCropDataset.set_epoch`
 once per epoch for fresh augmentation.
+
+Why one module of over 500 lines: it is the training-crop contract in one place, the
+config, the label pieces, the frame split and the dataset that composes them, plus the
+two small label-drawing helpers of ``scripts/show_dataset.py``; the pieces are small
+functions tested one by one (tests/data/test_crops.py).
 """
 
 from __future__ import annotations

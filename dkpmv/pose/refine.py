@@ -15,6 +15,15 @@ radians, world frame) and t (mm); the exact derivative uses the SO(3) left Jacob
 With ``noise_adaptive`` the gate and the loss scale f are multiples of the noise scale
 sigma (px per coordinate) estimated from the residuals at the current pose
 (:func:`dkpmv.pose.noise.residual_scale`), re-estimated every round.
+
+Why this module projects by itself and not through
+:func:`dkpmv.geometry.camera.project_world_points`: the analytic Jacobian reuses the
+residual pass's intermediates (normalised coordinates and depth per observation), and the
+depth is clamped away from zero so that an iterate moving a point behind a camera still
+has a finite residual (the geometry routine returns NaN there, as matching and stage 1
+want). Why it is over 500 lines: it is one stage (the residual problem, the robust losses,
+the LM solver and the stage-3 driver with its gates) whose parts share the private
+``_Problem`` and loss helpers; split, each part would import the others' privates.
 """
 
 from __future__ import annotations
