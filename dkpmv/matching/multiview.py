@@ -47,6 +47,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Sequence
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -134,23 +135,13 @@ def match_instances(
     cfg = config or MatchingConfig()
     t0 = time.perf_counter()
     kps_all, viss_all, K, T_cw = check_inputs(keypoints, visible, K, T_cam_world)
-    V = len(kps_all)
     N_all = next((kp.shape[1] for kp in kps_all if kp.shape[0]), 0)
     perm = check_relabelings(relabelings, N_all) if N_all else np.zeros((1, 0), np.int64)
-    M = perm.shape[0]
-    sub = None
-    if cfg.max_keypoints and N_all > cfg.max_keypoints:
-        # An evenly spread fixed subset: plenty to tell instances apart, and much cheaper.
-        sub = np.unique(np.round(np.linspace(0, N_all - 1, cfg.max_keypoints)).astype(int))
-    # Row i * M + m of view v: instance i relabelled by element m (M = 1: the instance).
-    rel = [relabel(kps_all[v], viss_all[v], perm, sub) for v in range(V)]
-    kpR = [r[0] for r in rel]
-    visR = [r[1] for r in rel]
-    n_inst = [kp.shape[0] for kp in kps_all]
-    assignment = [np.full(n, -1, dtype=np.int64) for n in n_inst]
+    S = _Views.build(kps_all, viss_all, K, T_cw, perm, cfg.max_keypoints)
+    assignment = [np.full(len(kp), -1, dtype=np.int64) for kp in kps_all]
     tracks: list[Track] = []
-    active = [v for v in range(V) if n_inst[v] > 0]
-    centers = camera_centers(T_cw) if V else np.zeros((0, 3))
+    active = [v for v in range(S.V) if len(kps_all[v]) > 0]
+    centers = camera_centers(T_cw) if S.V else np.zeros((0, 3))
     pairs = sorted(
         (float(np.linalg.norm(centers[u] - centers[v])), u, v)
         for a, u in enumerate(active)
@@ -159,25 +150,7 @@ def match_instances(
     pairs = [p for p in pairs if p[0] >= cfg.min_baseline_mm]
     if not cfg.seed_all_pairs:
         pairs = pairs[:1]
-    N = kpR[active[0]].shape[1] if active else 0
     plain = not cfg.candidate_triangulation
-    Q_cache = [np.zeros((0,)) for _ in range(V)]
-    Q_have = [np.zeros(len(kpR[v]), dtype=bool) for v in range(V)]
-
-    def normals(w: int, rows: np.ndarray) -> np.ndarray:
-        """DLT normal matrices (*rows.shape, N, 4, 4) of view w's relabelled rows (computed
-        once per row: members are scored against every further view)."""
-        if Q_cache[w].size == 0:
-            Q_cache[w] = np.zeros((len(kpR[w]), N, 4, 4))
-        todo = np.unique(rows[~Q_have[w][rows]])
-        if todo.size:
-            Q_cache[w][todo] = dlt_normal_matrices(K[w], T_cw[w], kpR[w][todo], visR[w][todo])
-            Q_have[w][todo] = True
-        return Q_cache[w][rows]
-
-    extents = [instance_extents(kps_all[v], viss_all[v]) for v in range(V)]
-    centres = [e[0] for e in extents]
-    radii = [e[1] for e in extents]
     seed_thr, join_thr = cfg.sampson_threshold_px, cfg.reprojection_threshold_px
     noise_px = None
 
@@ -186,19 +159,7 @@ def match_instances(
         free_v = np.flatnonzero(assignment[v] < 0)
         if free_u.size == 0 or free_v.size == 0:
             continue
-        F_vu = fundamental_from_cameras(K[u], T_cw[u], K[v], T_cw[v])
-        rows_v = (free_v[:, None] * M + np.arange(M)).reshape(-1)
-        DM = pair_sampson_distances(
-            kpR[u][free_u * M],  # the first view keeps its own labelling (element 0)
-            visR[u][free_u * M],
-            kpR[v][rows_v],
-            visR[v][rows_v],
-            F_vu,
-            cfg.min_common_keypoints,
-            cfg.reduction,
-        ).reshape(free_u.size, free_v.size, M)
-        elem = np.argmin(DM, axis=2)
-        D = np.take_along_axis(DM, elem[..., None], axis=2)[..., 0]
+        D, elem = _seed_distances(S, u, v, free_u, free_v, cfg)
         if cfg.adaptive_thresholds and noise_px is None:
             noise_px = noise_scale(D, cfg.sampson_threshold_px * cfg.max_threshold_scale)
             if noise_px is not None:
@@ -218,9 +179,7 @@ def match_instances(
                                 relabeling={u: 0, v: int(elem[i, j])}))
             assignment[u][iu] = assignment[v][iv] = tid
             new.append(tid)
-        if plain:
-            points = triangulate_members([track_rows(tracks[t], M) for t in new],
-                                  kpR, visR, K, T_cw, N)
+        points = S.triangulate([tracks[t] for t in new]) if plain else None
         # Remaining views, nearest to the seed pair first.
         others = [w for w in active if w not in (u, v)]
         dist = [
@@ -231,53 +190,11 @@ def match_instances(
             free_w = np.flatnonzero(assignment[w] < 0)
             if free_w.size == 0:
                 continue
-            rows_w = (free_w[:, None] * M + np.arange(M)).reshape(-1)  # (F * M,)
-            member_rows = [track_rows(tracks[t], M) for t in new]
-            if not plain:
-                Q, n_seen = track_normals(member_rows, normals, visR, N)
-                # The relabelling of each (track, candidate): the element whose keypoints
-                # best satisfy the epipolar constraints with the two seed members (cheap
-                # and depth-free); then one re-triangulated cost per pair, not M.
-                t_idx, f_idx = np.nonzero(epipolar_candidates(
-                    tracks, new, (u, v), w, free_w, centres, radii, K, T_cw, join_thr))
-                # Relabellings worth the re-triangulated cost: the k that best fit the
-                # track's current points by plain reprojection (a poorly known depth shifts
-                # the pattern, it does not change which element fits it).
-                rows_all = free_w[f_idx, None] * M + np.arange(M)  # (P, M)
-                if M > cfg.candidate_elements:
-                    X = solve3x3(Q[..., :3, :3], -Q[..., :3, 3])  # (T, N, 3) current points
-                    X[n_seen < 2] = np.nan
-                    few = slice(None, None, max(1, N // 32))  # 32 keypoints rank elements
-                    plain_cost = paired_reprojection(
-                        X[t_idx][:, few], kpR[w][rows_all][..., few, :],
-                        visR[w][rows_all][..., few], K[w], T_cw[w], cfg)
-                    k = cfg.candidate_elements
-                    top = np.argsort(plain_cost, axis=1, kind="stable")[:, :k]
-                    rows_p = np.take_along_axis(rows_all, top, axis=1)
-                else:
-                    rows_p = rows_all
-                err, ok = retriangulated_errors(
-                    Q[t_idx, None], n_seen[t_idx, None], kpR[w][rows_p], visR[w][rows_p],
-                    normals(w, rows_p), K[w], T_cw[w])
-                CP = reduce_errors(err, ok, cfg.reduction, cfg.min_common_keypoints)  # (P, k)
-                C = np.full((len(new), free_w.size), np.inf)
-                elem_w = np.zeros((len(new), free_w.size), dtype=np.int64)
-                if len(t_idx):
-                    best = np.argmin(CP, axis=1)
-                    C[t_idx, f_idx] = CP[np.arange(len(t_idx)), best]
-                    elem_w[t_idx, f_idx] = rows_p[np.arange(len(t_idx)), best] % M
+            if plain:
+                C, elem_w = _plain_costs(S, points, w, free_w, cfg)
             else:
-                CM = reprojection_costs(
-                    points,
-                    kpR[w][rows_w],
-                    visR[w][rows_w],
-                    K[w],
-                    T_cw[w],
-                    cfg.min_common_keypoints,
-                    cfg.reduction,
-                ).reshape(len(new), free_w.size, M)
-                elem_w = np.argmin(CM, axis=2)
-                C = np.take_along_axis(CM, elem_w[..., None], axis=2)[..., 0]
+                C, elem_w = _retriangulated_costs(S, tracks, new, (u, v), w, free_w, join_thr,
+                                                  cfg)
             joined = assign_pairs(C, join_thr, cfg.assignment)
             for r, c in joined:
                 tid = new[int(r)]
@@ -287,12 +204,10 @@ def match_instances(
                 tracks[tid].costs_px[w] = float(C[r, c])
                 assignment[w][inst] = tid
             if plain and len(joined):
-                points = triangulate_members(
-                    [track_rows(tracks[t], M) for t in new],
-                    kpR, visR, K, T_cw, N)
+                points = S.triangulate([tracks[t] for t in new])
     if cfg.repair and not plain and tracks:
-        tracks = repair_tracks(tracks, assignment, M, kpR, visR, normals, K, T_cw, N,
-                                join_thr, cfg)
+        tracks = repair_tracks(tracks, assignment, S.M, S.kpR, S.visR, S.normals, K, T_cw, S.N,
+                               join_thr, cfg)
     if tracks:  # final points from every member of every track, one batched DLT
         pts = triangulate_full(tracks, kps_all, viss_all, perm, K, T_cw)
         for k, track in enumerate(tracks):
@@ -300,6 +215,125 @@ def match_instances(
     timings = {"total": (time.perf_counter() - t0) * 1e3}
     return MatchResult(tracks, assignment, timings,
                        thresholds_px=(float(seed_thr), float(join_thr)), noise_px=noise_px)
+
+
+@dataclass
+class _Views:
+    """The per-view arrays :func:`match_instances` scores: row ``i * M + m`` of view v is
+    instance i relabelled by element m (M = 1: the instances), restricted to the distance
+    keypoints (N of them); plus each instance's keypoint centre and radius, and a cache of
+    the rows' DLT normal matrices (a member is scored against every further view)."""
+
+    kpR: list[np.ndarray]
+    visR: list[np.ndarray]
+    K: np.ndarray
+    T_cw: np.ndarray
+    M: int
+    N: int
+    centres: list[np.ndarray]
+    radii: list[np.ndarray]
+    _Q: list[np.ndarray] = field(default_factory=list)
+    _have: list[np.ndarray] = field(default_factory=list)
+
+    @classmethod
+    def build(cls, kps, viss, K, T_cw, perm, max_keypoints) -> _Views:
+        N_all = perm.shape[1]
+        sub = None
+        if max_keypoints and N_all > max_keypoints:
+            # An evenly spread fixed subset: plenty to tell instances apart, and much cheaper.
+            sub = np.unique(np.round(np.linspace(0, N_all - 1, max_keypoints)).astype(int))
+        rel = [relabel(kp, vs, perm, sub) for kp, vs in zip(kps, viss)]
+        extents = [instance_extents(kp, vs) for kp, vs in zip(kps, viss)]
+        N = next((r[0].shape[1] for r, kp in zip(rel, kps) if len(kp)), 0)
+        return cls([r[0] for r in rel], [r[1] for r in rel], K, T_cw, perm.shape[0], N,
+                   [e[0] for e in extents], [e[1] for e in extents],
+                   [np.zeros((0,)) for _ in kps], [np.zeros(len(r[0]), bool) for r in rel])
+
+    @property
+    def V(self) -> int:
+        return len(self.kpR)
+
+    def normals(self, w: int, rows: np.ndarray) -> np.ndarray:
+        """DLT normal matrices (*rows.shape, N, 4, 4) of view w's rows (computed once)."""
+        if self._Q[w].size == 0:
+            self._Q[w] = np.zeros((len(self.kpR[w]), self.N, 4, 4))
+        todo = np.unique(rows[~self._have[w][rows]])
+        if todo.size:
+            self._Q[w][todo] = dlt_normal_matrices(self.K[w], self.T_cw[w], self.kpR[w][todo],
+                                                   self.visR[w][todo])
+            self._have[w][todo] = True
+        return self._Q[w][rows]
+
+    def rows(self, instances: np.ndarray) -> np.ndarray:
+        """(F, M) rows of every relabelling of ``instances`` (F,)."""
+        return instances[:, None] * self.M + np.arange(self.M)
+
+    def triangulate(self, tracks: list[Track]) -> np.ndarray:
+        """(T, N, 3) DLT points of the tracks from their members' rows."""
+        return triangulate_members([track_rows(t, self.M) for t in tracks], self.kpR,
+                                   self.visR, self.K, self.T_cw, self.N)
+
+
+def _seed_distances(S: _Views, u, v, free_u, free_v, cfg) -> tuple[np.ndarray, np.ndarray]:
+    """(A, B) Sampson distances of view u's free instances (their own labelling) to view
+    v's (best relabelling), and (A, B) that relabelling."""
+    F_vu = fundamental_from_cameras(S.K[u], S.T_cw[u], S.K[v], S.T_cw[v])
+    rows_v = S.rows(free_v).reshape(-1)
+    DM = pair_sampson_distances(
+        S.kpR[u][free_u * S.M], S.visR[u][free_u * S.M],  # element 0: u's own labelling
+        S.kpR[v][rows_v], S.visR[v][rows_v], F_vu, cfg.min_common_keypoints, cfg.reduction,
+    ).reshape(free_u.size, free_v.size, S.M)
+    elem = np.argmin(DM, axis=2)
+    return np.take_along_axis(DM, elem[..., None], axis=2)[..., 0], elem
+
+
+def _plain_costs(S: _Views, points, w, free_w, cfg) -> tuple[np.ndarray, np.ndarray]:
+    """(T, F) reprojection cost of the tracks' current points (T, N, 3) in view w's free
+    instances (best relabelling), and (T, F) that relabelling."""
+    rows_w = S.rows(free_w).reshape(-1)
+    CM = reprojection_costs(points, S.kpR[w][rows_w], S.visR[w][rows_w], S.K[w], S.T_cw[w],
+                            cfg.min_common_keypoints, cfg.reduction
+                            ).reshape(len(points), free_w.size, S.M)
+    elem_w = np.argmin(CM, axis=2)
+    return np.take_along_axis(CM, elem_w[..., None], axis=2)[..., 0], elem_w
+
+
+def _retriangulated_costs(S: _Views, tracks, new, seed_views, w, free_w, join_thr, cfg
+                          ) -> tuple[np.ndarray, np.ndarray]:
+    """(T, F) cost of each new track re-triangulated with each free instance of view w
+    (inf where pruned), and (T, F) the chosen relabelling."""
+    Q, n_seen = track_normals([track_rows(tracks[t], S.M) for t in new], S.normals, S.visR,
+                              S.N)
+    # Only (track, candidate) pairs that pass the cheap, depth-free, label-free epipolar
+    # test on the seed members get the re-triangulated cost.
+    t_idx, f_idx = np.nonzero(epipolar_candidates(
+        tracks, new, seed_views, w, free_w, S.centres, S.radii, S.K, S.T_cw, join_thr))
+    # Relabellings worth the re-triangulated cost: the k that best fit the track's current
+    # points by plain reprojection (a poorly known depth shifts the pattern, it does not
+    # change which element fits it).
+    rows_all = S.rows(free_w[f_idx])  # (P, M)
+    if S.M > cfg.candidate_elements:
+        X = solve3x3(Q[..., :3, :3], -Q[..., :3, 3])  # (T, N, 3) current points
+        X[n_seen < 2] = np.nan
+        few = slice(None, None, max(1, S.N // 32))  # 32 keypoints rank elements
+        plain_cost = paired_reprojection(
+            X[t_idx][:, few], S.kpR[w][rows_all][..., few, :],
+            S.visR[w][rows_all][..., few], S.K[w], S.T_cw[w], cfg)
+        top = np.argsort(plain_cost, axis=1, kind="stable")[:, :cfg.candidate_elements]
+        rows_p = np.take_along_axis(rows_all, top, axis=1)
+    else:
+        rows_p = rows_all
+    err, ok = retriangulated_errors(
+        Q[t_idx, None], n_seen[t_idx, None], S.kpR[w][rows_p], S.visR[w][rows_p],
+        S.normals(w, rows_p), S.K[w], S.T_cw[w])
+    CP = reduce_errors(err, ok, cfg.reduction, cfg.min_common_keypoints)  # (P, k)
+    C = np.full((len(new), free_w.size), np.inf)
+    elem_w = np.zeros((len(new), free_w.size), dtype=np.int64)
+    if len(t_idx):
+        best = np.argmin(CP, axis=1)
+        C[t_idx, f_idx] = CP[np.arange(len(t_idx)), best]
+        elem_w[t_idx, f_idx] = rows_p[np.arange(len(t_idx)), best] % S.M
+    return C, elem_w
 
 
 class MultiViewMatcher:
