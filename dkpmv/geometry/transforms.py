@@ -18,6 +18,7 @@ __all__ = [
     "rotation_from_axis_angle",
     "rotation_angle_deg",
     "random_rotation",
+    "canonical_symmetry_index",
 ]
 
 
@@ -126,3 +127,20 @@ def random_rotation(rng: np.random.Generator, size: int | None = None) -> np.nda
     q = rng.normal(size=(n, 4))
     R = Rotation.from_quat(q / np.linalg.norm(q, axis=1, keepdims=True)).as_matrix()
     return R[0] if size is None else R
+
+
+def canonical_symmetry_index(R_cam_obj: np.ndarray, symmetries: np.ndarray) -> np.ndarray:
+    """SAT element per pose (DESIGN.md §1 step 5): argmax_S trace(R_cam_obj · R_S), i.e.
+    argmin_S ||R·R_S − I||_F, the one discrete choice behind every SAT label.
+
+    Args:
+        R_cam_obj: (..., 3, 3) rotations; symmetries: (M, 4, 4) object-frame symmetries
+            (only their rotation blocks count).
+
+    Returns:
+        (...) int index into ``symmetries`` (the first on ties).
+    """
+    R = np.asarray(R_cam_obj, dtype=np.float64)
+    G = np.asarray(symmetries, dtype=np.float64)
+    tr = np.einsum("...ij,mji->...m", R, G[:, :3, :3])
+    return np.argmax(tr, axis=-1)

@@ -18,7 +18,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from dkpmv.geometry.transforms import check_transforms, make_transform, rotation_from_axis_angle
+from dkpmv.geometry.transforms import (
+    canonical_symmetry_index,
+    check_transforms,
+    make_transform,
+    rotation_from_axis_angle,
+)
 
 __all__ = [
     "CanonicalPose",
@@ -161,9 +166,7 @@ def canonical_pose(
 
     R = Tb[:, :3, :3]
     if not continuous:
-        # trace(R @ R_S) for all (b, m): sum_ij R_ij R_S_ji.
-        score = np.einsum("bij,mji->bm", R, G[:, :3, :3])
-        S = G[np.argmax(score, axis=1)]
+        S = G[canonical_symmetry_index(R, G)]
     else:
         axis, _ = _axis_offset(continuous[0])
         # trace(R C(θ) D) = trace(M C(θ)) with M = R_D R; C(θ) = cI + s[a]x + (1-c)aaᵀ.

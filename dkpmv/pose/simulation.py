@@ -24,6 +24,7 @@ import numpy as np
 
 from dkpmv.geometry.camera import make_intrinsics, project_world_points
 from dkpmv.geometry.transforms import (
+    canonical_symmetry_index,
     invert_transform,
     make_transform,
     random_rotation,
@@ -36,7 +37,6 @@ __all__ = [
     "SimulatedCase",
     "part_keypoints",
     "part_symmetries",
-    "canonical_symmetry_index",
     "simulate_case",
 ]
 
@@ -185,19 +185,6 @@ def part_symmetries(symmetry_order: int) -> np.ndarray:
     for j in range(1, k):
         G[j, :3, :3] = rotation_from_axis_angle(np.array([0.0, 0.0, 2 * np.pi * j / k]))
     return G
-
-
-def canonical_symmetry_index(R_cam_obj: np.ndarray, symmetries: np.ndarray) -> np.ndarray:
-    """SAT element per pose: argmax_S trace(R_cam_obj · R_S) (= argmin ||R·R_S − I||_F).
-
-    Args:
-        R_cam_obj: (..., 3, 3) rotations; symmetries: (M, 4, 4).
-
-    Returns:
-        (...) int index into symmetries (first on ties).
-    """
-    tr = np.einsum("...ij,mji->...m", R_cam_obj, symmetries[:, :3, :3])
-    return np.argmax(tr, axis=-1)
 
 
 def _look_at(center: np.ndarray, target: np.ndarray, roll: float) -> np.ndarray:
