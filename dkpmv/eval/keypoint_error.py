@@ -16,6 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from dkpmv.geometry.camera import project_points
+from dkpmv.pose.symmetry import check_symmetries
 
 __all__ = ["DetectionKeypointErrors", "detection_keypoint_errors", "keypoint_error_summary",
            "symmetric_keypoint_errors"]
@@ -52,10 +53,7 @@ def _check_model(keypoints_3d: np.ndarray, symmetries: np.ndarray | None
     P = np.asarray(keypoints_3d, dtype=np.float64)
     if P.ndim != 2 or P.shape[1] != 3:
         raise ValueError(f"keypoints_3d: expected shape (N, 3), got {P.shape}")
-    G = np.eye(4)[None] if symmetries is None else np.asarray(symmetries, dtype=np.float64)
-    if G.ndim != 3 or G.shape[1:] != (4, 4):
-        raise ValueError(f"symmetries: expected shape (M, 4, 4), got {G.shape}")
-    return P, G
+    return P, check_symmetries(symmetries, default_identity=True)
 
 
 def detection_keypoint_errors(
