@@ -1,9 +1,9 @@
-# Multi-view instance matching (dkpmv.matching.multiview.MatchingConfig; DESIGN.md §1 step 3).
+# Multi-view instance matching (dkpmv.matching.config.MatchingConfig; DESIGN.md §1 step 3).
 # hydra.utils.instantiate(cfg.matching) -> MultiViewMatcher(config=MatchingConfig(...));
 # an unknown key fails there with the offending name.
 _target_: dkpmv.matching.multiview.MultiViewMatcher
 config:
-  _target_: dkpmv.matching.multiview.MatchingConfig
+  _target_: dkpmv.matching.config.MatchingConfig
   sampson_threshold_px: 6.0        # seed pair: median Sampson distance below this (px)
   reprojection_threshold_px: 10.0  # other views: median reprojection error below this (px)
   min_common_keypoints: 6          # keypoints needed for a distance to be defined
