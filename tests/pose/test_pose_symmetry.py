@@ -13,7 +13,7 @@ from dkpmv.geometry.transforms import (
     rotation_angle_deg,
 )
 from dkpmv.pose import MultiViewKeypoints, SolverConfig, estimate_pose
-from dkpmv.pose.refine import _Problem, refine_pose
+from dkpmv.pose.refine import refine_pose
 from dkpmv.pose.simulation import SimulationConfig, part_symmetries, simulate_case
 from dkpmv.pose.stage1 import reprojection_errors
 from dkpmv.pose.symmetry import (
@@ -142,27 +142,6 @@ def test_resolution_matches_brute_force_and_respects_weights():
     idx_w, _ = resolve_view_symmetries(obs_w, Q, case.T_world_obj, 8.0)
     assert idx_w[2] == -1
     np.testing.assert_array_equal(np.delete(idx_w, 2), np.delete(idx, 2))
-
-
-def test_analytic_jacobian_exact_with_per_view_model_points():
-    rng = np.random.default_rng(4)
-    case = _case(4, V=3, N=24)
-    prob = _Problem(case.obs, case.view_model_points, case.obs.usable(),
-                    case.T_world_obj[:3, :3])
-    x = np.concatenate([rng.normal(0, 0.3, 3), case.T_world_obj[:3, 3] + rng.normal(0, 2, 3)])
-    J = prob.jacobian(x).copy()
-    Jn = np.empty_like(J)
-    for i in range(6):
-        d = np.zeros(6)
-        d[i] = 1e-6
-        Jn[:, i] = (prob.residuals(x + d) - prob.residuals(x - d)) / 2e-6
-    np.testing.assert_allclose(J, Jn, rtol=1e-4, atol=1e-4 * np.abs(J).max())
-    # Identical per-view points reproduce the (N, 3) problem exactly.
-    flat = _Problem(case.obs, case.model_points, case.obs.usable(), case.T_world_obj[:3, :3])
-    same = _Problem(case.obs, np.broadcast_to(case.model_points, (3, 24, 3)),
-                    case.obs.usable(), case.T_world_obj[:3, :3])
-    np.testing.assert_allclose(same.residuals(x), flat.residuals(x), atol=1e-9)
-    np.testing.assert_allclose(same.jacobian(x), flat.jacobian(x), atol=1e-9)
 
 
 def test_bad_shapes_name_the_argument():

@@ -26,6 +26,10 @@ def test_analytic_jacobian_matches_finite_differences(seed):
                          case.obs.T_cam_world, weights=w)
     prob = _Problem(obs, case.model_points, obs.usable(), case.T_world_obj[:3, :3])
     x = np.concatenate([rng.normal(0, 0.3, 3), case.T_world_obj[:3, 3] + rng.normal(0, 2, 3)])
+    _assert_jacobian_matches_finite_differences(prob, x)
+
+
+def _assert_jacobian_matches_finite_differences(prob, x):
     J = prob.jacobian(x).copy()
     Jn = np.empty_like(J)
     for i in range(6):
@@ -33,6 +37,22 @@ def test_analytic_jacobian_matches_finite_differences(seed):
         d[i] = 1e-6
         Jn[:, i] = (prob.residuals(x + d) - prob.residuals(x - d)) / 2e-6
     np.testing.assert_allclose(J, Jn, rtol=1e-4, atol=1e-4 * np.abs(J).max())
+
+
+def test_analytic_jacobian_exact_with_per_view_model_points():
+    rng = np.random.default_rng(4)
+    case = simulate_case(SimulationConfig(num_views=3, num_points=24, symmetry_order=6),
+                         np.random.default_rng(4))
+    prob = _Problem(case.obs, case.view_model_points, case.obs.usable(),
+                    case.T_world_obj[:3, :3])
+    x = np.concatenate([rng.normal(0, 0.3, 3), case.T_world_obj[:3, 3] + rng.normal(0, 2, 3)])
+    _assert_jacobian_matches_finite_differences(prob, x)
+    # Identical per-view points reproduce the (N, 3) problem exactly.
+    flat = _Problem(case.obs, case.model_points, case.obs.usable(), case.T_world_obj[:3, :3])
+    same = _Problem(case.obs, np.broadcast_to(case.model_points, (3, 24, 3)),
+                    case.obs.usable(), case.T_world_obj[:3, :3])
+    np.testing.assert_allclose(same.residuals(x), flat.residuals(x), atol=1e-9)
+    np.testing.assert_allclose(same.jacobian(x), flat.jacobian(x), atol=1e-9)
 
 
 def test_so3_helpers():
