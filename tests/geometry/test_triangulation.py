@@ -105,8 +105,12 @@ def test_summed_normal_matrices_are_the_multiview_dlt(seed, V):
     vis[..., :2, :] = True
     Q = sum(dlt_normal_matrices(K[v], T[v], uv[:, v], vis[:, v]) for v in range(V))
     np.testing.assert_allclose(solve_normal_equations(Q), X, atol=1e-6)
-    noisy = uv + rng.normal(0, 0.5, uv.shape)
+    # With noise the two solves (inhomogeneous here, preconditioned homogeneous there)
+    # weigh the algebraic residuals differently; at small noise they agree to first order.
+    noisy = uv + rng.normal(0, 0.01, uv.shape)
     Q = sum(dlt_normal_matrices(K[v], T[v], noisy[:, v], vis[:, v]) for v in range(V))
     for b in range(2):
         ref = triangulate_multiview(K, T, noisy[b], mask=vis[b])
-        np.testing.assert_allclose(solve_normal_equations(Q[b]), ref.points, atol=0.5)
+        err = np.linalg.norm(ref.points - X[b], axis=-1)
+        diff = np.linalg.norm(solve_normal_equations(Q[b]) - ref.points, axis=-1)
+        assert np.all(diff <= 0.5 * err + 1e-3), (diff.max(), err.max())
