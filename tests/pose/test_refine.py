@@ -132,9 +132,12 @@ def test_lm_and_scipy_reach_the_same_optimum(seed, loss):
                                   tol=1e-12)
         assert out[method].success
     a, b = out["lm"].T_world_obj, out["scipy"].T_world_obj
-    # The same optimum, to within scipy's own stopping point (it stops first on ftol).
-    assert rotation_angle_deg(a[:3, :3], b[:3, :3]) < 1e-3
-    assert np.linalg.norm(a[:3, 3] - b[:3, 3]) < 1e-3
+    # The same optimum, to within scipy's own stopping point (it stops first on ftol): with
+    # the linear loss over 20 % outliers the valley is flat (cost ~1e5), so an ftol stop
+    # 1e-14 relative above the optimum can still be ~1e-3 deg / mm away (seed 18691406);
+    # the cost comparison below is the strict check.
+    assert rotation_angle_deg(a[:3, :3], b[:3, :3]) < 5e-3
+    assert np.linalg.norm(a[:3, 3] - b[:3, 3]) < 5e-3
 
     def cost(T):
         prob = _Problem(case.obs, case.model_points, gate, T[:3, :3])
