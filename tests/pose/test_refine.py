@@ -134,7 +134,7 @@ def test_lm_and_scipy_reach_the_same_optimum(seed, loss):
     a, b = out["lm"].T_world_obj, out["scipy"].T_world_obj
     # The same optimum, to within scipy's own stopping point (it stops first on ftol): with
     # the linear loss over 20 % outliers the valley is flat (cost ~1e5), so an ftol stop
-    # 1e-14 relative above the optimum can still be ~1e-3 deg / mm away (seed 18691406);
+    # ~1e-11 relative above the optimum can still be ~1e-3 deg / mm away (seed 18691406);
     # the cost comparison below is the strict check.
     assert rotation_angle_deg(a[:3, :3], b[:3, :3]) < 5e-3
     assert np.linalg.norm(a[:3, 3] - b[:3, 3]) < 5e-3
