@@ -30,6 +30,18 @@ print(len(scene.views), len(scene.instances), scene.views[0].load_image().shape)
 """
 
 
+_SKIP_ANYWHERE = shutil.ignore_patterns(".git", ".venv", "build", "*.egg-info", "__pycache__")
+
+
+def _ignore_outputs(folder: str, names: list[str]) -> set[str]:
+    """What the copy leaves out: VCS/venv/build folders anywhere, and the top level's
+    rendered data and run outputs (``data/`` there, not the package's ``dkpmv/data/``)."""
+    skipped = set(_SKIP_ANYWHERE(folder, names))
+    if Path(folder) == REPO:
+        skipped |= {"data", "outputs", "multirun"} & set(names)
+    return skipped
+
+
 @pytest.mark.slow
 @pytest.mark.timeout(3600)
 def test_install_without_extras_reads_a_robi_scene(tmp_path):
@@ -42,8 +54,7 @@ def test_install_without_extras_reads_a_robi_scene(tmp_path):
                    env=env, cwd=tmp_path)
     # a copy of the sources: pip builds in-tree (build/, *.egg-info) and must not touch REPO
     src = tmp_path / "src"
-    shutil.copytree(REPO, src, ignore=shutil.ignore_patterns(
-        ".git", ".venv", "outputs", "multirun", "build", "*.egg-info", "__pycache__", "data"))
+    shutil.copytree(REPO, src, ignore=_ignore_outputs)
     subprocess.run([str(py), "-m", "pip", "install", "-q", str(src)], check=True, env=env,
                    cwd=tmp_path)
     scene = make_scene(2, 3, np.random.default_rng(0))

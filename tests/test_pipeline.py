@@ -9,8 +9,9 @@ from integration_helpers import OracleKeypoints, SatOracle, make_scene, pose_err
 
 from dkpmv.detection.base import DetectionContext
 from dkpmv.detection.gt import GtDetector, GtDetectorConfig
+from dkpmv.eval.matching_metrics import matching_precision_recall
 from dkpmv.geometry.transforms import rotation_angle_deg
-from dkpmv.matching import MultiViewMatcher, matching_precision_recall
+from dkpmv.matching import MultiViewMatcher
 from dkpmv.objects import get_object
 from dkpmv.pipeline import MultiViewPoseEstimator, PipelineConfig, SceneEstimate
 from dkpmv.pose import make_solver

@@ -9,8 +9,9 @@ from integration_helpers import SatOracle, make_scene
 
 from dkpmv.detection.base import DetectionContext
 from dkpmv.detection.gt import GtDetector, GtDetectorConfig
+from dkpmv.eval.matching_metrics import matching_precision_recall
 from dkpmv.eval.protocol import DEFAULT_CRITERIA, EvalObject, criterion_errors
-from dkpmv.matching import MultiViewMatcher, matching_precision_recall
+from dkpmv.matching import MultiViewMatcher
 from dkpmv.objects import get_object
 from dkpmv.pipeline import MultiViewPoseEstimator, PipelineConfig
 from dkpmv.pose import make_solver

@@ -118,7 +118,7 @@ def evaluate_scene_job(job: EvalJob, built=None, keypoint_source=None) -> SceneR
     """
     from dkpmv.data.robi import read_robi_scene
     from dkpmv.detection.base import DetectionContext
-    from dkpmv.matching import matching_precision_recall
+    from dkpmv.eval.matching_metrics import matching_precision_recall
 
     if built is None:
         built = build_pipeline(job.build, keypoint_source)

@@ -7,15 +7,12 @@
 from dkpmv.matching.config import MatchingConfig, MatchResult, Track
 from dkpmv.matching.multiview import MultiViewMatcher, match_instances
 from dkpmv.matching.relabel import keypoint_relabelings
-from dkpmv.matching.scores import MatchingScores, matching_precision_recall
 
 __all__ = [
     "MatchingConfig",
-    "MatchingScores",
     "MatchResult",
     "MultiViewMatcher",
     "Track",
     "keypoint_relabelings",
     "match_instances",
-    "matching_precision_recall",
 ]

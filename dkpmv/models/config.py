@@ -113,11 +113,6 @@ class KeypointNetConfig:
         if self.initial_gnn_layers < 0 or self.refine_gnn_layers < 0:
             raise ValueError("initial_gnn_layers and refine_gnn_layers must be >= 0")
 
-    @property
-    def refine_stages(self) -> int:
-        """Number of refinement stages, L - b."""
-        return self.levels - self.initial_bits
-
 
 @dataclass
 class LossConfig:

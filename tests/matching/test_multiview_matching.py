@@ -5,6 +5,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from dkpmv.eval.matching_metrics import matching_precision_recall
 from dkpmv.geometry.camera import make_intrinsics, project_world_points
 from dkpmv.geometry.transforms import (
     make_transform,
@@ -12,7 +13,7 @@ from dkpmv.geometry.transforms import (
     rotation_from_axis_angle,
     transform_points,
 )
-from dkpmv.matching import MatchingConfig, MatchResult, match_instances, matching_precision_recall
+from dkpmv.matching import MatchingConfig, MatchResult, match_instances
 from dkpmv.matching.costs import mutual_nearest_pairs, reduce_errors
 from dkpmv.matching.tracks import triangulate_tracks
 
@@ -189,18 +190,10 @@ def test_triangulation_exact_without_noise():
     np.testing.assert_allclose(Xh[1, 2:], X[1, 2:], atol=1e-6)
 
 
-def test_mutual_nearest_and_precision_recall_hand_cases():
+def test_mutual_nearest_hand_cases():
     D = np.array([[1.0, 5.0, 9.0], [0.5, 0.7, 9.0], [9.0, 9.0, 20.0]])
     np.testing.assert_array_equal(mutual_nearest_pairs(D, 10.0), [[1, 0]])
     np.testing.assert_array_equal(mutual_nearest_pairs(np.zeros((0, 3)), 1.0).shape, (0, 2))
-    # Two views; track 0 = object 7 in both, track 1 = object 8 + a false detection.
-    assign = [np.array([0, 1, -1]), np.array([1, 0, -1])]
-    gt = [np.array([7, 8, -1]), np.array([-1, 7, 8])]
-    s = matching_precision_recall(assign, gt)
-    assert s.n_members == 4 and s.n_correct == 3 and s.precision == 0.75
-    assert s.n_matchable == 4 and s.recall == 0.75 and s.false_unmatched == 0.5
-    with pytest.raises(ValueError, match="gt_ids"):
-        matching_precision_recall(assign, gt[:1])
 
 
 def test_bad_inputs_raise():

@@ -7,12 +7,12 @@ import numpy as np
 import pytest
 from integration_helpers import make_scene
 
+from dkpmv.eval.matching_metrics import matching_precision_recall
 from dkpmv.geometry.camera import project_points
 from dkpmv.matching import (
     MatchingConfig,
     keypoint_relabelings,
     match_instances,
-    matching_precision_recall,
 )
 from dkpmv.objects import get_object
 

@@ -1,5 +1,6 @@
-"""Quality of tracks against a known ground-truth assignment (precision / recall of the
-track memberships), for tests, ablations and evaluation reports."""
+"""Quality of multi-view tracks against a known ground-truth assignment (precision / recall
+of the track memberships), for tests, ablations and evaluation reports. An evaluation
+metric, so it lives in ``dkpmv.eval`` above the matcher it scores."""
 
 from __future__ import annotations
 
