@@ -57,6 +57,7 @@ from dkpmv.detection.base import Detection, DetectionContext
 from dkpmv.geometry.camera import project_points
 from dkpmv.geometry.crop import crop_window_from_box
 from dkpmv.geometry.transforms import rotation_from_axis_angle
+from dkpmv.objects.symmetry import CONTINUOUS_STEPS
 
 __all__ = [
     "VISIBILITY_MODES",
@@ -113,7 +114,7 @@ class OracleConfig:
     enlarge: float = 1.5
     mask_tolerance_px: int = 1
     depth_tolerance_mm: float = 2.0
-    n_continuous: int = 360
+    n_continuous: int = CONTINUOUS_STEPS
 
     def __post_init__(self) -> None:
         def bad(name: str, expected: str) -> ValueError:

@@ -45,6 +45,7 @@ from dkpmv.data.robi_files import RobiFormatError
 from dkpmv.geometry.camera import project_points
 from dkpmv.geometry.codes import encode_locations
 from dkpmv.geometry.crop import CropWindow, crop_window_from_box
+from dkpmv.objects.symmetry import CONTINUOUS_STEPS
 
 __all__ = [
     "AugmentConfig",
@@ -132,7 +133,7 @@ class CropConfig:
     augment: bool = True
     augmentation: AugmentConfig = field(default_factory=AugmentConfig)
     min_visibility: float = 0.2
-    n_continuous: int = 360
+    n_continuous: int = CONTINUOUS_STEPS
     max_raster_faces: int = 8000
     sensor: str = "ensenso"
     seed: int = 0

@@ -26,6 +26,7 @@ import numpy as np
 
 from dkpmv.eval.metrics import adds_error, rt_normalized_error, symmetric_add_error
 from dkpmv.geometry.transforms import check_transforms
+from dkpmv.objects.symmetry import CONTINUOUS_STEPS
 from dkpmv.pose.symmetry import check_symmetries
 
 __all__ = [
@@ -185,7 +186,7 @@ class EvalObject:
         obj,
         max_points: int = 2000,
         min_points: int = 1000,
-        n_continuous: int = 360,
+        n_continuous: int = CONTINUOUS_STEPS,
         add_mode: str = "min_sym",
         seed: int = 0,
     ) -> EvalObject:

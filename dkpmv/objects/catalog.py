@@ -26,6 +26,7 @@ import trimesh
 from dkpmv.geometry.transforms import make_transform
 from dkpmv.objects.cad import build_procedural_mesh
 from dkpmv.objects.symmetry import (
+    CONTINUOUS_STEPS,
     CanonicalPose,
     canonical_pose,
     discrete_from_bop,
@@ -139,13 +140,14 @@ class ObjectModel:
         h.update(np.ascontiguousarray(self.mesh.faces, dtype=np.int64).tobytes())
         return h.hexdigest()[:16]
 
-    def symmetry_transforms(self, n_continuous: int = 36) -> np.ndarray:
+    def symmetry_transforms(self, n_continuous: int = CONTINUOUS_STEPS) -> np.ndarray:
         """The enumerated symmetry group (M, 4, 4), identity first, continuous symmetries
-        discretised into ``n_continuous`` steps (BOP convention)."""
+        discretised into ``n_continuous`` steps (BOP's {C @ D} enumeration)."""
         return enumerate_symmetries(self.symmetries_discrete, self.symmetries_continuous,
                                     n_continuous=n_continuous)
 
-    def canonical_pose(self, T_cam_obj: np.ndarray, n_continuous: int = 360) -> CanonicalPose:
+    def canonical_pose(self, T_cam_obj: np.ndarray, n_continuous: int = CONTINUOUS_STEPS
+                       ) -> CanonicalPose:
         """SAT canonical pose of (4, 4) or (B, 4, 4) poses under this object's symmetries:
         the one entry point for an object's BOP symmetries (training labels, the oracle,
         tests). One continuous axis is solved in closed form over the discrete group;

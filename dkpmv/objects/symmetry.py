@@ -26,6 +26,7 @@ from dkpmv.geometry.transforms import (
 )
 
 __all__ = [
+    "CONTINUOUS_STEPS",
     "CanonicalPose",
     "canonical_pose",
     "continuous_rotation",
@@ -104,10 +105,16 @@ def dedupe_transforms(T: np.ndarray, atol_rot: float = 1e-6, atol_t: float = 1e-
     return T[np.sort(first)]
 
 
+#: Rotations per continuous symmetry axis wherever such an axis is discretised (the
+#: enumerated group of the metrics and solvers, SAT labels when an object has more than
+#: one axis): 1° steps. The one default; every ``n_continuous`` argument falls back to it.
+CONTINUOUS_STEPS = 360
+
+
 def enumerate_symmetries(
     discrete: Sequence[np.ndarray] | np.ndarray = (),
     continuous: Sequence[Mapping] = (),
-    n_continuous: int = 36,
+    n_continuous: int = CONTINUOUS_STEPS,
 ) -> np.ndarray:
     """Enumerate a symmetry group as (M, 4, 4), identity first, duplicates removed.
 
@@ -131,7 +138,7 @@ def canonical_pose(
     T_cam_obj: np.ndarray,
     symmetries: np.ndarray,
     continuous: Sequence[Mapping] | None = None,
-    n_fallback: int = 360,
+    n_fallback: int = CONTINUOUS_STEPS,
 ) -> CanonicalPose:
     """SAT canonical pose: ``T_canon = T_cam_obj @ S*``, S* = argmin_S ||R·R_S − I||_F.
 

@@ -21,6 +21,7 @@ from typing import Any
 
 from dkpmv.io import to_container
 from dkpmv.models.config import LossConfig
+from dkpmv.objects.symmetry import CONTINUOUS_STEPS
 
 __all__ = [
     "DataConfig",
@@ -198,7 +199,7 @@ class DataConfig(TrainingSetConfig):
     jitter: float = 0.1
     augment: bool = True
     min_visibility: float = 0.3
-    n_continuous: int = 360
+    n_continuous: int = CONTINUOUS_STEPS
     crop_overrides: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:

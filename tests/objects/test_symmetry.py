@@ -165,3 +165,29 @@ def test_object_canonical_pose_continuous_axis_with_and_without_a_flip():
             np.testing.assert_allclose(obj.canonical_pose(moved).T_canon, base, atol=1e-8)
     plain = ObjectModel("part", "Part", 1, box)
     np.testing.assert_array_equal(plain.canonical_pose(T).T_canon, T)
+
+
+def test_every_continuous_discretisation_defaults_to_the_one_constant():
+    """The steps per continuous axis are written once (CONTINUOUS_STEPS): the metric group,
+    SAT labels of crops, the oracle and training all default to it (they had drifted to
+    36 in one place and 360 in others)."""
+    import dataclasses
+    import inspect
+
+    from dkpmv.data.crops import CropConfig
+    from dkpmv.eval.protocol import EvalObject
+    from dkpmv.objects.catalog import ObjectModel
+    from dkpmv.objects.symmetry import CONTINUOUS_STEPS
+    from dkpmv.oracle import OracleConfig
+    from dkpmv.training.config import DataConfig
+
+    def default(fn, name):
+        return inspect.signature(fn).parameters[name].default
+
+    assert default(enumerate_symmetries, "n_continuous") == CONTINUOUS_STEPS
+    assert default(ObjectModel.symmetry_transforms, "n_continuous") == CONTINUOUS_STEPS
+    assert default(ObjectModel.canonical_pose, "n_continuous") == CONTINUOUS_STEPS
+    assert default(EvalObject.from_object_model, "n_continuous") == CONTINUOUS_STEPS
+    for cls in (CropConfig, OracleConfig, DataConfig):
+        field = {f.name: f for f in dataclasses.fields(cls)}["n_continuous"]
+        assert field.default == CONTINUOUS_STEPS, cls.__name__
