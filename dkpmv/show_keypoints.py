@@ -350,15 +350,20 @@ def _column_title(c: CheckpointKeypoints) -> str:
 
 
 # ------------------------------------------------------------------ entry point
-def show_keypoints(cfg: ShowKeypointsConfig) -> ShowKeypointsResult:
-    """Draw the grid of ``cfg`` and write it to ``cfg.out`` (temp file + rename)."""
+def show_keypoints(cfg: ShowKeypointsConfig, load=None) -> ShowKeypointsResult:
+    """Draw the grid of ``cfg`` and write it to ``cfg.out`` (temp file + rename).
+
+    ``load(obj, checkpoint, index, device) -> (predictor, path)`` loads one column's
+    network (default :func:`load_predictor`; tests inject stand-ins here).
+    """
+    load = load_predictor if load is None else load
     from dkpmv.visualize import draw_keypoint_grid, write_png
 
     labels = column_labels(cfg)
     _check_numbers(cfg)
     obj = _object_model(cfg.object)
     symmetries = obj.symmetry_transforms() if obj.symmetric else None
-    loaded = [load_predictor(obj, ckpt, i, cfg.device) for i, ckpt in enumerate(cfg.checkpoints)]
+    loaded = [load(obj, ckpt, i, cfg.device) for i, ckpt in enumerate(cfg.checkpoints)]
     crops = collect_test_crops(cfg, obj)
     columns = [score_checkpoint(p, label, str(path), crops, symmetries, cfg.panel_px)
                for (p, path), label in zip(loaded, labels)]

@@ -78,19 +78,19 @@ class _Perfect:
 
 
 @pytest.fixture
-def perfect(data, monkeypatch):
-    """``checkpoints=[.../perfect]`` loads :class:`_Perfect`; others load normally."""
+def perfect(data):
+    """A loader for :func:`show_keypoints`: ``checkpoints=[.../perfect]`` gives
+    :class:`_Perfect`, others load normally."""
     _, scene, _ = data
     gear = get_object("gear")
     oracle = OracleKeypoints(gear.keypoints(16), gear.mesh.vertices,
                              {scene.scene_number: scene}, noise_px=0.0)
-    original = KeypointPredictor.from_checkpoint
 
-    def load(cls, path, device=None, batch_size=64):
-        real = original(path, device=device, batch_size=batch_size)
-        return _Perfect(real, oracle) if Path(path).parent.name == "perfect" else real
+    def load(obj, checkpoint, index, device):
+        real, path = sk.load_predictor(obj, checkpoint, index, device)
+        return (_Perfect(real, oracle) if path.parent.name == "perfect" else real), path
 
-    monkeypatch.setattr(KeypointPredictor, "from_checkpoint", classmethod(load))
+    return load
 
 
 # ----------------------------------------------------------------------------- drawing
@@ -181,7 +181,7 @@ def test_perfect_predictor_has_zero_error_and_is_green(data, tmp_path, perfect):
     root, _, ckpts = data
     cfg = _config(root, tmp_path / "kp.png", checkpoints=[str(ckpts["perfect"].parent),
                                                           str(ckpts["a"].parent)])
-    res = sk.show_keypoints(cfg)
+    res = sk.show_keypoints(cfg, load=perfect)
     col = res.checkpoints[0]
     assert col.label == "perfect"
     assert np.all(np.isfinite(col.errors_px)) and np.allclose(col.errors_px, 0.0, atol=1e-6)
