@@ -7,9 +7,10 @@
 defaults:
   - export_weights_schema
   - object: gear
+  - paths: default
   - _self_
 
-run: outputs/train/${object.name}/zoo_tiny
+run: ${paths.outputs_root}/train/${object.name}/zoo_tiny
 half: true
 max_half_error_increase_px: 0.02
 val_crops: null
@@ -17,10 +18,10 @@ render_command: python scripts/render_synthetic.py object=${object.name} split=t
 machine: null
 commit: null
 eval_dirs: []
-weights_dir: null
+weights_dir: ${paths.weights}   # null = $DKPMV_WEIGHTS, else weights/
 
 hydra:
   run:
-    dir: outputs/export_weights/${now:%Y-%m-%d_%H-%M-%S}
+    dir: ${paths.outputs_root}/export_weights/${now:%Y-%m-%d_%H-%M-%S}
   job:
     chdir: false

@@ -2,6 +2,7 @@
 #   python scripts/render_synthetic.py object=gear split=train num_scenes=200
 #   python scripts/render_synthetic.py object=gear split=test num_scenes=9 views=8 sensor=ensenso
 #   python scripts/render_synthetic.py object=gear split=test num_scenes=9 sensor=realsense
+#   python scripts/render_synthetic.py object=gear paths.models_root=/data/ROBI/models  # real meshes
 # Resumable: complete scenes are skipped, so rerun the same command after a kill.
 # Scene i uses seed base_seed + i (null: dkpmv.data.synthetic.config.SPLIT_BASE_SEED, 0 for
 # train and 100000 for test, so test piles never repeat training piles).
@@ -12,6 +13,7 @@ defaults:
   - render_synthetic_schema
   - object: gear
   - sensor: ensenso
+  - paths: default      # output_root=<paths.data_root>/synthetic, meshes: paths.models_root
   - _self_
 
 split: train            # train: <Obj>_synthetic/ frames | test: <Obj>/Scene_<k>/
@@ -19,7 +21,7 @@ num_scenes: 200
 start_scene: 0
 base_seed: null         # null: SPLIT_BASE_SEED[split]
 views: null             # views per pile; null: 4 for train (one frame each), 8 for test
-output_root: data/synthetic
+output_root: ${paths.data_root}/synthetic
 workers: 2              # worker processes, each with its own EGL renderer
 cache_dir: null         # collision meshes; null = <output_root>/.cache
 write_depth: true       # test layout: <Sensor>/Depth/DEPTH_<stem>.png
@@ -28,3 +30,7 @@ progress: true
 
 render:                 # RenderConfig; the other fields: the dataclass defaults
   scale: 0.5            # resolution factor (0.5 = 640x512 Ensenso); cam_K is scaled to match
+
+hydra:
+  run:                  # Hydra's own default, under paths.outputs_root
+    dir: ${paths.outputs_root}/${now:%Y-%m-%d}/${now:%H-%M-%S}

@@ -4,6 +4,7 @@
 #       data.num_keypoints=128 sat=false gnn=edgeconv
 # Continue a run:  python scripts/train.py object=gear run_dir=<run> resume=true
 #                  (or resume=<path/to/last.pt>); 2 processes: torchrun --nproc_per_node=2 scripts/train.py ...
+# Real ROBI meshes: paths.models_root=/data/ROBI/models (configs/paths/default.yaml).
 # Schema: dkpmv.training.config.TrainConfig. Its dataclass defaults are the settings
 # (sat, gnn, resume, run_dir; trainer.* = KeypointTrainerConfig, data.* = DataConfig,
 # loss.* = LossConfig): this file restates none of them, and a typo fails at composition.
@@ -12,11 +13,12 @@ defaults:
   - object: gear
   - model: tiny
   - sensor: ensenso
+  - paths: default      # data.root=<paths.data_root>/synthetic, meshes: paths.models_root
   - _self_
 
 hydra:
   run:
-    dir: outputs/train/${object.name}/${now:%Y-%m-%d_%H-%M-%S}
+    dir: ${paths.outputs_root}/train/${object.name}/${now:%Y-%m-%d_%H-%M-%S}
   sweep:
     dir: multirun/train/${object.name}/${now:%Y-%m-%d_%H-%M-%S}
     subdir: ${hydra.job.num}

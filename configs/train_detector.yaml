@@ -11,11 +11,12 @@ defaults:
   - train_detector_schema
   - object: gear
   - sensor: ensenso
+  - paths: default      # data.root=<paths.data_root>/synthetic, meshes: paths.models_root
   - _self_
 
 hydra:
   run:
-    dir: outputs/train_detector/${object.name}/${now:%Y-%m-%d_%H-%M-%S}
+    dir: ${paths.outputs_root}/train_detector/${object.name}/${now:%Y-%m-%d_%H-%M-%S}
   sweep:
     dir: multirun/train_detector/${object.name}/${now:%Y-%m-%d_%H-%M-%S}
     subdir: ${hydra.job.num}

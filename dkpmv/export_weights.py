@@ -36,9 +36,10 @@ from dkpmv.models.zoo import (
     update_manifest,
     weights_dir,
 )
+from dkpmv.paths import PathsConfig
 
-__all__ = ["ExportConfig", "export_run", "end_to_end_from_eval", "register_configs",
-           "training_provenance"]
+__all__ = ["ExportConfig", "export_config", "export_run", "end_to_end_from_eval",
+           "register_configs", "training_provenance"]
 
 log = logging.getLogger(__name__)
 _LOG_TIME = re.compile(r"^\[(\d{4}-\d\d-\d\d \d\d:\d\d:\d\d),\d+\]")
@@ -60,7 +61,10 @@ class ExportConfig:
         machine: where it trained, for the manifest (None: this machine's core count).
         commit: the code commit of the training (None: ``git rev-parse HEAD`` now).
         eval_dirs: ``eval_robi`` output folders whose tables fill ``end_to_end``.
-        weights_dir: where to write (None: :func:`dkpmv.models.zoo.weights_dir`).
+        weights_dir: where to write (None: :func:`dkpmv.models.zoo.weights_dir`; the yaml
+            sets ``${paths.weights}``).
+        paths: the ``configs/paths`` node (the yaml's defaults of ``run`` and
+            ``weights_dir``; the meshes are the ones the run recorded).
     """
 
     object: Any = "gear"
@@ -73,13 +77,30 @@ class ExportConfig:
     commit: str | None = None
     eval_dirs: list[str] = field(default_factory=list)
     weights_dir: str | None = None
+    paths: PathsConfig | None = None
 
 
 def register_configs() -> None:
-    """Register :class:`ExportConfig` as ``export_weights_schema``."""
+    """Register :class:`ExportConfig` as ``export_weights_schema`` and the ``paths`` group's
+    schema."""
     from hydra.core.config_store import ConfigStore
 
+    from dkpmv.paths import register_configs as register_paths
+
     ConfigStore.instance().store(name="export_weights_schema", node=ExportConfig)
+    register_paths()
+
+
+def export_config(node: Any) -> ExportConfig:
+    """The typed :class:`ExportConfig` of a composed configs/export_weights.yaml node
+    (interpolations resolved)."""
+    from omegaconf import OmegaConf
+
+    values = OmegaConf.to_container(node, resolve=True)
+    values.pop("hydra", None)
+    if isinstance(values.get("paths"), dict):
+        values["paths"] = PathsConfig(**values["paths"])
+    return ExportConfig(**values)
 
 
 def training_provenance(run_dir: str | Path) -> dict[str, Any]:
@@ -157,7 +178,9 @@ def _validation_loader(ckpt: dict[str, Any], run_cfg: dict[str, Any], max_crops:
 
     data = DataConfig(**{k: v for k, v in run_cfg.get("data", {}).items()
                          if k in {f.name for f in dataclasses.fields(DataConfig)}})
-    obj = get_object(ckpt["object"], data.models_root)
+    # the meshes the run trained with: paths.models_root (data.models_root in older runs)
+    models_root = (run_cfg.get("paths") or {}).get("models_root") or data.models_root
+    obj = get_object(ckpt["object"], models_root)
     sensor = str(run_cfg.get("sensor", {}).get("name", "ensenso"))
     frames = load_frames(training_set_dir(data, obj, sensor), sensor)
     val = set(ckpt["data_split"]["val"])

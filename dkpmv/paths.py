@@ -8,7 +8,16 @@ from dataclasses import dataclass
 
 from omegaconf import MISSING
 
-__all__ = ["PathsConfig", "register_configs", "moved_key_error"]
+__all__ = ["MOVED_KEYS", "PathsConfig", "check_moved_keys", "moved_key_error", "register_configs"]
+
+#: retired spellings -> the ``paths`` key that replaced them (every app checks them through
+#: :func:`check_moved_keys`, so an old command fails naming the new key instead of being
+#: ignored).
+MOVED_KEYS = {
+    "models_root": "paths.models_root",         # infer.yaml, write_models_info
+    "data.models_root": "paths.models_root",    # eval_robi.yaml, train.yaml, train_detector.yaml
+    "object.models_root": "paths.models_root",  # configs/object/*.yaml
+}
 
 
 @dataclass
@@ -40,3 +49,13 @@ def moved_key_error(old: str, value, new: str) -> None:
     if value is not None:
         raise ValueError(f"{old}={value}: this key moved to {new} (configs/paths/default.yaml); "
                          f"pass {new}={value}")
+
+
+def check_moved_keys(cfg) -> None:
+    """:func:`moved_key_error` for every :data:`MOVED_KEYS` entry set in ``cfg`` (a composed
+    DictConfig or a mapping; absent keys and nodes that are not mappings are skipped)."""
+    for old, new in MOVED_KEYS.items():
+        value = cfg
+        for part in old.split("."):
+            value = value.get(part) if hasattr(value, "get") else None
+        moved_key_error(old, value, new)

@@ -18,6 +18,7 @@ configs/show_keypoints.yaml documents the overrides; the schema is
 
 from __future__ import annotations
 
+import functools
 import logging
 import math
 from dataclasses import dataclass, field
@@ -26,6 +27,8 @@ from typing import Any
 
 import numpy as np
 from omegaconf import DictConfig, OmegaConf
+
+from dkpmv.paths import PathsConfig
 
 log = logging.getLogger(__name__)
 
@@ -44,12 +47,15 @@ class ShowKeypointsConfig:
         seed: seed of the crop choice.
         min_visibility: instances at least this visible in the view are preferred (ROBI's
             valid-GT rule, 0.75); less visible ones only fill up when there are too few.
-        data_root: root of the ROBI test layout ``<root>/<RobiName>/Scene_<k>/``.
+        data_root: root of the ROBI test layout ``<root>/<RobiName>/Scene_<k>/`` (the
+            schema default: ``<paths.data_root>/synthetic``).
         max_scenes: use only the first this many scenes (None: all).
         panel_px: panels are drawn at the smallest integer zoom of the crop that reaches
             this many pixels.
         device: torch device of the networks; ``auto``: CUDA when available.
-        out: the PNG written; None: ``outputs/show_keypoints/<object>/keypoints.png``.
+        out: the PNG written; None: ``<paths.outputs_root>/show_keypoints/<object>/keypoints.png``.
+        paths: the ``configs/paths`` node (:class:`dkpmv.paths.PathsConfig`): the meshes
+            are ``paths.models_root``, ``pretrained`` is ``<paths.weights>/<object>.pt``.
     """
 
     object: Any = "gear"
@@ -59,11 +65,12 @@ class ShowKeypointsConfig:
     num_crops: int = 16
     seed: int = 0
     min_visibility: float = 0.75
-    data_root: str = "data/synthetic"
+    data_root: str = "${paths.data_root}/synthetic"
     max_scenes: int | None = None
     panel_px: int = 256
     device: str = "auto"
     out: str | None = None
+    paths: PathsConfig = field(default_factory=PathsConfig)
 
 
 
@@ -155,18 +162,18 @@ class ShowKeypointsResult:
 
 
 # ------------------------------------------------------------------ configuration
-def _object_model(node: Any):
-    """The :class:`~dkpmv.objects.catalog.ObjectModel` of an ``object`` node or name."""
+def _object_model(node: Any, models_root: str | None):
+    """The :class:`~dkpmv.objects.catalog.ObjectModel` of an ``object`` node or name, with
+    the meshes of ``models_root`` (None: procedural)."""
     from dkpmv.objects import get_object
     from dkpmv.objects.config import object_config
 
     if isinstance(node, str):
         try:
-            return get_object(node)
+            return get_object(node, models_root)
         except ValueError as err:
             raise ValueError(f"object: {err}") from err
-    cfg = object_config(node)
-    return get_object(cfg.name, cfg.models_root)
+    return get_object(object_config(node).name, models_root)
 
 
 def _sensor_name(node: Any) -> str:
@@ -280,12 +287,13 @@ def collect_test_crops(cfg: ShowKeypointsConfig, obj) -> list[ShownCrop]:
 
 
 # ------------------------------------------------------------------ checkpoints
-def load_predictor(obj, checkpoint: str, index: int, device: str):
-    """The :class:`dkpmv.models.KeypointPredictor` of ``checkpoints[index]``."""
+def load_predictor(obj, checkpoint: str, index: int, device: str, weights: str | None = None):
+    """The :class:`dkpmv.models.KeypointPredictor` of ``checkpoints[index]`` (``pretrained``:
+    ``<weights>/<object>.pt``, None = the default weights folder)."""
     from dkpmv.build import find_checkpoint
     from dkpmv.models import KeypointPredictor
 
-    path = find_checkpoint(obj.name, str(checkpoint), None)
+    path = find_checkpoint(obj.name, str(checkpoint), None, weights=weights)
     if path is None:
         raise ValueError(f"checkpoints[{index}]: expected a checkpoint, got {checkpoint!r}")
     predictor = KeypointPredictor.from_checkpoint(path, device=None if device == "auto"
@@ -354,14 +362,16 @@ def show_keypoints(cfg: ShowKeypointsConfig, load=None) -> ShowKeypointsResult:
     """Draw the grid of ``cfg`` and write it to ``cfg.out`` (temp file + rename).
 
     ``load(obj, checkpoint, index, device) -> (predictor, path)`` loads one column's
-    network (default :func:`load_predictor`; tests inject stand-ins here).
+    network (default :func:`load_predictor` with ``paths.weights``; tests inject stand-ins
+    here).
     """
-    load = load_predictor if load is None else load
+    if load is None:
+        load = functools.partial(load_predictor, weights=cfg.paths.weights)
     from dkpmv.visualize import draw_keypoint_grid, write_png
 
     labels = column_labels(cfg)
     _check_numbers(cfg)
-    obj = _object_model(cfg.object)
+    obj = _object_model(cfg.object, cfg.paths.models_root)
     symmetries = obj.symmetry_transforms() if obj.symmetric else None
     loaded = [load(obj, ckpt, i, cfg.device) for i, ckpt in enumerate(cfg.checkpoints)]
     crops = collect_test_crops(cfg, obj)
@@ -370,24 +380,34 @@ def show_keypoints(cfg: ShowKeypointsConfig, load=None) -> ShowKeypointsResult:
     grid, origins = draw_keypoint_grid(
         [[col.panels[r] for col in columns] for r in range(len(crops))],
         [_column_title(col) for col in columns], [c.title for c in crops])
-    out = Path(cfg.out) if cfg.out else Path("outputs/show_keypoints") / obj.name / "keypoints.png"
+    out = (Path(cfg.out) if cfg.out
+           else Path(cfg.paths.outputs_root) / "show_keypoints" / obj.name / "keypoints.png")
     write_png(out, grid)
     return ShowKeypointsResult(path=out, crops=crops, checkpoints=columns,
                                panel_origins=origins, image_shape=grid.shape)
 
 
 def config_from_node(node: DictConfig | dict) -> ShowKeypointsConfig:
-    """The typed config of a composed ``show_keypoints`` node (interpolations resolved)."""
+    """The typed config of a composed ``show_keypoints`` node (interpolations resolved; the
+    retired ``object.models_root`` raises naming ``paths.models_root``)."""
+    from dkpmv.paths import check_moved_keys
+
+    check_moved_keys(node)
     values = OmegaConf.to_container(node, resolve=True) if isinstance(node, DictConfig) else node
     values = {k: v for k, v in dict(values).items() if k != "hydra"}
+    if isinstance(values.get("paths"), dict):
+        values["paths"] = PathsConfig(**values["paths"])
     return ShowKeypointsConfig(**values)
 
 
 def register_configs() -> None:
-    """Register the schema of configs/show_keypoints.yaml (``show_keypoints_schema``)."""
+    """Register the schema of configs/show_keypoints.yaml (``show_keypoints_schema``) and the
+    ``sensor`` and ``paths`` groups' schemas."""
     from hydra.core.config_store import ConfigStore
 
     from dkpmv.data.sensors import register_configs as register_sensors
+    from dkpmv.paths import register_configs as register_paths
 
     ConfigStore.instance().store(name="show_keypoints_schema", node=ShowKeypointsConfig)
     register_sensors()
+    register_paths()

@@ -11,16 +11,16 @@ import dataclasses
 import json
 
 import hydra
-from omegaconf import DictConfig, OmegaConf
+from omegaconf import DictConfig
 
-from dkpmv.export_weights import ExportConfig, export_run, register_configs
+from dkpmv.export_weights import export_config, export_run, register_configs
 
 register_configs()
 
 
 @hydra.main(version_base="1.3", config_path="../configs", config_name="export_weights")
 def main(cfg: DictConfig) -> None:
-    entry = export_run(ExportConfig(**OmegaConf.to_container(cfg, resolve=True)))
+    entry = export_run(export_config(cfg))
     print(json.dumps(dataclasses.asdict(entry), indent=1, ensure_ascii=False))
 
 

@@ -18,6 +18,7 @@ import dkpmv.show_keypoints as sk
 from dkpmv.data.image_ops import to_network_input
 from dkpmv.models import KeypointPredictor
 from dkpmv.objects import get_object
+from dkpmv.paths import PathsConfig
 from dkpmv.training.metrics import draw_keypoint_panels
 from dkpmv.visualize import (
     ERROR_COLORS,
@@ -44,8 +45,10 @@ def data(tmp_path_factory):
 
 
 def _config(root: Path, out: Path, **kw):
+    paths = PathsConfig(data_root=str(root), outputs_root=str(root / "outputs"), weights=None,
+                        models_root=None)
     values = dict(object="gear", data_root=str(root / "test"), out=str(out), device="cpu",
-                  num_crops=5)
+                  num_crops=5, paths=paths)
     values.update(kw)
     return sk.ShowKeypointsConfig(**values)
 

@@ -22,12 +22,17 @@ from typing import Any
 from dkpmv.io import to_container
 from dkpmv.models.config import LossConfig
 from dkpmv.objects.symmetry import CONTINUOUS_STEPS
+from dkpmv.paths import PathsConfig
+
+#: ``data.root`` of the training schemas: the synthetic sets under the ``paths`` group.
+SYNTHETIC_ROOT = "${paths.data_root}/synthetic"
 
 __all__ = [
     "DataConfig",
     "KeypointTrainerConfig",
     "TrainConfig",
     "TrainerConfig",
+    "SYNTHETIC_ROOT",
     "TrainingSetConfig",
     "register_configs",
     "typed_config",
@@ -142,9 +147,10 @@ class TrainingSetConfig:
 
     Attributes:
         root: folder holding the ``<Obj>_synthetic`` training sets (relative to the CWD;
-            ``<Obj>_synthetic_<sensor>`` for a sensor other than the Ensenso).
-        models_root: folder with real ``<Obj>.stl`` meshes; None = the object node's
-            ``models_root``, else procedural CAD models.
+            ``<Obj>_synthetic_<sensor>`` for a sensor other than the Ensenso). The run
+            schemas default it to ``<paths.data_root>/synthetic`` (:data:`SYNTHETIC_ROOT`).
+        models_root: retired, an error when set: the meshes are ``paths.models_root``
+            (:func:`dkpmv.training.data.run_object`).
         val_fraction: fraction of the *scenes* held out for validation (at least one).
         render_if_missing: render a small training set when the object's training folder
             has no complete frame.
@@ -222,8 +228,10 @@ class TrainConfig:
         resume: false, true (``<run_dir>/last.pt``) or a checkpoint path.
         run_dir: stable output folder; None = the Hydra run dir.
         trainer: :class:`KeypointTrainerConfig`.
-        data: :class:`DataConfig`.
+        data: :class:`DataConfig` (``root`` = ``<paths.data_root>/synthetic``).
         loss: the loss weights (``dkpmv.models.LossConfig``).
+        paths: the ``configs/paths`` node (:class:`dkpmv.paths.PathsConfig`): the meshes
+            are ``paths.models_root``.
     """
 
     object: Any = None
@@ -234,18 +242,22 @@ class TrainConfig:
     resume: Any = False
     run_dir: str | None = None
     trainer: KeypointTrainerConfig = field(default_factory=KeypointTrainerConfig)
-    data: DataConfig = field(default_factory=DataConfig)
+    data: DataConfig = field(default_factory=lambda: DataConfig(root=SYNTHETIC_ROOT))
     loss: LossConfig = field(default_factory=LossConfig)
+    paths: PathsConfig = field(default_factory=PathsConfig)
 
 
 def register_configs() -> None:
-    """Register :class:`TrainConfig` as ``train_schema`` so typos fail at composition."""
+    """Register :class:`TrainConfig` as ``train_schema`` (and the ``sensor`` and ``paths``
+    groups' schemas) so typos fail at composition."""
     from hydra.core.config_store import ConfigStore
 
     from dkpmv.data.sensors import register_configs as register_sensors
+    from dkpmv.paths import register_configs as register_paths
 
     ConfigStore.instance().store(name="train_schema", node=TrainConfig)
     register_sensors()
+    register_paths()
 
 
 def typed_config(cls: type, values: Mapping[str, Any] | None, where: str) -> Any:

@@ -3,11 +3,10 @@ rendering a small set when there is none, and the scene split (pinned on resume)
 
 from __future__ import annotations
 
-import dataclasses
 import logging
 from collections.abc import Mapping
 from pathlib import Path
-from typing import Any, TypeVar
+from typing import Any
 
 from dkpmv.io import to_container
 from dkpmv.training.config import TrainingSetConfig
@@ -16,25 +15,24 @@ __all__ = ["ensure_training_set", "run_object", "run_sensor", "split_training_fr
            "training_set_dir"]
 
 log = logging.getLogger(__name__)
-T = TypeVar("T", bound=TrainingSetConfig)
 
 
-def run_object(cfg: Any, data: T) -> tuple[Any, T]:
-    """The catalogue object of ``cfg.object`` and ``data`` with its effective
-    ``models_root`` (``data.models_root``, else the object node's ``models_root``; None =
-    procedural CAD), the one the object's mesh and a rendered training set both use."""
+def run_object(cfg: Any) -> tuple[Any, str | None]:
+    """``(object, models_root)`` of a run: the catalogue object of ``cfg.object`` and
+    ``paths.models_root`` (None = procedural CAD), the meshes that the object and a
+    rendered training set both use. The retired ``data.models_root`` /
+    ``object.models_root`` raise naming ``paths.models_root``."""
     from dkpmv.objects import get_object
+    from dkpmv.paths import check_moved_keys
 
+    check_moved_keys(cfg)
     obj_node = cfg.get("object")
     obj_name = obj_node.get("name") if hasattr(obj_node, "get") else obj_node
     if not obj_name:
         raise ValueError("object: expected an object config with a 'name' (e.g. object=gear)")
-    models_root = data.models_root
-    if models_root is None and hasattr(obj_node, "get"):
-        models_root = obj_node.get("models_root")
-    if models_root != data.models_root:
-        data = dataclasses.replace(data, models_root=str(models_root))
-    return get_object(str(obj_name), models_root), data
+    paths = cfg.get("paths")
+    models_root = paths.get("models_root") if hasattr(paths, "get") else None
+    return get_object(str(obj_name), models_root), models_root
 
 
 def run_sensor(cfg: Any) -> str:
@@ -52,9 +50,10 @@ def training_set_dir(data: TrainingSetConfig, obj: Any, sensor: str) -> Path:
 
 
 def ensure_training_set(data: TrainingSetConfig, obj: Any, sensor: str,
-                        data_seed: int = 0) -> Path:
+                        data_seed: int = 0, models_root: str | None = None) -> Path:
     """The object's synthetic training folder, rendering a small set first when it has no
-    complete frame (``data.render_if_missing``) -- with a message saying so."""
+    complete frame (``data.render_if_missing``) -- with a message saying so; the rendered
+    set uses the meshes of ``models_root`` (None = procedural)."""
     from dkpmv.data.robi import list_synthetic_frames
 
     obj_dir = training_set_dir(data, obj, sensor)
@@ -82,7 +81,7 @@ def ensure_training_set(data: TrainingSetConfig, obj: Any, sensor: str,
         to_container(data.render_engine) or {})
     render_dataset(DatasetConfig(
         object=obj.name, split="train", num_scenes=data.render_scenes, base_seed=data_seed,
-        output_root=str(data.root), workers=data.render_workers, models_root=data.models_root,
+        output_root=str(data.root), workers=data.render_workers, models_root=models_root,
         engine=OmegaConf.to_object(engine)))
     if not (obj_dir.is_dir() and list_synthetic_frames(obj_dir)):
         raise RuntimeError(f"{obj_dir}: rendering finished but wrote no complete frame")

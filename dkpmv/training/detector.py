@@ -66,11 +66,11 @@ class DetectorTrainer(Trainer):
         cfg, tcfg = self.cfg, self.tcfg
         self.data = data = typed_config(DetectorDataConfig, cfg.get("data"), "data")
         self.model_config = typed_config(CenterNetConfig, cfg.get("model"), "model")
-        self.obj, self.data = run_object(cfg, data)
-        obj, data = self.obj, self.data
+        self.obj, models_root = run_object(cfg)
+        obj = self.obj
         self.object_name = obj.name
         sensor = run_sensor(cfg)
-        ensure_training_set(data, obj, sensor, data_seed=tcfg.seed)
+        ensure_training_set(data, obj, sensor, data_seed=tcfg.seed, models_root=models_root)
         obj_dir = training_set_dir(data, obj, sensor)
         train_frames, self.val_frames, self.split = split_training_frames(
             obj_dir, sensor, data.val_fraction, tcfg.seed, ckpt.get("data_split") if ckpt else None)

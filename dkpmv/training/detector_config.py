@@ -13,7 +13,8 @@ from dataclasses import dataclass, field, fields
 from typing import Any
 
 from dkpmv.detection.centernet import CenterNetConfig
-from dkpmv.training.config import TrainerConfig, TrainingSetConfig, typed_config
+from dkpmv.paths import PathsConfig
+from dkpmv.training.config import SYNTHETIC_ROOT, TrainerConfig, TrainingSetConfig, typed_config
 
 __all__ = ["DetectorAugmentConfig", "DetectorDataConfig", "DetectorTrainerConfig",
            "TrainDetectorConfig", "register_configs"]
@@ -87,8 +88,8 @@ class DetectorAugmentConfig:
 
 @dataclass
 class DetectorDataConfig(TrainingSetConfig):
-    """:class:`~dkpmv.training.config.TrainingSetConfig` (root, models_root, val_fraction
-    of the scenes, the small set rendered when missing) plus how canvases are made.
+    """:class:`~dkpmv.training.config.TrainingSetConfig` (root, val_fraction of the scenes,
+    the small set rendered when missing) plus how canvases are made.
 
     Attributes:
         train_size: (W, H) of the training canvas, multiples of 32.
@@ -158,7 +159,9 @@ class TrainDetectorConfig:
         model: :class:`~dkpmv.detection.centernet.CenterNetConfig` fields.
         resume: false, true (``<run_dir>/last.pt``) or a checkpoint path.
         run_dir: stable output folder; None = the Hydra run dir.
-        trainer: :class:`DetectorTrainerConfig`. data: :class:`DetectorDataConfig`.
+        trainer: :class:`DetectorTrainerConfig`. data: :class:`DetectorDataConfig`
+            (``root`` = ``<paths.data_root>/synthetic``).
+        paths: the ``configs/paths`` node: the meshes are ``paths.models_root``.
     """
 
     object: Any = None
@@ -167,14 +170,19 @@ class TrainDetectorConfig:
     resume: Any = False
     run_dir: str | None = None
     trainer: DetectorTrainerConfig = field(default_factory=DetectorTrainerConfig)
-    data: DetectorDataConfig = field(default_factory=DetectorDataConfig)
+    data: DetectorDataConfig = field(
+        default_factory=lambda: DetectorDataConfig(root=SYNTHETIC_ROOT))
+    paths: PathsConfig = field(default_factory=PathsConfig)
 
 
 def register_configs() -> None:
-    """Register :class:`TrainDetectorConfig` as ``train_detector_schema``."""
+    """Register :class:`TrainDetectorConfig` as ``train_detector_schema`` (and the
+    ``sensor`` and ``paths`` groups' schemas)."""
     from hydra.core.config_store import ConfigStore
 
     from dkpmv.data.sensors import register_configs as register_sensors
+    from dkpmv.paths import register_configs as register_paths
 
     ConfigStore.instance().store(name="train_detector_schema", node=TrainDetectorConfig)
     register_sensors()
+    register_paths()

@@ -67,8 +67,9 @@ class KeypointTrainer(Trainer):
         from dkpmv.models import KeypointNetConfig
 
         cfg, tcfg = self.cfg, self.tcfg
-        self.obj, self.data = run_object(cfg, typed_config(DataConfig, cfg.get("data"), "data"))
-        obj, data = self.obj, self.data
+        self.data = data = typed_config(DataConfig, cfg.get("data"), "data")
+        self.obj, models_root = run_object(cfg)
+        obj = self.obj
         self.object_name = obj.name
         model_values = dict(to_container(cfg.get("model")) or {})
         for name in ("num_keypoints", "crop_size", "levels"):
@@ -83,7 +84,7 @@ class KeypointTrainer(Trainer):
 
         sensor = run_sensor(cfg)
         if self.d.is_main:
-            ensure_training_set(data, obj, sensor, data_seed=tcfg.seed)
+            ensure_training_set(data, obj, sensor, data_seed=tcfg.seed, models_root=models_root)
         barrier(self.d)
         obj_dir = training_set_dir(data, obj, sensor)
         train_frames, val_frames, self.split = split_training_frames(

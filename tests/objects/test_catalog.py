@@ -173,7 +173,7 @@ def test_object_yaml_validates_and_loads(name):
     node = OmegaConf.load(CONFIG_DIR / f"{name}.yaml")
     cfg = object_config(node)
     assert isinstance(cfg, ObjectConfig) and cfg.name == name
-    assert get_object(cfg.name, cfg.models_root).symmetric == cfg.symmetric
+    assert get_object(cfg.name).symmetric == cfg.symmetric
 
 
 def test_object_config_errors():

@@ -1,7 +1,8 @@
 """``scripts/render_synthetic.py``: its schema and the function it runs.
 
-:class:`RenderSyntheticConfig` backs ``configs/render_synthetic.yaml`` (``object``/``sensor``
-are their groups' nodes); :func:`dataset_config` turns a composed cfg into the typed
+:class:`RenderSyntheticConfig` backs ``configs/render_synthetic.yaml`` (``object``/``sensor``/
+``paths`` are their groups' nodes: the meshes are ``paths.models_root``, the output
+``<paths.data_root>/synthetic``); :func:`dataset_config` turns a composed cfg into the typed
 :class:`~dkpmv.data.synthetic.engine.DatasetConfig`, and :func:`main` renders it.
 Resumable (complete scenes are skipped); scene i is reproducible from ``base_seed + i``
 (default :data:`~dkpmv.data.synthetic.config.SPLIT_BASE_SEED` of the split).
@@ -23,6 +24,7 @@ from dkpmv.data.synthetic.config import (
     SceneConfig,
 )
 from dkpmv.data.synthetic.engine import DatasetConfig, DatasetSummary, render_dataset
+from dkpmv.paths import PathsConfig
 
 __all__ = ["RenderSyntheticConfig", "dataset_config", "main", "register_configs"]
 
@@ -38,7 +40,7 @@ class RenderSyntheticConfig:
     start_scene: int = 0
     base_seed: int | None = None
     views: int | None = None
-    output_root: str = "data/synthetic"
+    output_root: str = "${paths.data_root}/synthetic"
     workers: int = 2
     cache_dir: str | None = None
     write_depth: bool = True
@@ -47,23 +49,29 @@ class RenderSyntheticConfig:
     scene: SceneConfig = field(default_factory=SceneConfig)
     camera: CameraConfig = field(default_factory=CameraConfig)
     render: RenderConfig = field(default_factory=RenderConfig)
+    paths: PathsConfig = field(default_factory=PathsConfig)
 
 
 def register_configs() -> None:
     """Register :class:`RenderSyntheticConfig` as ``render_synthetic_schema`` and the
-    ``sensor`` group's schemas."""
+    ``sensor`` and ``paths`` groups' schemas."""
     from hydra.core.config_store import ConfigStore
 
     from dkpmv.data.sensors import register_configs as register_sensors
+    from dkpmv.paths import register_configs as register_paths
 
     ConfigStore.instance().store(name="render_synthetic_schema", node=RenderSyntheticConfig)
     register_sensors()
+    register_paths()
 
 
 def dataset_config(cfg) -> DatasetConfig:
-    """The typed :class:`DatasetConfig` for a composed render_synthetic cfg."""
+    """The typed :class:`DatasetConfig` for a composed render_synthetic cfg (the retired
+    ``object.models_root`` raises naming ``paths.models_root``)."""
     from dkpmv.objects.config import object_config
+    from dkpmv.paths import check_moved_keys
 
+    check_moved_keys(cfg)
     obj = object_config(cfg.object)
     split = str(cfg.split)
     if split not in SPLIT_BASE_SEED:
@@ -77,7 +85,7 @@ def dataset_config(cfg) -> DatasetConfig:
     return DatasetConfig(
         object=obj.name, split=split, num_scenes=int(cfg.num_scenes),
         start_scene=int(cfg.start_scene), base_seed=seed, output_root=str(cfg.output_root),
-        workers=int(cfg.workers), models_root=obj.models_root, cache_dir=cfg.cache_dir,
+        workers=int(cfg.workers), models_root=cfg.paths.models_root, cache_dir=cfg.cache_dir,
         write_depth=bool(cfg.write_depth), write_mask=bool(cfg.write_mask), engine=engine)
 
 
