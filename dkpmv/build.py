@@ -14,6 +14,7 @@ the ``configs/keypoints`` node (:func:`is_oracle`, :func:`keypoints_label`,
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -29,6 +30,7 @@ __all__ = [
     "is_oracle",
     "keypoints_label",
     "fusion_label",
+    "symmetric_fusion_setting",
     "build_keypoint_source",
     "sat_symmetries",
     "build_pipeline",
@@ -110,6 +112,30 @@ def fusion_label(symmetric_fusion: bool | None) -> str:
     return "auto" if symmetric_fusion is None else ("true" if symmetric_fusion else "false")
 
 
+#: the string spellings ``symmetric_fusion`` had before it became ``bool | None``
+_FUSION_STRINGS = {"auto": None, "true": True, "false": False}
+
+
+def symmetric_fusion_setting(value: Any) -> bool | None:
+    """``symmetric_fusion`` as ``bool | None`` (None = auto, see :func:`sat_symmetries`).
+
+    The old string spellings ``"auto"`` / ``"true"`` / ``"false"`` still work, as None /
+    True / False, with a FutureWarning saying what to type instead (``symmetric_fusion=auto``
+    composes into the string "auto"); any other value raises ValueError naming
+    ``null``, ``true`` and ``false``.
+    """
+    if value is None or isinstance(value, bool):
+        return value
+    if isinstance(value, str) and value.strip().lower() in _FUSION_STRINGS:
+        new = _FUSION_STRINGS[value.strip().lower()]
+        typed = "null" if new is None else str(new).lower()
+        warnings.warn(f"symmetric_fusion={value}: the string setting is deprecated; type "
+                      f"symmetric_fusion={typed} (null = auto, true, false)", FutureWarning,
+                      stacklevel=2)
+        return new
+    raise ValueError(f"symmetric_fusion: expected null (auto), true or false, got {value!r}")
+
+
 def build_keypoint_source(keypoints_node, obj, checkpoint: str | Path | None,
                           device: str = "auto"):
     """The keypoint source of a ``configs/keypoints`` node and whether its labels are SAT.
@@ -149,9 +175,7 @@ def sat_symmetries(obj, checkpoint: str | Path | None, symmetric_fusion: bool | 
     labels (``sat`` when the source says so, as the oracle does; else the checkpoint's
     ``crop_config``; neither: not SAT); True = the object is symmetric; False = never.
     """
-    if symmetric_fusion is not None and not isinstance(symmetric_fusion, bool):
-        raise ValueError(f"symmetric_fusion: expected true, false or null (auto), got "
-                         f"{symmetric_fusion!r}")
+    symmetric_fusion = symmetric_fusion_setting(symmetric_fusion)
     if symmetric_fusion is False or not obj.symmetric:
         return None
     if symmetric_fusion is None:

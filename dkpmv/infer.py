@@ -45,7 +45,9 @@ class InferConfig:
         views: None = every view of the scene; else a seeded subset of this size
             (``view_seed``).
         device: "auto" (cuda when present) | "cpu" | "cuda".
-        symmetric_fusion: None (auto) | True | False, see :func:`dkpmv.build.sat_symmetries`.
+        symmetric_fusion: None (auto) | True | False, see :func:`dkpmv.build.sat_symmetries`
+            (the old strings "auto"/"true"/"false" still work, with a FutureWarning:
+            :func:`dkpmv.build.symmetric_fusion_setting`).
         models_root: retired, an error when set: the meshes are ``paths.models_root``.
         pipeline: :class:`dkpmv.pipeline.PipelineConfig`'s fields (the schema eval_robi uses).
         paths: the ``configs/paths`` node.
@@ -63,26 +65,28 @@ class InferConfig:
     view_seed: int = 0
     models_root: str | None = None
     device: str = "auto"
-    symmetric_fusion: bool | None = None
+    symmetric_fusion: bool | str | None = None
     pipeline: PipelineSchema = field(default_factory=PipelineSchema)
     paths: PathsConfig = field(default_factory=PathsConfig)
 
 
 def register_configs() -> None:
-    """Register :class:`InferConfig` as ``infer_schema`` and the ``keypoints``, ``sensor``
-    and ``paths`` groups' schemas."""
+    """Register :class:`InferConfig` as ``infer_schema`` and the ``keypoints``, ``sensor``,
+    ``paths``, ``solver``, ``detector`` and ``matching`` groups' schemas."""
     from hydra.core.config_store import ConfigStore
 
     from dkpmv.data.sensors import register_configs as register_sensors
     from dkpmv.oracle import register_configs as register_keypoints
     from dkpmv.paths import register_configs as register_paths
     from dkpmv.pose.schemas import register_solver_schemas
+    from dkpmv.schemas import register_component_schemas
 
     ConfigStore.instance().store(name="infer_schema", node=InferConfig)
     register_keypoints()
     register_sensors()
     register_paths()
     register_solver_schemas()
+    register_component_schemas()
 
 
 @dataclass
@@ -157,19 +161,26 @@ def infer_scene(cfg, out_dir: str | Path, keypoint_source=None) -> InferResult:
     (or the ground-truth oracle with ``keypoints=oracle``, or ``keypoint_source``: a ready
     source used instead of the checkpoint's network, see :func:`dkpmv.build.build_pipeline`).
     """
-    from dkpmv.build import PRETRAINED, build_pipeline, find_checkpoint, is_oracle, keypoints_label
+    from dkpmv.build import (
+        PRETRAINED,
+        build_pipeline,
+        find_checkpoint,
+        is_oracle,
+        keypoints_label,
+        symmetric_fusion_setting,
+    )
     from dkpmv.data.robi import read_robi_scene
     from dkpmv.data.robi_files import GT_FILENAME
     from dkpmv.data.sensors import sensor_spec
     from dkpmv.detection.base import DetectionContext
-    from dkpmv.paths import moved_key_error
+    from dkpmv.paths import check_moved_keys
     from dkpmv.visualize import draw_pose_contours, draw_tracks, write_png
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     if not cfg.scene:
         raise ValueError("scene: expected a ROBI-layout scene folder (<root>/<Obj>/Scene_<k>)")
-    moved_key_error("models_root", cfg.get("models_root"), "paths.models_root")
+    check_moved_keys(cfg)  # models_root / object.models_root: now paths.models_root
     kp_node = to_container(cfg.get("keypoints"))
     oracle = is_oracle(kp_node)
     ckpt = name = None
@@ -184,7 +195,8 @@ def infer_scene(cfg, out_dir: str | Path, keypoint_source=None) -> InferResult:
     built = build_pipeline({
         "object": name, "checkpoint": ckpt, "keypoints": kp_node,
         "detector": cfg.detector, "matching": cfg.matching, "pipeline": cfg.pipeline,
-        "solvers": {"solver": cfg.solver}, "symmetric_fusion": cfg.get("symmetric_fusion"),
+        "solvers": {"solver": cfg.solver},
+        "symmetric_fusion": symmetric_fusion_setting(cfg.get("symmetric_fusion")),
         "models_root": cfg.paths.models_root, "device": str(cfg.device),
     }, keypoint_source)
     obj, estimator = built.obj, built.estimator

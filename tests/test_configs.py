@@ -32,6 +32,7 @@ TOP_LEVEL = {
     "ladder": "ladder.py",
     "export_weights": "export_weights.py",
     "show_keypoints": "show_keypoints.py",
+    "write_models_info": "write_models_info.py",
 }
 
 
@@ -65,8 +66,10 @@ def test_top_level_config_composes_and_resolves(config):
 @pytest.mark.parametrize("group", ["detector", "matching", "solver"])
 def test_every_group_option_instantiates(group):
     from dkpmv.pose.schemas import register_solver_schemas
+    from dkpmv.schemas import register_component_schemas
 
     register_solver_schemas()
+    register_component_schemas()
     for path in sorted((CONFIGS / group).glob("*.yaml")):
         node = _compose(None, [f"+{group}={path.stem}"])[group]
         if "config" in node and "weights" in node.config.keys() and OmegaConf.is_missing(
@@ -97,3 +100,54 @@ def test_pipeline_node_is_the_pipeline_config(config):
         == defaults
     with pytest.raises(Exception, match="score_gate"):
         _compose(config, ["pipeline.score_gate=4"])
+
+
+def _defaults(path: str) -> dict:
+    """``{_target_: path, <every field of that dataclass at its default>}`` (tuples as lists)."""
+    import dataclasses
+    import importlib
+
+    module, _, name = path.rpartition(".")
+    cls = getattr(importlib.import_module(module), name)
+    fields = {f.name: (f.default_factory() if f.default_factory is not dataclasses.MISSING
+                       else f.default) for f in dataclasses.fields(cls)}
+    return {"_target_": path, **{k: list(v) if isinstance(v, tuple) else v
+                                 for k, v in fields.items()}}
+
+
+@pytest.mark.parametrize("config", ["eval_robi", "infer"])
+@pytest.mark.parametrize("detector", ["gt", "learned", "yolo"])
+def test_detector_and_matching_nodes_are_the_dataclass_defaults(config, detector):
+    """The group YAMLs set only what differs: the composed nodes are the config dataclasses'
+    defaults, key for key (what gt.yaml / default.yaml spelled out before), yolo's weights
+    required (???)."""
+    from dkpmv.schemas import DETECTORS, MATCHERS
+
+    _import_script(TOP_LEVEL[config])
+    cfg = _compose(config, [f"detector={detector}"])
+    c = DETECTORS[detector]
+    expected = {"name": detector, "_target_": c.target, "config": _defaults(c.config)}
+    if detector == "yolo":
+        expected["config"]["weights"] = "???"
+    assert OmegaConf.to_container(cfg.detector) == expected
+    m = MATCHERS["multiview"]
+    assert OmegaConf.to_container(cfg.matching) == {"_target_": m.target,
+                                                     "config": _defaults(m.config)}
+
+
+@pytest.mark.parametrize("config", ["eval_robi", "infer"])
+def test_group_overrides_are_typed_and_typos_fail_naming_the_key(config):
+    _import_script(TOP_LEVEL[config])
+    cfg = _compose(config, ["detector=learned", "detector.config.score_threshold=0.5",
+                            "matching.config.statistic=quantile"])
+    detector = instantiate(cfg.detector)
+    assert detector.config.score_threshold == 0.5
+    assert instantiate(cfg.matching).config.statistic == "quantile"
+    for typo, key in [("detector.config.scroe_threshold=1", "scroe_threshold"),
+                      ("matching.config.sampson_treshold_px=3", "sampson_treshold_px"),
+                      ("detector.config.min_visibility=abc", "min_visibility")]:
+        with pytest.raises(Exception, match=key):
+            _compose(config, [typo])
+    # an explicit append (+key=) composes, and building the component names the key
+    with pytest.raises(Exception, match="scroe_threshold"):
+        instantiate(_compose(config, ["+detector.config.scroe_threshold=1"]).detector)

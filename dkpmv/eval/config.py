@@ -70,7 +70,9 @@ class EvalConfig:
             each view's own SAT symmetry element (``dkpmv.pose``): None (auto) = when the
             object is symmetric and the keypoints are SAT labels (the checkpoint was
             trained with SAT, or the oracle's ``sat``); true = when it is symmetric;
-            false = never (:func:`dkpmv.build.sat_symmetries`).
+            false = never (:func:`dkpmv.build.sat_symmetries`). The old strings
+            "auto"/"true"/"false" still work, with a FutureWarning saying what to type
+            (:func:`dkpmv.build.symmetric_fusion_setting`).
         paths: the ``configs/paths`` node (:class:`dkpmv.paths.PathsConfig`).
     """
 
@@ -86,7 +88,7 @@ class EvalConfig:
     solver_configs: dict[str, Any] = field(default_factory=dict)
     checkpoint: str | None = None
     checkpoints_dir: str = "${paths.outputs_root}/train"
-    symmetric_fusion: bool | None = None
+    symmetric_fusion: bool | str | None = None
     workers: int = 2
     torch_threads: int | None = 1
     shard: int = 0
@@ -99,17 +101,20 @@ class EvalConfig:
 
 
 def register_configs() -> None:
-    """Register :class:`EvalConfig` as ``eval_schema`` (and the ``keypoints``, ``sensor``
-    and ``paths`` groups' schemas) so typos fail at composition."""
+    """Register :class:`EvalConfig` as ``eval_schema`` (and the ``keypoints``, ``sensor``,
+    ``paths``, ``solver``, ``detector`` and ``matching`` groups' schemas) so typos fail at
+    composition."""
     from hydra.core.config_store import ConfigStore
 
     from dkpmv.data.sensors import register_configs as register_sensors
     from dkpmv.oracle import register_configs as register_keypoints
     from dkpmv.paths import register_configs as register_paths
     from dkpmv.pose.schemas import register_solver_schemas
+    from dkpmv.schemas import register_component_schemas
 
     ConfigStore.instance().store(name="eval_schema", node=EvalConfig)
     register_keypoints()
     register_sensors()
     register_paths()
     register_solver_schemas()
+    register_component_schemas()

@@ -40,6 +40,7 @@ from dkpmv.build import (
     is_oracle,
     is_pretrained_path,
     keypoints_label,
+    symmetric_fusion_setting,
 )
 from dkpmv.data.sensors import SensorSpec, sensor_spec
 from dkpmv.eval.keypoint_error import symmetric_keypoint_errors
@@ -341,7 +342,7 @@ def _build_config(cfg, name: str, ckpt: Path | None, keypoints: dict) -> dict:
         "keypoints": keypoints, "detector": to_container(cfg.detector),
         "matching": to_container(cfg.matching), "pipeline": to_container(cfg.pipeline),
         "solvers": {s: to_container(cfg.solver_configs[s]) for s in cfg.solvers},
-        "symmetric_fusion": cfg.get("symmetric_fusion"),
+        "symmetric_fusion": symmetric_fusion_setting(cfg.get("symmetric_fusion")),
         "models_root": cfg.paths.models_root, "device": str(cfg.device),
     }
 
@@ -352,9 +353,9 @@ def plan_jobs(cfg) -> EvalPlan:
     first when scenes are missing)."""
     from dkpmv.data.robi import list_robi_scenes
     from dkpmv.objects import get_object
-    from dkpmv.paths import moved_key_error
+    from dkpmv.paths import check_moved_keys
 
-    moved_key_error("data.models_root", cfg.data.get("models_root"), "paths.models_root")
+    check_moved_keys(cfg)  # data.models_root / object.models_root: now paths.models_root
     root, source = resolve_test_root(cfg.data.robi_root, cfg.data.synthetic_root)
     solvers = tuple(cfg.solvers)
     if not solvers:
@@ -455,7 +456,7 @@ def evaluate(cfg, out_dir: str | os.PathLike, keypoint_source=None) -> EvalRepor
         "skipped": plan.skipped,
         "seconds": time.perf_counter() - t0,
         "protocol": to_container(cfg.protocol),
-        "symmetric_fusion": fusion_label(cfg.get("symmetric_fusion")),
+        "symmetric_fusion": fusion_label(plan.jobs[0].build["symmetric_fusion"]),
     }
     # objects without weights or scenes keep their row ("—"), so a table has every object
     # asked for; the ALL row averages the evaluated ones

@@ -1,11 +1,9 @@
 """GtDetector (masks, projection, simulated errors), the YOLO adapter's absence, configs."""
 
-from pathlib import Path
 
 import numpy as np
 import pytest
 from hydra.utils import instantiate
-from omegaconf import OmegaConf
 
 from dkpmv.detection import Detection, DetectionContext, Detector, detections_to_arrays
 from dkpmv.detection.gt import GtDetector, GtDetectorConfig
@@ -17,8 +15,6 @@ from dkpmv.detection.yolo import (
 )
 from dkpmv.geometry.camera import make_intrinsics
 from dkpmv.geometry.transforms import make_transform
-
-CONFIGS = Path(__file__).resolve().parents[2] / "configs" / "detector"
 
 
 def two_view_masks():
@@ -132,18 +128,17 @@ def test_detection_validation_and_protocol():
     assert isinstance(GtDetector(), Detector)
 
 
-def test_gt_config_instantiates():
-    det = instantiate(OmegaConf.load(CONFIGS / "gt.yaml"))
+def test_gt_config_instantiates(compose_detector):
+    det = instantiate(compose_detector("gt"))
     assert isinstance(det, GtDetector) and det.name == "gt"
     assert det.config == GtDetectorConfig()
 
 
 @pytest.mark.skipif(ultralytics_available(), reason="ultralytics is installed")
-def test_yolo_adapter_explains_missing_ultralytics():
+def test_yolo_adapter_explains_missing_ultralytics(compose_detector):
     with pytest.raises(YoloUnavailable, match="ultralytics"):
         YoloDetector(YoloDetectorConfig(weights="best.pt"))
-    cfg = OmegaConf.load(CONFIGS / "yolo.yaml")
-    cfg.config.weights = "best.pt"
+    cfg = compose_detector("yolo", "detector.config.weights=best.pt")
     with pytest.raises(Exception, match="ultralytics"):
         instantiate(cfg)
 

@@ -8,8 +8,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from hydra import compose, initialize_config_dir
-from hydra.core.global_hydra import GlobalHydra
 from hydra.utils import instantiate
 
 from dkpmv.detection import Detection, DetectionContext, Detector
@@ -33,7 +31,6 @@ from dkpmv.detection.learned import (
 from dkpmv.eval.detection_metrics import DetectionAccumulator
 from dkpmv.io import atomic_torch_save
 
-CONFIGS = Path(__file__).resolve().parents[2] / "configs" / "detector"
 MICRO = CenterNetConfig(stem_width=8, widths=(8, 8, 8, 8), depths=(1, 1, 1, 1),
                         kernel_size=3, fpn_width=8, head_width=8)
 GEAR = 3  # class id of gear (BOP obj_id 4)
@@ -95,10 +92,8 @@ def test_weights_errors_name_the_file(tmp_path, zoo):
         det.detect([np.zeros((32, 32), np.uint8)], DetectionContext(class_id=GEAR))
 
 
-def test_hydra_config_instantiates_lazily(zoo):
-    GlobalHydra.instance().clear()
-    with initialize_config_dir(config_dir=str(CONFIGS), version_base="1.3"):
-        node = compose("learned")
+def test_hydra_config_instantiates_lazily(zoo, compose_detector):
+    node = compose_detector("learned")
     det = instantiate(node)
     assert isinstance(det, LearnedDetector) and det.config.weights == "pretrained"
     assert node.name == "learned"

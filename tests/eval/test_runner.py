@@ -225,8 +225,21 @@ def test_symmetric_fusion_in_the_evaluation(robi_fixture, tmp_path):
     assert all(res["true"][m] == 100.0 for m in METRICS)
     assert res["false"]["rt_2_3"] < 100.0
     assert all(res["auto"][m] == res["false"][m] for m in METRICS)
-    with pytest.raises(Exception, match="symmetric_fusion"):  # a bool or null, typed
-        compose_eval(_base(root, ckpt, "[dkpmv]") + ["symmetric_fusion=maybe"])
+    with pytest.raises(ValueError, match=r"symmetric_fusion: expected null \(auto\), true or "
+                       "false, got 'maybe'"):
+        ev.plan_jobs(compose_eval(_base(root, ckpt, "[dkpmv]") + ["symmetric_fusion=maybe"]))
+
+
+@pytest.mark.parametrize("old, new", [("auto", None), ("true", True), ("False", False)])
+def test_old_symmetric_fusion_strings_still_work_with_a_warning(robi_fixture, old, new):
+    """``symmetric_fusion=auto`` (the setting before it became bool | null) is None, with a
+    FutureWarning that says what to type instead."""
+    root, _, ckpt = robi_fixture
+    typed = "null" if new is None else str(new).lower()
+    cfg = compose_eval(_base(root, ckpt, "[dkpmv]") + [f"symmetric_fusion='{old}'"])
+    with pytest.warns(FutureWarning, match=f"type symmetric_fusion={typed} "):
+        plan = ev.plan_jobs(cfg)
+    assert all(j.build["symmetric_fusion"] is new for j in plan.jobs)
 
 
 def test_oracle_keypoints_evaluate_every_object_without_a_checkpoint(robi_fixture, tmp_path):
