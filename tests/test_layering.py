@@ -17,13 +17,15 @@ import pytest
 PACKAGE = Path(__file__).resolve().parents[1] / "dkpmv"
 
 # Subpackage -> the dkpmv subpackages it may import (besides itself); ``dkpmv.io`` (atomic
-# writes, standard library only) is a leaf every layer above geometry may use.
+# writes, standard library only) and ``dkpmv.paths`` (the paths group's schema, omegaconf
+# only) are leaves every layer above geometry may use.
+LEAVES = {"io", "paths"}
 ALLOWED = {
     "geometry": set(),
     "pose": {"geometry"},
     "matching": {"geometry", "pose"},
-    "objects": {"geometry", "io"},
-    "data": {"geometry", "objects", "io"},
+    "objects": {"geometry"} | LEAVES,
+    "data": {"geometry", "objects"} | LEAVES,
 }
 
 
@@ -75,7 +77,7 @@ def test_lower_layers_have_no_cycle():
 
 
 @pytest.mark.parametrize("module", ["dkpmv.pose", "dkpmv.geometry.codes", "dkpmv.matching",
-                                    "dkpmv.io"])
+                                    "dkpmv.io", "dkpmv.paths"])
 def test_numpy_layers_import_without_torch(module):
     """A fresh interpreter with torch (and hydra) made unimportable still imports them."""
     code = (
@@ -86,3 +88,9 @@ def test_numpy_layers_import_without_torch(module):
         "assert 'torch' not in {m for m, v in sys.modules.items() if v is not None}\n"
     )
     subprocess.run([sys.executable, "-c", code], check=True, cwd=PACKAGE.parent)
+
+
+@pytest.mark.parametrize("leaf", sorted(LEAVES))
+def test_leaves_import_no_other_dkpmv_module(leaf):
+    assert _imported_units(PACKAGE / f"{leaf}.py") <= {leaf}
+
