@@ -16,15 +16,20 @@ ROOT = Path(__file__).resolve().parents[2]
 bench.register_configs()
 
 
-def test_bench_solver_quick_runs(tmp_path):
+def _compose(overrides: list[str] | None = None):
+    """configs/bench_solver.yaml composed with ``overrides``."""
     pytest.importorskip("hydra")
     from hydra import compose, initialize_config_dir
 
     with initialize_config_dir(config_dir=str(ROOT / "configs"), version_base="1.3"):
-        cfg = compose(config_name="bench_solver", overrides=[
-            "quick=true", "quick_instances=2", "quick_settings=[outliers]", "views=[3]",
-            "num_points=48", f"output_dir={tmp_path}",
-        ])
+        return compose(config_name="bench_solver", overrides=overrides or [])
+
+
+def test_bench_solver_quick_runs(tmp_path):
+    cfg = _compose([
+        "quick=true", "quick_instances=2", "quick_settings=[outliers]", "views=[3]",
+        "num_points=48", f"output_dir={tmp_path}",
+    ])
     results, table = bench.run_benchmark(cfg)
     key = "outliers_V3_N48"
     assert set(results) == {key}
@@ -35,19 +40,14 @@ def test_bench_solver_quick_runs(tmp_path):
     assert saved["results"]["dkpmv"] == row and saved["threads"] == 1
     assert "| outliers_V3_N48 | dkpmv |" in table
     with pytest.raises(Exception, match="typo_field"):
-        with initialize_config_dir(config_dir=str(ROOT / "configs"), version_base="1.3"):
-            compose(config_name="bench_solver", overrides=["typo_field=1"])
+        _compose(["typo_field=1"])
 
 
 def test_bench_solver_symmetric_setting(tmp_path):
-    pytest.importorskip("hydra")
-    from hydra import compose, initialize_config_dir
-
-    with initialize_config_dir(config_dir=str(ROOT / "configs"), version_base="1.3"):
-        cfg = compose(config_name="bench_solver", overrides=[
-            "quick=true", "quick_instances=3", "quick_settings=[symmetric]", "views=[6]",
-            "num_points=64", f"output_dir={tmp_path}",
-        ])
+    cfg = _compose([
+        "quick=true", "quick_instances=3", "quick_settings=[symmetric]", "views=[6]",
+        "num_points=64", f"output_dir={tmp_path}",
+    ])
     results, table = bench.run_benchmark(cfg)
     rows = results["symmetric_V6_N64"]
     assert {"dkpmv", "dkpmv_nosym", "min3p_refine", "oracle"} <= set(rows)
@@ -58,14 +58,10 @@ def test_bench_solver_symmetric_setting(tmp_path):
 
 
 def test_bench_solver_fig4_writes_table_json_and_plot(tmp_path):
-    pytest.importorskip("hydra")
-    from hydra import compose, initialize_config_dir
-
-    with initialize_config_dir(config_dir=str(ROOT / "configs"), version_base="1.3"):
-        cfg = compose(config_name="bench_solver", overrides=[
-            "fig4=true", "fig4_instances=2", "fig4_num_points=[24,48]", "views=[3]",
-            "fig4_solvers=[dkpmv,dkpmv_no_refine]", f"output_dir={tmp_path}",
-        ])
+    cfg = _compose([
+        "fig4=true", "fig4_instances=2", "fig4_num_points=[24,48]", "views=[3]",
+        "fig4_solvers=[dkpmv,dkpmv_no_refine]", f"output_dir={tmp_path}",
+    ])
     results, table = run_fig4(cfg)
     rows = results["rows"]["noisy"][3]
     assert set(rows) == {"dkpmv", "dkpmv_no_refine", "oracle"}
@@ -79,11 +75,7 @@ def test_bench_solver_fig4_writes_table_json_and_plot(tmp_path):
 
 
 def test_bench_solver_harsh_settings_exist():
-    pytest.importorskip("hydra")
-    from hydra import compose, initialize_config_dir
-
-    with initialize_config_dir(config_dir=str(ROOT / "configs"), version_base="1.3"):
-        cfg = compose(config_name="bench_solver")
+    cfg = _compose()
     harsh = cfg.settings.harsh
     assert (harsh.noise_px, harsh.outlier_ratio, harsh.structured_rot_deg,
             harsh.structured_trans_mm) == (4.0, 0.3, 5.0, 5.0)
