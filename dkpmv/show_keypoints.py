@@ -28,6 +28,7 @@ from typing import Any
 import numpy as np
 from omegaconf import DictConfig, OmegaConf
 
+from dkpmv.data.sensors import SensorSpec
 from dkpmv.paths import PathsConfig
 
 log = logging.getLogger(__name__)
@@ -176,12 +177,15 @@ def _object_model(node: Any, models_root: str | None):
     return get_object(object_config(node).name, models_root)
 
 
-def _sensor_name(node: Any) -> str:
-    """``ensenso`` from a sensor node or name."""
-    name = node if isinstance(node, str) else (node or {}).get("name")
-    if not name:
+def _sensor(node: Any) -> SensorSpec:
+    """The :class:`SensorSpec` of a ``configs/sensor`` node (overrides such as
+    ``sensor.cx=...`` applied: they give the intrinsics of views without ``cam_K``) or of
+    a sensor name."""
+    from dkpmv.data.sensors import sensor_spec
+
+    if not node:
         raise ValueError(f"sensor: expected a sensor name or configs/sensor node, got {node!r}")
-    return str(name)
+    return sensor_spec(node)
 
 
 def _default_label(checkpoint: str) -> str:
@@ -212,7 +216,7 @@ def _check_numbers(cfg: ShowKeypointsConfig) -> None:
 
 
 # ------------------------------------------------------------------ test crops
-def _scene_dirs(obj, data_root: str, sensor: str, max_scenes: int | None) -> list[Path]:
+def _scene_dirs(obj, data_root: str, sensor: SensorSpec, max_scenes: int | None) -> list[Path]:
     from dkpmv.data.robi import list_robi_scenes
     from dkpmv.data.robi_files import RobiFormatError
 
@@ -222,14 +226,14 @@ def _scene_dirs(obj, data_root: str, sensor: str, max_scenes: int | None) -> lis
         scenes = []
     if not scenes:
         raise ValueError(
-            f"data_root: no {sensor} test scenes of {obj.name} under {data_root} (expected "
-            f"{data_root}/{obj.robi_name}/Scene_<k>/ with a {sensor} list.txt; render them "
-            f"with `python scripts/render_synthetic.py object={obj.name} split=test "
-            f"num_scenes=10 views=8 sensor={sensor}`)")
+            f"data_root: no {sensor.name} test scenes of {obj.name} under {data_root} "
+            f"(expected {data_root}/{obj.robi_name}/Scene_<k>/ with a {sensor.name} list.txt; "
+            f"render them with `python scripts/render_synthetic.py object={obj.name} "
+            f"split=test num_scenes=10 views=8 sensor={sensor.name}`)")
     return scenes[:max_scenes] if max_scenes else scenes
 
 
-def _scene_detections(scene_dir: Path, obj, sensor: str) -> list[ShownCrop]:
+def _scene_detections(scene_dir: Path, obj, sensor: SensorSpec) -> list[ShownCrop]:
     """Every ground-truth detection (with an instance id) of one scene's views."""
     from dkpmv.data.robi import read_robi_scene
     from dkpmv.detection.base import DetectionContext
@@ -272,12 +276,12 @@ def choose_crops(visibility: np.ndarray, num: int, min_visibility: float,
 def collect_test_crops(cfg: ShowKeypointsConfig, obj) -> list[ShownCrop]:
     """``num_crops`` ground-truth detections of the test scenes (fewer when there are not
     that many), chosen by :func:`choose_crops` with ``np.random.default_rng(seed)``."""
-    sensor = _sensor_name(cfg.sensor)
+    sensor = _sensor(cfg.sensor)
     candidates: list[ShownCrop] = []
     for scene_dir in _scene_dirs(obj, cfg.data_root, sensor, cfg.max_scenes):
         candidates.extend(_scene_detections(scene_dir, obj, sensor))
     if not candidates:
-        raise ValueError(f"data_root: the {sensor} test scenes of {obj.name} under "
+        raise ValueError(f"data_root: the {sensor.name} test scenes of {obj.name} under "
                          f"{cfg.data_root} have no ground-truth detections")
     keep = choose_crops(np.array([c.visibility for c in candidates]), cfg.num_crops,
                         cfg.min_visibility, np.random.default_rng(cfg.seed))

@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from dkpmv.data.sensors import get_sensor
+from dkpmv.data.sensors import sensor_spec
 from dkpmv.data.synthetic.config import EngineConfig, RenderConfig, SceneConfig
 from dkpmv.data.synthetic.engine import DatasetConfig, render_dataset
 from dkpmv.io import atomic_write_json
@@ -59,7 +59,7 @@ def bench(cfg: BenchRenderConfig) -> dict:
     from dkpmv.objects import get_object
 
     obj = get_object(cfg.object)
-    sensor = get_sensor(cfg.sensor)
+    sensor = sensor_spec(cfg.sensor)
     scene_cfg = SceneConfig(min_instances=cfg.min_instances, max_instances=cfg.max_instances,
                             decomposition=cfg.decomposition)
     rows = []
@@ -89,7 +89,7 @@ def bench(cfg: BenchRenderConfig) -> dict:
                                       RenderConfig(scale=scale), rng, sensor.grayscale)
                 render_s += time.perf_counter() - t
             renderer.close()
-            engine = EngineConfig(sensor=cfg.sensor, views=cfg.views, scene=scene_cfg,
+            engine = EngineConfig(sensor=sensor, views=cfg.views, scene=scene_cfg,
                                   render=RenderConfig(scale=scale))
             ds = DatasetConfig(object=cfg.object, split="test", num_scenes=cfg.scenes,
                                base_seed=cfg.seed, output_root=str(Path(tmp) / f"s{scale}"),

@@ -42,6 +42,7 @@ from dkpmv.data.robi import (
     read_synthetic_frame,
 )
 from dkpmv.data.robi_files import RobiFormatError
+from dkpmv.data.sensors import SensorSpec
 from dkpmv.geometry.camera import project_points
 from dkpmv.geometry.codes import encode_locations
 from dkpmv.geometry.crop import CropWindow, crop_window_from_box
@@ -120,7 +121,8 @@ class CropConfig:
             (one axis is solved in closed form, see ``ObjectModel.canonical_pose``).
         max_raster_faces: meshes with more triangles are simplified (vertex clustering)
             for the full-silhouette label, see :func:`simplify_for_raster`.
-        sensor: intrinsics for frames whose JSON has no ``cam_K``.
+        sensor: intrinsics for frames whose JSON has no ``cam_K``: the run's
+            :class:`~dkpmv.data.sensors.SensorSpec` (overrides applied) or a sensor name.
         seed: base seed of the per-item generators.
     """
 
@@ -135,7 +137,7 @@ class CropConfig:
     min_visibility: float = 0.2
     n_continuous: int = CONTINUOUS_STEPS
     max_raster_faces: int = 8000
-    sensor: str = "ensenso"
+    sensor: SensorSpec | str = "ensenso"
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -308,7 +310,7 @@ def scene_key(stem: str) -> str:
     return head if sep and tail.isdigit() and head else stem
 
 
-def load_frames(source, sensor: str = "ensenso") -> list[tuple[Path, SyntheticFrame]]:
+def load_frames(source, sensor: SensorSpec | str = "ensenso") -> list[tuple[Path, SyntheticFrame]]:
     """(obj_dir, frame) pairs from synthetic directories, frame stems or frames.
 
     ``source``: a path or a sequence whose items are directories (all their complete

@@ -60,7 +60,7 @@ from dkpmv.data.robi_files import (
     read_list_file,
     read_view_file,
 )
-from dkpmv.data.sensors import SensorSpec, get_sensor
+from dkpmv.data.sensors import SensorSpec, sensor_spec
 from dkpmv.geometry.transforms import invert_transform
 
 _SCENE_NUM = re.compile(r"(\d+)$")
@@ -215,8 +215,10 @@ class RobiScene:
         return replace(self, views=[self.views[i] for i in idx], selection=(int(n), int(seed)))
 
 
-def _resolve_sensor(sensor: str | SensorSpec) -> SensorSpec:
-    return sensor if isinstance(sensor, SensorSpec) else get_sensor(sensor)
+def _resolve_sensor(sensor: object) -> SensorSpec:
+    """A spec, a sensor name, or a mapping of :class:`SensorSpec` fields (a checkpoint's
+    ``crop_config["sensor"]``) as a :class:`SensorSpec`."""
+    return sensor_spec(sensor)
 
 
 def read_robi_scene(scene_dir: Path, sensor: str | SensorSpec, require_gt: bool = True

@@ -311,7 +311,7 @@ def _render_test_set(obj_name: str, root: Path, cfg) -> None:
                 "synthetic test set (%d scenes x %d views, scale %.2f; complete scenes are "
                 "kept).", obj_name, root,
                 d.test_scenes, d.test_views, d.render_scale)
-    engine = EngineConfig(sensor=cfg.sensor.name, views=int(d.test_views))
+    engine = EngineConfig(sensor=sensor_spec(cfg.sensor), views=int(d.test_views))
     engine.render.scale = float(d.render_scale)
     render_dataset(DatasetConfig(
         object=obj_name, split="test", num_scenes=int(d.test_scenes),

@@ -8,6 +8,7 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
+from dkpmv.data.sensors import SensorSpec, get_sensor, sensor_spec
 from dkpmv.io import to_container
 from dkpmv.training.config import TrainingSetConfig
 
@@ -35,21 +36,21 @@ def run_object(cfg: Any) -> tuple[Any, str | None]:
     return get_object(str(obj_name), models_root), models_root
 
 
-def run_sensor(cfg: Any) -> str:
-    """The sensor name of ``cfg.sensor`` ("ensenso" when the node has none)."""
+def run_sensor(cfg: Any) -> SensorSpec:
+    """The :class:`SensorSpec` of ``cfg.sensor`` with its overrides (``sensor.cx=...``);
+    the Ensenso when the cfg has no sensor node."""
     node = cfg.get("sensor")
-    return str(node.get("name", "ensenso")) if hasattr(node, "get") else "ensenso"
+    return get_sensor("ensenso") if node is None else sensor_spec(node)
 
 
-def training_set_dir(data: TrainingSetConfig, obj: Any, sensor: str) -> Path:
+def training_set_dir(data: TrainingSetConfig, obj: Any, sensor: SensorSpec | str) -> Path:
     """``<data.root>/<Obj>_synthetic`` (``<Obj>_synthetic_<sensor>`` for a non-default sensor)."""
-    from dkpmv.data.sensors import get_sensor
     from dkpmv.data.synthetic.writers import synthetic_dir_name
 
     return Path(data.root) / synthetic_dir_name(obj.robi_name, get_sensor(sensor))
 
 
-def ensure_training_set(data: TrainingSetConfig, obj: Any, sensor: str,
+def ensure_training_set(data: TrainingSetConfig, obj: Any, sensor: SensorSpec | str,
                         data_seed: int = 0, models_root: str | None = None) -> Path:
     """The object's synthetic training folder, rendering a small set first when it has no
     complete frame (``data.render_if_missing``) -- with a message saying so; the rendered
@@ -70,25 +71,23 @@ def ensure_training_set(data: TrainingSetConfig, obj: Any, sensor: str,
            f"{data.render_scale}). For a full training set run `{command}`.")
     log.warning(msg)
     print(f"[dkpmv.training] {msg}", flush=True)
-    from omegaconf import OmegaConf
-
-    from dkpmv.data.synthetic.config import EngineConfig
+    from dkpmv.data.synthetic.config import EngineConfig, RenderConfig, merge_engine_overrides
     from dkpmv.data.synthetic.engine import DatasetConfig, render_dataset
 
-    engine = OmegaConf.merge(
-        OmegaConf.structured(EngineConfig),
-        {"sensor": sensor, "views": data.render_views, "render": {"scale": data.render_scale}},
-        to_container(data.render_engine) or {})
+    engine = merge_engine_overrides(
+        EngineConfig(sensor=get_sensor(sensor), views=int(data.render_views),
+                     render=RenderConfig(scale=float(data.render_scale))),
+        to_container(data.render_engine), "data.render_engine")
     render_dataset(DatasetConfig(
         object=obj.name, split="train", num_scenes=data.render_scenes, base_seed=data_seed,
         output_root=str(data.root), workers=data.render_workers, models_root=models_root,
-        engine=OmegaConf.to_object(engine)))
+        engine=engine))
     if not (obj_dir.is_dir() and list_synthetic_frames(obj_dir)):
         raise RuntimeError(f"{obj_dir}: rendering finished but wrote no complete frame")
     return obj_dir
 
 
-def split_training_frames(obj_dir: Path, sensor: str, val_fraction: float, seed: int,
+def split_training_frames(obj_dir: Path, sensor: SensorSpec | str, val_fraction: float, seed: int,
                           split: Mapping[str, list[str]] | None = None
                           ) -> tuple[list, list, dict[str, list[str]]]:
     """``(train_frames, val_frames, split)`` of a training folder, whole scenes held out.

@@ -12,6 +12,7 @@ from dkpmv.models import KeypointNetConfig, register_model_schema
 from dkpmv.training.config import (
     DataConfig,
     KeypointTrainerConfig,
+    TrainingSetConfig,
     register_configs,
     typed_config,
 )
@@ -83,3 +84,29 @@ def test_configs_reject_typos_at_composition():
                        ("train_detector", "model.widthz=[8,8,8,8]")]:
         with pytest.raises(ConfigCompositionException):
             compose_config(name, [typo])
+
+
+@pytest.mark.parametrize("name", ["train", "train_detector"])
+def test_sensor_override_reaches_the_training_set(name, tmp_path, monkeypatch):
+    """``sensor.cx=...`` on a training run reaches the spec of the run (run_sensor) and the
+    EngineConfig of the training set it renders when there is none."""
+    import dkpmv.data.synthetic.engine as engine_mod
+    from dkpmv.data.sensors import get_sensor
+    from dkpmv.training.data import ensure_training_set, run_object, run_sensor
+
+    cfg = compose_config(name, ["sensor.cx=400.5", "sensor.cy=500"])
+    spec = run_sensor(cfg)
+    assert (spec.name, spec.cx, spec.cy, spec.fx) == ("ensenso", 400.5, 500.0,
+                                                      get_sensor("ensenso").fx)
+    seen = []
+    monkeypatch.setattr(engine_mod, "render_dataset", lambda config: seen.append(config))
+    data = TrainingSetConfig(root=str(tmp_path), render_engine={"scene": {"min_instances": 2}})
+    with pytest.raises(RuntimeError, match="wrote no complete frame"):
+        ensure_training_set(data, run_object(cfg)[0], spec)
+    (config,) = seen
+    assert config.engine.sensor == spec and config.engine.scene.min_instances == 2
+    assert config.engine.render.scale == data.render_scale
+    with pytest.raises(ValueError, match=r"data.render_engine: unknown key\(s\) \['sensor'\]"):
+        ensure_training_set(TrainingSetConfig(root=str(tmp_path),
+                                              render_engine={"sensor": "realsense"}),
+                            run_object(cfg)[0], spec)

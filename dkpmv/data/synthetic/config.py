@@ -7,10 +7,14 @@ typo in a key fails at composition.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from collections.abc import Mapping
+from dataclasses import dataclass, field, fields, is_dataclass, replace
+from typing import Any
+
+from dkpmv.data.sensors import SensorSpec
 
 __all__ = ["SceneConfig", "CameraConfig", "RenderConfig", "EngineConfig", "SPLIT_BASE_SEED",
-           "SPLIT_VIEWS"]
+           "SPLIT_VIEWS", "merge_engine_overrides"]
 
 #: Scene i of a split is rendered from seed ``SPLIT_BASE_SEED[split] + i``: the test piles
 #: (100000+) never repeat training piles (0+). The one definition of the test split's seed.
@@ -148,13 +152,43 @@ class EngineConfig:
     """Everything one scene needs besides the object mesh and the seed.
 
     Attributes:
-        sensor: "ensenso" (grayscale) or "realsense" (RGB), see configs/sensor/.
+        sensor: the camera: a :class:`~dkpmv.data.sensors.SensorSpec` (a run's
+            ``sensor_spec(cfg.sensor)``, so ``sensor.cx=...`` reaches the rendered
+            ``cam_K``) or a sensor name ("ensenso" grayscale, "realsense" RGB).
         views: views rendered per pile (test scenes: the V views of one scene; training:
             each view becomes its own frame stem).
     """
 
-    sensor: str = "ensenso"
+    sensor: SensorSpec | str = "ensenso"
     views: int = 1
     scene: SceneConfig = field(default_factory=SceneConfig)
     camera: CameraConfig = field(default_factory=CameraConfig)
     render: RenderConfig = field(default_factory=RenderConfig)
+
+
+def merge_engine_overrides(engine: EngineConfig, overrides: Mapping[str, Any] | None,
+                           where: str) -> EngineConfig:
+    """``engine`` with ``overrides`` (nested mappings of :class:`EngineConfig` fields, e.g.
+    ``{"scene": {"min_instances": 2}}``) merged on; the sub-configs are type-checked by
+    OmegaConf. The sensor is not overridable here (it is the run's ``cfg.sensor``).
+
+    Raises:
+        ValueError: an unknown key or ``sensor``, named by its path under ``where``.
+    """
+    from omegaconf import OmegaConf
+
+    overrides = dict(overrides or {})
+    names = {f.name for f in fields(EngineConfig)} - {"sensor"}
+    unknown = sorted(set(overrides) - names)
+    if unknown:
+        raise ValueError(f"{where}: unknown key(s) {unknown}; valid keys: {sorted(names)} "
+                         "(the sensor is the run's cfg.sensor)")
+    changes: dict[str, Any] = {}
+    for key, value in overrides.items():
+        current = getattr(engine, key)
+        if is_dataclass(current):
+            merged = OmegaConf.merge(OmegaConf.structured(current), value)
+            changes[key] = OmegaConf.to_object(merged)
+        else:  # views
+            changes[key] = int(value)
+    return replace(engine, **changes)

@@ -15,6 +15,7 @@ from typing import Any
 
 from omegaconf import MISSING, OmegaConf
 
+from dkpmv.data.sensors import sensor_spec
 from dkpmv.data.synthetic.config import (
     SPLIT_BASE_SEED,
     SPLIT_VIEWS,
@@ -79,7 +80,7 @@ def dataset_config(cfg) -> DatasetConfig:
     views = SPLIT_VIEWS[split] if cfg.views is None else int(cfg.views)
     seed = SPLIT_BASE_SEED[split] if cfg.base_seed is None else int(cfg.base_seed)
     engine = EngineConfig(
-        sensor=str(cfg.sensor.name), views=views,
+        sensor=sensor_spec(cfg.sensor), views=views,
         scene=OmegaConf.to_object(cfg.scene), camera=OmegaConf.to_object(cfg.camera),
         render=OmegaConf.to_object(cfg.render))
     return DatasetConfig(

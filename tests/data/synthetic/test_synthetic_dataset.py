@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from dkpmv.data.robi import list_robi_scenes, list_synthetic_frames, read_robi_scene
+from dkpmv.data.sensors import get_sensor
 from dkpmv.data.synthetic.config import EngineConfig, RenderConfig, SceneConfig
 from dkpmv.data.synthetic.engine import DatasetConfig, render_dataset
 from dkpmv.geometry.camera import project_world_points
@@ -126,13 +127,39 @@ def test_hydra_config_composes_to_dataset_config():
                                                      "num_scenes=9", "sensor=realsense"])
         dc = mod.dataset_config(cfg)
         assert (dc.object, dc.split, dc.num_scenes, dc.engine.views) == ("zigzag", "test", 9, 8)
-        assert dc.engine.sensor == "realsense" and dc.base_seed == SPLIT_BASE_SEED["test"] == 100000
+        assert dc.engine.sensor == get_sensor("realsense")
+        assert dc.base_seed == SPLIT_BASE_SEED["test"] == 100000
         assert isinstance(dc.engine.scene, SceneConfig) and dc.engine.render.scale == 0.5
         train = mod.dataset_config(compose("render_synthetic", overrides=["views=2"]))
         assert (train.object, train.split, train.engine.views, train.base_seed) == (
             "gear", "train", 2, 0)
         with pytest.raises(ConfigCompositionException):
             compose("render_synthetic", overrides=["scene.max_instancez=3"])
+
+
+def test_sensor_override_reaches_the_rendered_cam_K(tmp_path):
+    """``sensor.cx=...`` on render_synthetic reaches the EngineConfig (the spec, not the
+    name) and the ``cam_K`` written with a rendered test scene (scaled with the images)."""
+    from dataclasses import replace
+
+    from hydra import compose, initialize_config_dir
+
+    from dkpmv.data.synthetic import render_synthetic as mod
+
+    mod.register_configs()
+    with initialize_config_dir(config_dir=str(REPO / "configs"), version_base="1.3"):
+        dc = mod.dataset_config(compose("render_synthetic", overrides=[
+            "split=test", "num_scenes=1", "views=1", "sensor.cx=400.5", "sensor.fy=1000"]))
+    spec = dc.engine.sensor
+    assert (spec.name, spec.cx, spec.fy, spec.fx) == ("ensenso", 400.5, 1000.0,
+                                                      get_sensor("ensenso").fx)
+    small = tiny(tmp_path, "test", 1, views=1)
+    small.engine = replace(small.engine, sensor=spec)
+    render_dataset(small)
+    (scene_dir,) = list_robi_scenes(tmp_path, "Gear", "ensenso")
+    (view,) = read_robi_scene(scene_dir, "ensenso").views
+    np.testing.assert_allclose(view.K, spec.K(0.1))
+    assert not np.allclose(view.K, get_sensor("ensenso").K(0.1))
 
 
 @pytest.mark.slow
