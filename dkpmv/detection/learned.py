@@ -319,7 +319,7 @@ def assign_gt_instance_ids(detections: Sequence[Sequence[Detection]],
         images_or_sizes: the views or their (W, H).
         ground_truth: precomputed :func:`view_ground_truth` (else computed here).
     """
-    from dkpmv.eval.detection_metrics import match_detections
+    from dkpmv.data.boxes import match_detections
 
     out = []
     for dets, (boxes, scores, gt) in zip(detections, _per_view(detections, context,

@@ -21,7 +21,9 @@ without valid objects has AP and recall NaN (undefined, skipped by means); pooli
 views (:class:`DetectionAccumulator`) concatenates their scored matches and computes one
 AP, so views with few objects do not weigh as much as in a mean of per-view APs.
 
-Pure NumPy; nothing here knows detectors, contexts or files.
+Box IoU and the greedy matching itself live in :mod:`dkpmv.data.boxes` (the detectors'
+NMS and ground-truth labelling use them too); this module scores the matches. Pure NumPy;
+nothing here knows detectors, contexts or files.
 """
 
 from __future__ import annotations
@@ -30,11 +32,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from dkpmv.data.boxes import ViewMatches, as_boxes, match_detections
+
 __all__ = [
-    "box_iou",
     "valid_gt_mask",
-    "ViewMatches",
-    "match_detections",
     "average_precision",
     "ViewDetectionResult",
     "evaluate_view",
@@ -45,110 +46,12 @@ __all__ = [
 ]
 
 
-def _boxes(x, name: str) -> np.ndarray:
-    b = np.asarray(x, dtype=np.float64)
-    if b.size == 0:
-        return np.zeros((0, 4))
-    if b.ndim != 2 or b.shape[1] != 4:
-        raise ValueError(f"{name}: expected shape (M, 4) xyxy, got {b.shape}")
-    return b
-
-
-def box_iou(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Pairwise IoU (N, M) of xyxy boxes a (N, 4) and b (M, 4); 0 where a box is degenerate
-    or NaN."""
-    a = _boxes(a, "a")
-    b = _boxes(b, "b")
-    lt = np.maximum(a[:, None, :2], b[None, :, :2])
-    rb = np.minimum(a[:, None, 2:], b[None, :, 2:])
-    wh = np.clip(rb - lt, 0.0, None)
-    inter = wh[..., 0] * wh[..., 1]
-    area_a = np.clip(a[:, 2] - a[:, 0], 0, None) * np.clip(a[:, 3] - a[:, 1], 0, None)
-    area_b = np.clip(b[:, 2] - b[:, 0], 0, None) * np.clip(b[:, 3] - b[:, 1], 0, None)
-    union = area_a[:, None] + area_b[None, :] - inter
-    with np.errstate(invalid="ignore", divide="ignore"):
-        iou = np.where(union > 0, inter / union, 0.0)
-    return np.nan_to_num(iou, nan=0.0)
-
-
 def valid_gt_mask(visibility: np.ndarray, threshold: float = 0.75) -> np.ndarray:
     """(G,) bool: visibility (G,) > threshold (NaN = unknown counts as valid, as ROBI views
     without visibility lines)."""
     vis = np.asarray(visibility, dtype=np.float64).reshape(-1)
     with np.errstate(invalid="ignore"):
         return np.isnan(vis) | (vis > threshold)
-
-
-@dataclass
-class ViewMatches:
-    """Scored matches of one view (input of :func:`average_precision`).
-
-    Fields:
-        scores: (D,) detection scores, input order.
-        is_tp: (D,) bool, matched to a valid ground-truth object.
-        ignored: (D,) bool, matched to an ignored object (left out of AP).
-        gt_match: (G,) index of the detection matched to each ground-truth row, -1 none
-            (NaN-box rows: -1).
-        gt_valid: (G,) bool, valid rows (False for NaN boxes).
-        num_valid: number of valid ground-truth objects (AP / recall denominator).
-    """
-
-    scores: np.ndarray
-    is_tp: np.ndarray
-    ignored: np.ndarray
-    gt_match: np.ndarray
-    gt_valid: np.ndarray
-    num_valid: int
-
-    def recall(self, score_threshold: float = 0.0) -> float:
-        """Valid objects matched by a detection with score >= threshold / valid objects."""
-        if self.num_valid == 0:
-            return float("nan")
-        m = self.gt_match[self.gt_valid]
-        m = m[m >= 0]
-        return float((self.scores[m] >= score_threshold).sum()) / self.num_valid
-
-
-def match_detections(boxes: np.ndarray, scores: np.ndarray, gt_boxes: np.ndarray,
-                     gt_valid: np.ndarray | None = None, iou_threshold: float = 0.5
-                     ) -> ViewMatches:
-    """Greedy COCO-style matching of one view's detections to its ground truth.
-
-    Args:
-        boxes: (D, 4) detected boxes, xyxy px. scores: (D,).
-        gt_boxes: (G, 4) ground-truth boxes (NaN rows are left out).
-        gt_valid: (G,) bool, valid objects; None = all valid; the others are ignore regions.
-        iou_threshold: minimum IoU of a match.
-    """
-    boxes = _boxes(boxes, "boxes")
-    gt = _boxes(gt_boxes, "gt_boxes")
-    scores = np.asarray(scores, dtype=np.float64).reshape(-1)
-    if scores.shape != (len(boxes),):
-        raise ValueError(f"scores: expected shape ({len(boxes)},), got {scores.shape}")
-    G = len(gt)
-    present = np.all(np.isfinite(gt), axis=1)
-    valid = np.ones(G, bool) if gt_valid is None else np.asarray(gt_valid, bool).reshape(-1)
-    if valid.shape != (G,):
-        raise ValueError(f"gt_valid: expected shape ({G},), got {valid.shape}")
-    valid = valid & present
-    ignore = present & ~valid
-    iou = box_iou(boxes, gt)
-    D = len(boxes)
-    is_tp = np.zeros(D, bool)
-    ignored = np.zeros(D, bool)
-    gt_match = np.full(G, -1, np.int64)
-    taken = np.zeros(G, bool)
-    for d in np.argsort(-scores, kind="stable"):
-        ok = (iou[d] >= iou_threshold) & ~taken
-        for pool, flag in ((ok & valid, is_tp), (ok & ignore, ignored)):
-            if pool.any():
-                g = int(np.argmax(np.where(pool, iou[d], -1.0)))
-                taken[g] = True
-                gt_match[g] = d
-                flag[d] = True
-                break
-    return ViewMatches(scores=scores, is_tp=is_tp, ignored=ignored, gt_match=gt_match,
-                       gt_valid=valid, num_valid=int(valid.sum()))
 
 
 def average_precision(scores: np.ndarray, is_tp: np.ndarray, num_positives: int,
@@ -219,7 +122,7 @@ def evaluate_view(boxes: np.ndarray, scores: np.ndarray, gt_boxes: np.ndarray,
         score_threshold: recall / precision count detections scoring at least this (AP
             always uses every detection).
     """
-    G = len(_boxes(gt_boxes, "gt_boxes"))
+    G = len(as_boxes(gt_boxes, "gt_boxes"))
     valid = None
     if gt_visibility is not None:
         vis = np.asarray(gt_visibility, dtype=np.float64).reshape(-1)

@@ -3,6 +3,7 @@ import pytest
 
 from dkpmv.data.boxes import (
     box_from_binary_mask,
+    box_iou,
     box_sizes,
     boxes_from_mask,
     boxes_from_projection,
@@ -67,3 +68,12 @@ def test_binary_mask_box_matches_labelled():
     m = (rng.random((30, 40)) > 0.97).astype(np.int32) * 3
     np.testing.assert_array_equal(box_from_binary_mask(m == 3), boxes_from_mask(m, [3])[0])
     assert np.isnan(box_from_binary_mask(np.zeros((4, 4), bool))).all()
+
+
+def test_box_iou_exact():
+    a = np.array([[0, 0, 10, 10]], float)
+    b = np.array([[5, 0, 15, 10], [0, 0, 10, 10], [20, 20, 30, 30], [np.nan] * 4])
+    np.testing.assert_allclose(box_iou(a, b), [[50 / 150, 1.0, 0.0, 0.0]])
+    assert box_iou(np.zeros((0, 4)), b).shape == (0, 4)
+    with pytest.raises(ValueError, match="a: expected shape"):
+        box_iou(np.zeros((2, 3)), b)

@@ -7,27 +7,17 @@ import math
 import numpy as np
 import pytest
 
+from dkpmv.data.boxes import match_detections
 from dkpmv.eval.detection_metrics import (
     DetectionAccumulator,
     average_precision,
-    box_iou,
     evaluate_view,
-    match_detections,
     valid_gt_mask,
     view_ap50,
     view_recall,
 )
 
 GT = np.array([[0, 0, 10, 10], [20, 0, 30, 10], [40, 0, 50, 10]], float)
-
-
-def test_box_iou_exact():
-    a = np.array([[0, 0, 10, 10]], float)
-    b = np.array([[5, 0, 15, 10], [0, 0, 10, 10], [20, 20, 30, 30], [np.nan] * 4])
-    np.testing.assert_allclose(box_iou(a, b), [[50 / 150, 1.0, 0.0, 0.0]])
-    assert box_iou(np.zeros((0, 4)), b).shape == (0, 4)
-    with pytest.raises(ValueError, match="a: expected shape"):
-        box_iou(np.zeros((2, 3)), b)
 
 
 def test_perfect_detections_ap_and_recall_one():

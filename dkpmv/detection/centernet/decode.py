@@ -31,7 +31,7 @@ class DecodedBoxes:
 
 def box_nms(boxes: np.ndarray, scores: np.ndarray, iou_threshold: float) -> np.ndarray:
     """Greedy NMS: indices (K',) of the kept boxes (K, 4), by descending score."""
-    from dkpmv.eval.detection_metrics import box_iou
+    from dkpmv.data.boxes import box_iou
 
     order = np.argsort(-np.asarray(scores), kind="stable")
     iou = box_iou(boxes[order], boxes[order])
