@@ -28,7 +28,9 @@ from typing import Any
 
 import numpy as np
 
+from dkpmv.configs import typed_config
 from dkpmv.geometry.camera import make_intrinsics
+from dkpmv.io import to_container
 
 __all__ = ["SensorSpec", "SENSORS", "SENSOR_NAMES", "get_sensor", "sensor_spec",
            "scale_intrinsics", "register_configs"]
@@ -122,18 +124,13 @@ def sensor_spec(node: Any) -> SensorSpec:
     """
     if isinstance(node, (str, SensorSpec)):
         return get_sensor(node)
-    if not isinstance(node, Mapping):
-        from omegaconf import OmegaConf
-
-        if not OmegaConf.is_config(node):
-            raise ValueError(f"sensor: expected a configs/sensor node, got {type(node).__name__}")
-        node = OmegaConf.to_container(node, resolve=True)
-    names = [f.name for f in fields(SensorSpec)]
-    missing = [n for n in names if n not in node]
-    unknown = sorted(set(node) - set(names))
-    if missing or unknown:
-        raise ValueError(f"sensor: missing fields {missing}, unknown fields {unknown}")
-    return SensorSpec(**{n: node[n] for n in names})
+    values = to_container(node)
+    if not isinstance(values, Mapping):
+        raise ValueError(f"sensor: expected a configs/sensor node, got {type(node).__name__}")
+    missing = [f.name for f in fields(SensorSpec) if f.name not in values]
+    if missing:
+        raise ValueError(f"sensor: missing fields {missing}")
+    return typed_config(SensorSpec, values, "sensor")
 
 
 def _schema(spec: SensorSpec) -> type:

@@ -22,6 +22,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from dkpmv.configs import typed_config
 from dkpmv.models.config import KeypointNetConfig
 from dkpmv.models.keypoint_net import KeypointNetSAT
 
@@ -105,11 +106,7 @@ def build_model_from_checkpoint(ckpt: Mapping[str, Any],
     for k in ("model", "model_config", "keypoints_3d"):
         if k not in ckpt:
             raise ValueError(f"checkpoint: missing key {k!r} (contract 5)")
-    fields = {f.name for f in dataclasses.fields(KeypointNetConfig)}
-    unknown = sorted(set(ckpt["model_config"]) - fields)
-    if unknown:
-        raise ValueError(f"checkpoint model_config: unknown fields {unknown}")
-    config = KeypointNetConfig(**ckpt["model_config"])
+    config = typed_config(KeypointNetConfig, ckpt["model_config"], "checkpoint model_config")
     model = KeypointNetSAT(config, np.asarray(ckpt["keypoints_3d"], dtype=np.float64))
     model.load_state_dict(_strip_prefixes(ckpt["model"]))
     return model.to(device or "cpu").eval()

@@ -11,11 +11,11 @@ NumPy/SciPy only (the baselines import PoseLib / OpenCV when constructed).
 
 from __future__ import annotations
 
-import dataclasses
 from collections.abc import Mapping
 from dataclasses import dataclass, replace
 from typing import Any
 
+from dkpmv.configs import typed_config
 from dkpmv.pose.baselines import Min3PConfig, Min3PSolver, PnPFusionConfig, PnPFusionSolver
 from dkpmv.pose.solver import DKPMVSolver, Solver
 from dkpmv.pose.types import SolverConfig
@@ -40,27 +40,6 @@ SOLVERS: dict[str, SolverKind] = {
 SOLVER_NAMES = tuple(SOLVERS)
 
 
-def _config_from_mapping(cls: type, values: Mapping[str, Any], where: str) -> Any:
-    """``cls(**values)``, nested dataclass fields (``stage3``) built from mappings too;
-    an unknown field raises ValueError naming it."""
-    fields = {f.name: f for f in dataclasses.fields(cls)}
-    kwargs = {}
-    for key, value in values.items():
-        key = str(key)
-        if key == "_target_":
-            continue
-        if key not in fields:
-            raise ValueError(f"{where}: unknown field {key!r} of {cls.__name__} "
-                             f"(have {sorted(fields)})")
-        default = fields[key].default_factory if fields[key].default_factory \
-            is not dataclasses.MISSING else None
-        nested = default() if default is not None else None
-        if isinstance(value, Mapping) and dataclasses.is_dataclass(nested):
-            value = _config_from_mapping(type(nested), value, f"{where}.{key}")
-        kwargs[key] = value
-    return cls(**kwargs)
-
-
 def solver_config(name: str, config: Any = None, **overrides: Any) -> Any:
     """The config dataclass of the registered solver ``name``: its defaults, updated by
     ``config`` (an instance of the config class or a mapping of fields) and ``overrides``.
@@ -75,7 +54,8 @@ def solver_config(name: str, config: Any = None, **overrides: Any) -> Any:
     if not isinstance(config, Mapping):
         raise ValueError(f"solver {name!r}: config must be a {cls.__name__} or a mapping, "
                          f"got {type(config).__name__}")
-    return _config_from_mapping(cls, {**config, **overrides}, f"solver {name!r} config")
+    return typed_config(cls, {**config, **overrides}, f"solver {name!r} config",
+                        ignore=("_target_",))
 
 
 def make_solver(name: str | SolverConfig | Min3PConfig | PnPFusionConfig | Solver,

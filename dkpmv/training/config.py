@@ -15,11 +15,9 @@ The dataclass defaults are the truth: the YAML files restate none of them.
 
 from __future__ import annotations
 
-from collections.abc import Mapping
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field
 from typing import Any
 
-from dkpmv.io import to_container
 from dkpmv.models.config import LossConfig
 from dkpmv.objects.symmetry import CONTINUOUS_STEPS
 from dkpmv.paths import PathsConfig
@@ -35,7 +33,6 @@ __all__ = [
     "SYNTHETIC_ROOT",
     "TrainingSetConfig",
     "register_configs",
-    "typed_config",
 ]
 
 
@@ -258,17 +255,3 @@ def register_configs() -> None:
     ConfigStore.instance().store(name="train_schema", node=TrainConfig)
     register_sensors()
     register_paths()
-
-
-def typed_config(cls: type, values: Mapping[str, Any] | None, where: str) -> Any:
-    """``cls(**values)`` from a config node, unknown keys reported by their config path
-    ``where`` (lists become tuples for tuple-typed fields)."""
-    values = dict(to_container(values) or {})
-    names = {f.name for f in fields(cls)}
-    unknown = sorted(set(values) - names)
-    if unknown:
-        raise ValueError(f"{where}: unknown key(s) {unknown}; valid keys: {sorted(names)}")
-    for f in fields(cls):
-        if f.name in values and isinstance(values[f.name], list) and "tuple" in str(f.type):
-            values[f.name] = tuple(values[f.name])
-    return cls(**values)

@@ -25,6 +25,7 @@ from typing import Any
 import torch
 from torch import nn
 
+from dkpmv.configs import typed_config
 from dkpmv.detection.centernet import (
     CenterNet,
     CenterNetConfig,
@@ -34,7 +35,6 @@ from dkpmv.detection.centernet import (
     config_dict,
 )
 from dkpmv.eval.detection_metrics import DetectionSummary
-from dkpmv.training.config import typed_config
 from dkpmv.training.data import (
     ensure_training_set,
     run_object,

@@ -12,9 +12,10 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field, fields
 from typing import Any
 
+from dkpmv.configs import typed_config
 from dkpmv.detection.centernet import CenterNetConfig
 from dkpmv.paths import PathsConfig
-from dkpmv.training.config import SYNTHETIC_ROOT, TrainerConfig, TrainingSetConfig, typed_config
+from dkpmv.training.config import SYNTHETIC_ROOT, TrainerConfig, TrainingSetConfig
 
 __all__ = ["DetectorAugmentConfig", "DetectorDataConfig", "DetectorTrainerConfig",
            "TrainDetectorConfig", "register_configs"]

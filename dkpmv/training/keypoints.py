@@ -28,9 +28,10 @@ import numpy as np
 import torch
 from torch import nn
 
+from dkpmv.configs import typed_config
 from dkpmv.io import to_container
 from dkpmv.models.config import LossConfig
-from dkpmv.training.config import DataConfig, KeypointTrainerConfig, typed_config
+from dkpmv.training.config import DataConfig, KeypointTrainerConfig
 from dkpmv.training.data import (
     ensure_training_set,
     run_object,

@@ -30,7 +30,8 @@ from typing import Any
 import torch
 from torch import nn
 
-from dkpmv.training.config import TrainerConfig, typed_config
+from dkpmv.configs import typed_config
+from dkpmv.training.config import TrainerConfig
 from dkpmv.training.distributed import (
     Dist,
     any_rank,

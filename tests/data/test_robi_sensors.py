@@ -65,6 +65,8 @@ def test_unknown_sensor_lists_valid():
         get_sensor("kinect")
     with pytest.raises(ValueError, match="missing fields \\['cx'"):
         sensor_spec({k: v for k, v in vars(get_sensor("ensenso")).items() if k != "cx"})
+    with pytest.raises(ValueError, match=r"sensor: unknown key\(s\) \['cxx'\]"):
+        sensor_spec({**vars(get_sensor("ensenso")), "cxx": 1.0})
 
 
 @pytest.mark.parametrize("scale", [0.5, 0.25, 0.1])

@@ -94,7 +94,7 @@ def test_solver_yaml_overrides_are_typed():
 def test_make_solver_from_a_name_and_overrides():
     assert make_solver("dkpmv", refine=False).config == SolverConfig(refine=False)
     assert make_solver("dkpmv", {"tau1_px": 5.0}, refine=False).config.tau1_px == 5.0
-    with pytest.raises(ValueError, match="unknown field 'tau1'"):
+    with pytest.raises(ValueError, match=r"solver 'dkpmv' config: unknown key\(s\) \['tau1'\]"):
         make_solver("dkpmv", tau1=5.0)
     pytest.importorskip("poselib")
     solver = make_solver("min3p", {"refine": True, "stage3": {"loss": "cauchy"}})

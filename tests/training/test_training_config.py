@@ -8,13 +8,13 @@ import yaml
 from hydra.errors import ConfigCompositionException
 from training_helpers import REPO, compose_config
 
+from dkpmv.configs import typed_config
 from dkpmv.models import KeypointNetConfig, register_model_schema
 from dkpmv.training.config import (
     DataConfig,
     KeypointTrainerConfig,
     TrainingSetConfig,
     register_configs,
-    typed_config,
 )
 from dkpmv.training.detector_config import (
     DetectorAugmentConfig,
