@@ -43,7 +43,8 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
-from dkpmv.io import atomic_write_text, to_container
+from dkpmv.configs import compose_config, plain_container
+from dkpmv.io import atomic_write_text
 from dkpmv.paths import PathsConfig
 
 log = logging.getLogger(__name__)
@@ -65,13 +66,9 @@ __all__ = [
     "assemble_rows",
     "write_table",
     "run_ablation",
-    "plain_container",
     "register_configs",
-    "CONFIG_DIR",
 ]
 
-#: The project's Hydra configs (used when no Hydra app is running).
-CONFIG_DIR = Path(__file__).resolve().parents[1] / "configs"
 TARGETS = ("train", "eval")
 #: ALL-row columns of the evaluation tables that go into the ablation table.
 EVAL_COLUMNS = ("add", "rt_5_10", "rt_2_3", "match_p", "match_r", "est_per_gt")
@@ -328,7 +325,7 @@ def _uses_oracle(v: Variant) -> bool:
     """Whether the variant's evaluation uses the keypoint oracle (then it is not trained)."""
     from dkpmv.build import is_oracle
 
-    return is_oracle(compose_config("eval_robi", v.eval).get("keypoints"))
+    return is_oracle(_compose("eval_robi", v.eval).get("keypoints"))
 
 
 # -------------------------------------------------------------------------------- rows
@@ -445,21 +442,10 @@ def write_table(rows: Sequence[AblationRow], out_dir: str | Path, title: str, me
 
 
 # ------------------------------------------------------------------------------ running
-def plain_container(node: Any) -> Any:
-    """A composed config node, a dataclass or a plain value as plain dicts/lists."""
-    return asdict(node) if hasattr(node, "__dataclass_fields__") else to_container(node)
-
-
-def compose_config(config_name: str, overrides: Sequence[str]):
-    """``hydra.compose`` of a project config, inside a running Hydra app or not."""
-    from hydra import compose, initialize_config_dir
-    from hydra.core.global_hydra import GlobalHydra
-
+def _compose(config_name: str, overrides: Sequence[str]):
+    """:func:`dkpmv.configs.compose_config` with this runner's schemas registered."""
     register_configs()
-    if GlobalHydra.instance().is_initialized():
-        return compose(config_name, overrides=list(overrides))
-    with initialize_config_dir(config_dir=str(CONFIG_DIR), version_base="1.3"):
-        return compose(config_name, overrides=list(overrides))
+    return compose_config(config_name, overrides)
 
 
 def _train_variant(v: Variant, train_dir: Path, retrain: bool) -> None:
@@ -471,7 +457,7 @@ def _train_variant(v: Variant, train_dir: Path, retrain: bool) -> None:
         return
     resume = (train_dir / "last.pt").is_file() and not retrain
     overrides = [*v.train, f"run_dir={train_dir}", f"resume={'true' if resume else 'false'}"]
-    cfg = compose_config("train", overrides)
+    cfg = _compose("train", overrides)
     train_dir.mkdir(parents=True, exist_ok=True)
     atomic_write_text(train_dir / "overrides.json", json.dumps(list(v.train), indent=1))
     log.info("%s: training in %s%s", v.name, train_dir, " (resumed)" if resume else "")
@@ -493,7 +479,7 @@ def _evaluate_variant(v: Variant, train_dir: Path | None, eval_dir: Path, reeval
             and json.loads(stamp.read_text()) == record):
         log.info("%s: already evaluated in %s, skipping", v.name, eval_dir)
         return
-    cfg = compose_config("eval_robi", overrides)
+    cfg = _compose("eval_robi", overrides)
     evaluate(cfg, eval_dir)
     atomic_write_text(stamp, json.dumps(record, indent=1))
 

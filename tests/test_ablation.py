@@ -11,13 +11,13 @@ import pytest
 from hydra import compose, initialize_config_dir
 
 from dkpmv.ablation import (
-    CONFIG_DIR,
     assemble_rows,
     expand_variants,
     register_configs,
     run_ablation,
     write_table,
 )
+from dkpmv.configs import CONFIG_DIR
 from dkpmv.eval.tables import ResultTable
 
 

@@ -21,13 +21,10 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from dkpmv.models.config import KeypointNetConfig
+from dkpmv.models.config import KeypointNetConfig, load_model_config
 from dkpmv.models.keypoint_net import KeypointNetSAT
 
-__all__ = ["ForwardTiming", "count_parameters", "format_table", "load_model_config", "main",
-           "run", "time_forward"]
-
-CONFIG_DIR = Path(__file__).resolve().parents[2] / "configs"
+__all__ = ["ForwardTiming", "count_parameters", "format_table", "main", "run", "time_forward"]
 
 
 @dataclass
@@ -103,21 +100,6 @@ def time_forward(config: KeypointNetConfig, batch_size: int, device: str | torch
         batch_size=batch_size, device=name, latency_ms=1e3 * median,
         latency_min_ms=1e3 * min(times), throughput=batch_size / median, iterations=len(times),
     )
-
-
-def load_model_config(name: str, gnn: str) -> KeypointNetConfig:
-    """``configs/model/<name>.yaml`` with the top-level ``gnn`` switch, as a dataclass."""
-    from hydra import compose, initialize_config_dir
-    from hydra.core.global_hydra import GlobalHydra
-    from omegaconf import OmegaConf
-
-    from dkpmv.models.config import register_model_schema
-
-    register_model_schema()
-    GlobalHydra.instance().clear()
-    with initialize_config_dir(config_dir=str(CONFIG_DIR), version_base="1.3"):
-        cfg = compose(overrides=[f"+model={name}", f"+gnn={gnn}"])
-    return OmegaConf.to_object(cfg.model)
 
 
 def run(models: list[str], batch_sizes: list[int], gnn: str, threads: int,

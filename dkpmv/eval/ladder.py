@@ -11,7 +11,7 @@ else the shipped weights of that architecture; without either the row says "no c
 
 Every (rung, sensor, views) cell is evaluated per object with
 :func:`dkpmv.eval.runner.evaluate` on configs composed like the ablation runner's
-(:func:`dkpmv.ablation.compose_config`), detector=gt, every solver on the same tracks, into
+(:func:`dkpmv.configs.compose_config`), detector=gt, every solver on the same tracks, into
 ``<out>/runs/<rung>/<sensor>_<V>views/<object>/`` (skipped when that folder already holds
 the tables of the same overrides). The cells are ``rungs x sensors x views`` plus
 ``extra_rows`` (by default one RealSense row). After every cell ``<out>/ladder.{md,json,csv}``
@@ -35,6 +35,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
+from dkpmv.configs import compose_config, plain_container
 from dkpmv.eval.tables import ALL_ROW
 from dkpmv.io import atomic_write_text
 from dkpmv.paths import PathsConfig
@@ -135,13 +136,22 @@ class LadderConfig:
 
 
 def register_configs() -> None:
-    """Register ``ladder_schema`` and the schemas the composed evaluations need."""
+    """Register ``ladder_schema`` and the schemas the composed evaluations need
+    (``eval_robi``'s and the model groups')."""
     from hydra.core.config_store import ConfigStore
 
-    from dkpmv.ablation import register_configs as register_ablation
+    from dkpmv.eval.config import register_configs as register_eval
+    from dkpmv.models import register_model_schema
 
     ConfigStore.instance().store(name="ladder_schema", node=LadderConfig)
-    register_ablation()
+    register_eval()
+    register_model_schema()
+
+
+def _compose_eval(overrides: Sequence[str]):
+    """``configs/eval_robi.yaml`` composed with ``overrides`` (schemas registered)."""
+    register_configs()
+    return compose_config("eval_robi", overrides)
 
 
 # ------------------------------------------------------------------------------- cells
@@ -159,16 +169,10 @@ class LadderCell:
         return f"{self.rung}/{self.sensor}_{self.views}views"
 
 
-def _plain(node: Any) -> Any:
-    from dkpmv.ablation import plain_container
-
-    return plain_container(node)
-
-
 def plan_cells(cfg: Any) -> list[LadderCell]:
     """``rungs x sensors x views`` then the selected ``extra_rows``, without duplicates;
     unknown rungs raise ``ValueError`` naming them."""
-    c = _plain(cfg)
+    c = plain_container(cfg)
     specs = c.get("rung_specs") or {}
     rungs = list(c.get("rungs") or [])
     unknown = [r for r in rungs if r not in specs]
@@ -186,20 +190,16 @@ def plan_cells(cfg: Any) -> list[LadderCell]:
 
 
 # -------------------------------------------------------------------------- checkpoints
+@functools.cache
 def _model_arch(kind: str) -> dict:
-    from omegaconf import OmegaConf
+    from hydra.errors import MissingConfigException
 
-    from dkpmv.ablation import CONFIG_DIR
+    from dkpmv.models.config import load_model_config
 
-    path = CONFIG_DIR / "model" / f"{kind}.yaml"
-    if not path.is_file():
-        raise ValueError(f"rung_specs.*.model: no configs/model/{kind}.yaml")
-    # a model yaml sets only what differs from the schema's defaults
-    from dataclasses import asdict
-
-    from dkpmv.models.config import KeypointNetConfig
-
-    arch = {**asdict(KeypointNetConfig()), **OmegaConf.to_container(OmegaConf.load(path))}
+    try:
+        arch = asdict(load_model_config(kind))
+    except MissingConfigException as err:
+        raise ValueError(f"rung_specs.*.model: no configs/model/{kind}.yaml") from err
     return {k: arch.get(k) for k in _ARCH_KEYS}
 
 
@@ -278,7 +278,7 @@ def cell_overrides(cell: LadderCell, spec: dict, object_name: str, cfg: Any,
                    checkpoint: Path | None) -> list[str]:
     """The eval_robi overrides of one (cell, object): detector=gt, workers, extra_eval,
     the rung's own, then object / sensor / views / checkpoint / solvers."""
-    c = _plain(cfg)
+    c = plain_container(cfg)
     out = ["detector=gt", f"workers={int(c.get('workers', 1))}", *(c.get("extra_eval") or []),
            *(spec.get("eval") or []), f"object={object_name}", f"sensor={cell.sensor}",
            f"views={cell.views}"]
@@ -301,7 +301,6 @@ def _read_cell(eval_dir: Path, object_name: str) -> tuple[dict[str, dict[str, fl
 
 
 def _evaluate_cell(overrides: list[str], eval_dir: Path, reevaluate: bool) -> None:
-    from dkpmv.ablation import compose_config
     from dkpmv.eval.runner import evaluate
 
     stamp = eval_dir / "ladder_cell.json"
@@ -309,7 +308,7 @@ def _evaluate_cell(overrides: list[str], eval_dir: Path, reevaluate: bool) -> No
             and json.loads(stamp.read_text()) == overrides):
         log.info("%s: already evaluated, skipping", eval_dir)
         return
-    evaluate(compose_config("eval_robi", overrides), eval_dir)
+    evaluate(_compose_eval(overrides), eval_dir)
     atomic_write_text(stamp, json.dumps(overrides, indent=1))
 
 
@@ -404,14 +403,13 @@ def run_ladder(cfg: Any, progress: bool = True) -> LadderResult:
     write the ladder tables into ``cfg.out_dir``."""
     from tqdm.auto import tqdm
 
-    from dkpmv.ablation import compose_config
     from dkpmv.objects import OBJECT_NAMES, get_object
 
-    c = _plain(cfg)
+    c = plain_container(cfg)
     cells = plan_cells(c)
     specs = c["rung_specs"]
     if not c.get("solvers"):  # eval_robi.yaml's list, given explicitly to every cell
-        c["solvers"] = list(compose_config("eval_robi", list(c.get("extra_eval") or [])).solvers)
+        c["solvers"] = list(_compose_eval(list(c.get("extra_eval") or [])).solvers)
     objects = [get_object(o).name for o in (c.get("objects") or list(OBJECT_NAMES))]
     out_dir = Path(c.get("out_dir") or "outputs/ladder")
     out_dir.mkdir(parents=True, exist_ok=True)

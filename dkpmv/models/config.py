@@ -11,7 +11,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-__all__ = ["GNN_TYPES", "KeypointNetConfig", "LossConfig", "register_model_schema"]
+__all__ = ["GNN_TYPES", "KeypointNetConfig", "LossConfig", "load_model_config",
+           "register_model_schema"]
 
 #: Node-update types: the original max-aggregation EdgeConv and attentional aggregation.
 GNN_TYPES = ("edgeconv", "attention")
@@ -140,3 +141,20 @@ def register_model_schema() -> None:
     from hydra.core.config_store import ConfigStore
 
     ConfigStore.instance().store(group="model", name="schema", node=KeypointNetConfig)
+
+
+def load_model_config(name: str, gnn: str = "attention") -> KeypointNetConfig:
+    """``configs/model/<name>.yaml`` composed with the top-level ``gnn`` switch it
+    interpolates, as a :class:`KeypointNetConfig` (its schema's defaults filled in by
+    composition; in the running Hydra app's search path when there is one).
+
+    Raises:
+        hydra.errors.MissingConfigException: no such model yaml (names ``model/<name>``).
+    """
+    from omegaconf import OmegaConf
+
+    from dkpmv.configs import compose_config
+
+    register_model_schema()
+    return OmegaConf.to_object(compose_config(None, [f"+model={name}", f"+gnn={gnn}"]).model)
+

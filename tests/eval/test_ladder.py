@@ -12,7 +12,7 @@ import pytest
 from hydra import compose, initialize_config_dir
 from integration_helpers import make_scene, write_robi_scene
 
-from dkpmv.ablation import CONFIG_DIR
+from dkpmv.configs import CONFIG_DIR
 from dkpmv.eval.ladder import (
     LadderEntry,
     checkpoint_model_kind,
