@@ -156,7 +156,8 @@ class TrainingSetConfig:
         render_scale: image resolution scale of that small set (CPU-friendly).
         render_workers: renderer processes for that small set.
         render_engine: further ``dkpmv.data.synthetic.config.EngineConfig`` fields for that
-            small set (nested, e.g. ``{scene: {max_instances: 8}}``).
+            small set (nested, e.g. ``{scene: {max_instances: 8}}``; not ``sensor``: the
+            set is rendered with the run's ``cfg.sensor``, overrides applied).
     """
 
     root: str = "data/synthetic"
