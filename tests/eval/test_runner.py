@@ -334,6 +334,20 @@ def test_sensor_override_reaches_the_jobs_and_the_reader(robi_fixture, tmp_path)
     assert np.all(scene.K[:, 0, 2] == 400.25)
 
 
+def test_sensor_override_reaches_the_embedded_test_set(robi_fixture, tmp_path, monkeypatch):
+    """The synthetic test set rendered when scenes are missing uses the run's spec
+    (``sensor.cx=...`` applied), not the catalogue sensor of that name."""
+    import dkpmv.data.synthetic.engine as engine_mod
+
+    root, _, ckpt = robi_fixture
+    seen = []
+    monkeypatch.setattr(engine_mod, "render_dataset", lambda config: seen.append(config))
+    cfg = compose_eval(_base(root, ckpt) + ["sensor.cx=400.25"])
+    ev._render_test_set("gear", tmp_path, cfg)
+    (config,) = seen
+    assert config.split == "test" and config.engine.sensor.cx == 400.25
+
+
 def test_retired_models_root_key_names_the_new_one(robi_fixture):
     root, _, ckpt = robi_fixture
     with pytest.raises(ValueError, match="paths.models_root"):
