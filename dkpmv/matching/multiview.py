@@ -39,8 +39,8 @@ Only NumPy/SciPy are used; the fundamental matrix and Sampson distance come from
 The package, by job: :mod:`~dkpmv.matching.config` (config and results),
 :mod:`~dkpmv.matching.costs` (distances, assignment), :mod:`~dkpmv.matching.relabel`
 (symmetry relabellings), :mod:`~dkpmv.matching.tracks` (tracks' triangulation),
-:mod:`~dkpmv.matching.repair` (post-construction repair), :mod:`~dkpmv.matching.scores`
-(precision / recall against ground truth); this module seeds and grows the tracks.
+:mod:`~dkpmv.matching.repair` (post-construction repair); this module seeds and grows
+the tracks. Precision / recall against ground truth is :mod:`dkpmv.eval.matching_metrics`.
 """
 
 from __future__ import annotations
