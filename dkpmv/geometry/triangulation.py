@@ -11,6 +11,15 @@
   caller can triangulate incrementally (the multi-view matcher adds one candidate view to
   a track's summed matrices), and the inhomogeneous solve (X_h = [X, 1]) of a sum.
 
+Why two multi-view DLT solves: :func:`triangulate_multiview` is the robust one-shot solve
+(any subset of views per point, weights, preconditioning, homogeneous eigenvector, so
+points at or near infinity stay well posed); the matcher instead triangulates thousands of
+candidate tracks incrementally, re-solving after each added view, where keeping the
+summed 4x4 matrices and a closed-form 3x3 inhomogeneous solve is what makes it cheap. The
+inhomogeneous form assumes a finite point (X_h[3] = 1), fine for keypoints in front of
+calibrated cameras; its rows are in normalised camera coordinates for conditioning. Both
+build their rows with the same :func:`_normal_matrices`, so they agree on noise-free data.
+
 Views are ``K`` (V, 3, 3) and ``T_cam_world`` (V, 4, 4); points are world mm.
 """
 
