@@ -119,6 +119,15 @@ def gp3p_ransac(
     drawn, then PoseLib's adaptive count (3 x the standard one) for the best inlier
     ratio, capped at ``max_iterations``.
 
+    The scoring does not go through :func:`~dkpmv.geometry.camera.project_world_points`:
+    it is the loop's hot path, so each view's camera is composed with all H hypotheses
+    (``P_v [R | t]`` with P_v = K_v [R_v | t_v]; H small matrices) and that view's own
+    model points mapped in one batched GEMM, instead of transforming the L points by every
+    hypothesis and then projecting all of them into all V views (V times the work, of
+    which only each point's own view is kept); squared errors come straight from the
+    homogeneous coordinates (as :class:`dkpmv.pose.refine._Problem` does for its
+    residuals).
+
     Returns:
         ``(T_world_obj (4, 4) or None, number of inliers)``.
     """

@@ -43,10 +43,13 @@ class Stage1Result:
 
 def reprojection_errors(
     K: np.ndarray, T_cam_world: np.ndarray, X: np.ndarray, keypoints: np.ndarray,
-    usable: np.ndarray,
+    usable: np.ndarray, per_view: bool = False,
 ) -> np.ndarray:
-    """Reprojection errors (..., V, N), px, of X (..., N, 3); inf where unusable or NaN."""
-    d = project_world_points(X, K, T_cam_world)[0] - keypoints
+    """Reprojection errors (..., V, N), px, of world points X, mm: (..., N, 3) shared by all
+    views, or with ``per_view`` (..., V, N, 3) view v's own points (as
+    :func:`~dkpmv.geometry.camera.project_world_points`); inf where unusable or NaN
+    (including behind the camera)."""
+    d = project_world_points(X, K, T_cam_world, per_view=per_view)[0] - keypoints
     e = np.sqrt(d[..., 0] ** 2 + d[..., 1] ** 2)
     e[~(usable & np.isfinite(e))] = np.inf
     return e

@@ -78,16 +78,8 @@ def model_point_errors(
     (view v's keypoints are the projections of ``model_points[v]``).
     """
     X = transform_model_points(model_points, T_world_obj)
-    if model_points.ndim == 2:
-        return reprojection_errors(obs.K, obs.T_cam_world, X, obs.keypoints, obs.usable())
-    Pm = obs.K @ obs.T_cam_world[:, :3, :]  # (V, 3, 4)
-    h = X @ np.swapaxes(Pm[:, :, :3], 1, 2) + Pm[:, None, :, 3]  # (V, N, 3)
-    z = h[..., 2]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        d = h[..., :2] / z[..., None] - obs.keypoints
-        e = np.sqrt(d[..., 0] ** 2 + d[..., 1] ** 2)
-    e[~(obs.usable() & (z > 0) & np.isfinite(e))] = np.inf
-    return e
+    return reprojection_errors(obs.K, obs.T_cam_world, X, obs.keypoints, obs.usable(),
+                               per_view=model_points.ndim == 3)
 
 
 def resolve_view_symmetries(
@@ -99,6 +91,13 @@ def resolve_view_symmetries(
     Projects ``T · S_m · p_n`` for every element m into every view (one batched GEMM) and
     scores each (view, element) by the weighted MSAC sum over its keypoints,
     ``sum_n w_vn max(0, 1 - e_vmn² / tau²)``.
+
+    This is a hot path (every pose hypothesis of a symmetric object), so it does not go
+    through :func:`~dkpmv.geometry.camera.project_world_points`: the pose is folded into
+    the cameras (``K_v [R|t]_v T``, V small matrices) instead of transforming all M*N
+    points first, only the keypoints some view scores on are projected, and the pixels are
+    never materialised (the errors are taken straight from the homogeneous coordinates),
+    as :class:`dkpmv.pose.refine._Problem` does for the refinement's residuals.
 
     Args:
         obs: the observations (weights respected).
