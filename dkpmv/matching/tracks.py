@@ -64,33 +64,42 @@ def track_normals(member_rows, normals, viss, N) -> tuple[np.ndarray, np.ndarray
     return Q, n
 
 
+def _triangulate_gathered(members, N, K, T_cw) -> np.ndarray:
+    """(T, N, 3) DLT points of tracks whose members are given as ``members[t]``, a
+    ``{view: (kp, vis)}`` dict of each member's (N, 2) pixels and (N,) bool visibility;
+    stacked over the W views any track uses (NaN pixels elsewhere) for
+    :func:`triangulate_tracks`."""
+    views = sorted({w for m in members for w in m})
+    kp = np.full((len(members), len(views), N, 2), np.nan)
+    vis = np.zeros((len(members), len(views), N), dtype=bool)
+    for a, m in enumerate(members):
+        for b, w in enumerate(views):
+            if w in m:
+                kp[a, b], vis[a, b] = m[w]
+    return triangulate_tracks(kp, vis, K[views], T_cw[views])
+
+
 def triangulate_members(member_rows, kps, viss, K, T_cw, N) -> np.ndarray:
     """(T, N, 3) DLT points of tracks' members ({view: row} each) over the W views any of
     them uses; ``kps``/``viss`` per view (rows, N, 2) and (rows, N)."""
-    views = sorted({w for r in member_rows for w in r})
-    kp = np.full((len(member_rows), len(views), N, 2), np.nan)
-    vis = np.zeros((len(member_rows), len(views), N), dtype=bool)
-    for a, r in enumerate(member_rows):
-        for b, w in enumerate(views):
-            row = r.get(w)
-            if row is not None:
-                kp[a, b] = np.where(viss[w][row][:, None], kps[w][row], np.nan)
-                vis[a, b] = viss[w][row]
-    return triangulate_tracks(kp, vis, K[views], T_cw[views])
+    return _triangulate_gathered(
+        [{w: (np.where(viss[w][row][:, None], kps[w][row], np.nan), viss[w][row])
+          for w, row in r.items()} for r in member_rows],
+        N, K, T_cw)
+
+
+def _relabelled_member(kp, vis, idx):
+    """One member's (N, 2) pixels and (N,) visibility re-indexed by ``idx`` (N,) (its
+    relabelling's row of ``perm``; -1, no partner: invisible)."""
+    j = np.maximum(idx, 0)
+    return kp[j], vis[j] & (idx >= 0)
 
 
 def triangulate_full(tracks, kps, viss, perm, K, T_cw) -> np.ndarray:
     """(T, N, 3) DLT points of every track from all N keypoints of its members, each
     member re-indexed by its relabelling ``perm[relabeling]`` (invisible without a
     partner)."""
-    N = perm.shape[1]
-    views = sorted({w for t in tracks for w in t.members})
-    kp = np.full((len(tracks), len(views), N, 2), np.nan)
-    vis = np.zeros((len(tracks), len(views), N), dtype=bool)
-    for a, t in enumerate(tracks):
-        for b, w in enumerate(views):
-            if w in t.members:
-                idx = perm[t.relabeling[w]]
-                kp[a, b] = kps[w][t.members[w]][np.maximum(idx, 0)]
-                vis[a, b] = viss[w][t.members[w]][np.maximum(idx, 0)] & (idx >= 0)
-    return triangulate_tracks(kp, vis, K[views], T_cw[views])
+    return _triangulate_gathered(
+        [{w: _relabelled_member(kps[w][i], viss[w][i], perm[t.relabeling[w]])
+          for w, i in t.members.items()} for t in tracks],
+        perm.shape[1], K, T_cw)
