@@ -15,7 +15,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["CropWindow", "crop_window_from_box", "images_to_crops", "crops_to_image"]
+__all__ = ["CropWindow", "crop_window_from_box", "images_to_crops", "crops_to_image",
+           "crops_contain"]
 
 
 @dataclass(frozen=True)
@@ -62,9 +63,7 @@ class CropWindow:
 
     def contains_crop(self, uv_crop: np.ndarray) -> np.ndarray:
         """Boolean (...,): crop-pixel points inside the crop's extent [-0.5, size - 0.5)."""
-        uv = np.asarray(uv_crop, dtype=np.float64)
-        inside = (uv >= -0.5) & (uv < self.size - 0.5)
-        return np.all(inside, axis=-1) & np.all(np.isfinite(uv), axis=-1)
+        return _contains(np.asarray(uv_crop, dtype=np.float64), self.size)
 
     def as_array(self) -> np.ndarray:
         """(4,) float array (cx, cy, side, size) for batching."""
@@ -104,6 +103,13 @@ def _crop_to_image(uv: np.ndarray, origin: np.ndarray, scale) -> np.ndarray:
     return (np.asarray(uv, dtype=np.float64) + 0.5) / scale + origin - 0.5
 
 
+def _contains(uv: np.ndarray, size) -> np.ndarray:
+    """Boolean (...,) of crop pixels uv (..., 2) inside [-0.5, size - 0.5) (size
+    broadcasting against uv) and finite."""
+    inside = (uv >= -0.5) & (uv < size - 0.5)
+    return np.all(inside, axis=-1) & np.all(np.isfinite(uv), axis=-1)
+
+
 def _window_arrays(windows: np.ndarray, points: np.ndarray, name: str):
     """Origins (M, 1, 2) and scales (M, 1, 1) of (M, 4) windows, points as (M, N, 2)."""
     w = np.asarray(windows, dtype=np.float64)
@@ -129,3 +135,10 @@ def crops_to_image(uv_crop: np.ndarray, windows: np.ndarray) -> np.ndarray:
     (:meth:`CropWindow.as_array` rows); batched :meth:`CropWindow.crop_to_image`."""
     uv, origin, scale = _window_arrays(windows, uv_crop, "uv_crop")
     return _crop_to_image(uv, origin, scale)
+
+
+def crops_contain(uv_crop: np.ndarray, windows: np.ndarray) -> np.ndarray:
+    """Boolean (M, N): crop pixels (M, N, 2) of crop m inside windows[m]'s (M, 4) extent;
+    batched :meth:`CropWindow.contains_crop`."""
+    uv, _, _ = _window_arrays(windows, uv_crop, "uv_crop")
+    return _contains(uv, np.asarray(windows, dtype=np.float64)[:, 3, None, None])

@@ -19,7 +19,7 @@ import torch
 from torch import nn
 
 from dkpmv.geometry.camera import project_points
-from dkpmv.geometry.crop import CropWindow
+from dkpmv.geometry.crop import crops_contain, images_to_crops
 from dkpmv.models.calibration import ConfidenceCalibration, fit_confidence_calibration
 from dkpmv.training.distributed import unwrap_ddp
 
@@ -120,10 +120,9 @@ def symmetric_labels(keypoints_3d: np.ndarray, symmetries: np.ndarray, T_cam_obj
     T = np.asarray(T_cam_obj, dtype=np.float64)[:, None] @ np.asarray(symmetries)[None]
     x_cam = np.einsum("bmij,nj->bmni", T[..., :3, :3], keypoints_3d) + T[:, :, None, :3, 3]
     uv_img, _ = project_points(np.asarray(K, dtype=np.float64)[:, None], x_cam)
-    windows = [CropWindow.from_array(c) for c in np.asarray(crops)]
-    uv = np.stack([w.image_to_crop(u) for w, u in zip(windows, uv_img)])
-    inside = np.stack([w.contains_crop(u) for w, u in zip(windows, uv)])
-    return uv, inside
+    B, M, N = uv_img.shape[:3]
+    uv = images_to_crops(uv_img.reshape(B, M * N, 2), crops)
+    return uv.reshape(B, M, N, 2), crops_contain(uv, crops).reshape(B, M, N)
 
 
 @torch.no_grad()

@@ -5,7 +5,13 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from dkpmv.geometry.crop import CropWindow, crop_window_from_box, crops_to_image, images_to_crops
+from dkpmv.geometry.crop import (
+    CropWindow,
+    crop_window_from_box,
+    crops_contain,
+    crops_to_image,
+    images_to_crops,
+)
 
 
 @settings(max_examples=40, deadline=None)
@@ -20,6 +26,7 @@ def test_round_trip_batched_equals_single_and_affine(seed, M):
     np.testing.assert_allclose(crops_to_image(crop, arr), uv, atol=1e-9)
     for m, w in enumerate(wins):
         np.testing.assert_array_equal(crop[m], w.image_to_crop(uv[m]))
+        np.testing.assert_array_equal(crops_contain(crop, arr)[m], w.contains_crop(crop[m]))
         np.testing.assert_array_equal(crops_to_image(crop[m:m + 1], arr[m:m + 1])[0],
                                       w.crop_to_image(crop[m]))
         A = w.affine_image_to_crop()
@@ -32,7 +39,9 @@ def test_crop_extent_and_box_window():
     assert (w.cx, w.cy, w.side, w.size) == (30.0, 30.0, 60.0, 64)
     corners = w.image_to_crop(np.array([[w.x0 - 0.5, w.y0 - 0.5], [w.x0 + 59.5, w.y0 + 59.5]]))
     np.testing.assert_allclose(corners, [[-0.5, -0.5], [63.5, 63.5]])
-    assert w.contains_crop(np.array([[-0.5, 0.0], [63.5, 0.0]])).tolist() == [True, False]
+    edge = np.array([[-0.5, 0.0], [63.5, 0.0], [np.nan, 0.0]])
+    assert w.contains_crop(edge).tolist() == [True, False, False]
+    assert crops_contain(edge[None], w.as_array()[None]).tolist() == [[True, False, False]]
 
 
 def test_batched_shape_errors_name_the_argument():
