@@ -14,7 +14,7 @@ from dkpmv.objects.cad import build_procedural_mesh
 from dkpmv.objects.catalog import read_models_info
 from dkpmv.objects.checks import point_surface_distance
 from dkpmv.objects.config import ObjectConfig, object_config
-from dkpmv.objects.models_info import export_models, write_models_info
+from dkpmv.objects.models_info import export_models, write_models, write_models_info
 
 CONFIG_DIR = Path(__file__).resolve().parents[2] / "configs" / "object"
 
@@ -153,6 +153,20 @@ def test_real_stl_is_used_when_present(tmp_path):
     with pytest.warns(UserWarning, match="models_info.json"):
         gear = get_object("gear", models_root=tmp_path)
     assert gear.source.endswith("Gear.stl") and gear.symmetric
+
+
+def test_write_models_merges_or_replaces_the_folder_listing(tmp_path):
+    """The renderer adds one object at a time to ``<root>/models`` (merge); the export
+    script lists exactly what it exported. Entries stay sorted by obj_id either way."""
+    write_models(tmp_path, [get_object("zigzag")], merge=True)
+    path = write_models(tmp_path, [get_object("gear")], merge=True)
+    assert list(json.loads(path.read_text())) == ["4", "5"]
+    assert path.read_text().endswith("}\n")
+    assert sorted(p.name for p in tmp_path.glob("*.stl")) == ["Gear.stl", "Zigzag.stl"]
+    assert sorted(read_models_info(write_models(tmp_path, [get_object("gear")]))) == [4]
+    path.write_text('{"x": {}}')
+    with pytest.raises(ValueError, match="models_info.json"):
+        write_models(tmp_path, [get_object("gear")], merge=True)
 
 
 def test_exported_models_reload_with_their_symmetries(tmp_path):

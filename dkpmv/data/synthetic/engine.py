@@ -28,7 +28,6 @@ from dkpmv.data.synthetic.writers import (
     scene_dir_name,
     synthetic_dir_name,
     test_scene_complete,
-    write_models,
     write_synthetic_frame,
     write_test_scene,
 )
@@ -244,12 +243,13 @@ def render_dataset(config: DatasetConfig, progress: bool = True) -> DatasetSumma
     from tqdm import tqdm
 
     from dkpmv.objects import get_object
+    from dkpmv.objects.models_info import write_models
 
     t0 = time.perf_counter()
     obj = get_object(config.object, models_root=config.models_root)
     root = Path(config.output_root)
     root.mkdir(parents=True, exist_ok=True)
-    write_models(root, [obj])
+    write_models(root / "models", [obj], merge=True)
     cache_dir = Path(config.cache_dir) if config.cache_dir else root / ".cache"
     convex_decomposition(obj.mesh, config.engine.scene.decomposition, cache_dir)
     indices = range(config.start_scene, config.start_scene + config.num_scenes)

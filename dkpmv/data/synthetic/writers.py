@@ -49,7 +49,6 @@ __all__ = [
     "write_test_scene",
     "test_scene_complete",
     "scene_dir_name",
-    "write_models",
 ]
 
 #: ROBI depth PNGs store depth in units of 1/32 mm.
@@ -244,23 +243,3 @@ def write_test_scene(scene_dir: Path, sensor: SensorSpec, T_world_obj: dict[int,
     os.rename(sdir, target)
     shutil.rmtree(tmp)
     return scene_dir
-
-
-def write_models(root: Path, objects: Sequence) -> Path:
-    """Write ``<root>/models/<Obj>.stl`` and merge entries into ``models_info.json``.
-
-    Args:
-        objects: ``dkpmv.objects.ObjectModel`` instances (need ``robi_name``, ``obj_id``,
-            ``mesh``, ``models_info()``).
-    Returns the models directory.
-    """
-    mdir = Path(root) / "models"
-    mdir.mkdir(parents=True, exist_ok=True)
-    info_path = mdir / "models_info.json"
-    info = json.loads(info_path.read_text()) if info_path.is_file() else {}
-    for obj in objects:
-        atomic_write_bytes(mdir / f"{obj.robi_name}.stl", obj.mesh.export(file_type="stl"))
-        info[str(obj.obj_id)] = obj.models_info()
-    info = {k: info[k] for k in sorted(info, key=int)}
-    atomic_write_text(info_path, json.dumps(info, indent=2))
-    return mdir
