@@ -37,7 +37,7 @@ from pathlib import Path
 import numpy as np
 
 from dkpmv.data.sensors import SensorSpec
-from dkpmv.io import atomic_write_bytes, atomic_write_text
+from dkpmv.io import atomic_write_bytes, atomic_write_json, atomic_write_text
 
 __all__ = [
     "DEPTH_UNIT_MM",
@@ -154,7 +154,7 @@ def write_synthetic_frame(obj_dir: Path, stem: str, image: np.ndarray, depth_mm:
             "bbox_full": _box(inst.bbox_full),
         }
     path = obj_dir / f"{stem}.json"
-    atomic_write_text(path, json.dumps(data))
+    atomic_write_json(path, data, indent=None)
     return path
 
 
@@ -207,7 +207,7 @@ def write_test_scene(scene_dir: Path, sensor: SensorSpec, T_world_obj: dict[int,
         shutil.rmtree(tmp)
     tmp.mkdir()
     gt = {f"Object_{i}": _floats(T) for i, T in sorted(T_world_obj.items())}
-    atomic_write_text(tmp / "GT_world2obj.json", json.dumps(gt))
+    atomic_write_json(tmp / "GT_world2obj.json", gt, indent=None)
     sdir = tmp / sensor.folder
     (sdir / sensor.image_dir).mkdir(parents=True)
     for v in views:
