@@ -55,7 +55,7 @@ import numpy as np
 
 from dkpmv.detection.base import Detection, DetectionContext
 from dkpmv.geometry.camera import project_points
-from dkpmv.geometry.crop import crop_window_from_box
+from dkpmv.geometry.crop import crop_window_from_box, crops_to_image, images_to_crops
 from dkpmv.geometry.transforms import rotation_from_axis_angle
 from dkpmv.objects.symmetry import CONTINUOUS_STEPS
 
@@ -336,8 +336,6 @@ class OracleKeypointSource:
         H, W = np.asarray(image).shape[:2]
         windows = np.array([crop_window_from_box(d.box_xyxy, CROP_SIZE, cfg.enlarge).as_array()
                             for d in detections], dtype=np.float64).reshape(M, 4)
-        origin = windows[:, None, :2] - windows[:, None, 2:3] / 2.0  # (M, 1, 2) x0, y0
-        scale = (windows[:, 3] / windows[:, 2])[:, None, None]  # crop px per image px
         gid = np.array([-1 if d.gt_instance_id is None else int(d.gt_instance_id)
                         for d in detections], dtype=np.int64)
         true = np.flatnonzero(gid >= 0)
@@ -350,7 +348,7 @@ class OracleKeypointSource:
 
         kp_crop = np.stack([uniform_crop(s[_OUTLIER_UV]) for s in streams]) if M else \
             np.zeros((0, N, 2))
-        uniform_img = (kp_crop + 0.5) / scale + origin - 0.5
+        uniform_img = crops_to_image(kp_crop, windows)
         keypoints = uniform_img.copy()
         visible = np.ones((M, N), dtype=bool)
         roi = np.ones((M, N), dtype=bool)
@@ -363,7 +361,7 @@ class OracleKeypointSource:
             out = np.stack([streams[m][_OUTLIER].random(N) < cfg.outlier_fraction
                             for m in true])
             keypoints[true] = np.where(out[..., None], uniform_img[true], keypoints[true])
-        crop = (keypoints + 0.5 - origin) * scale - 0.5
+        crop = images_to_crops(keypoints, windows)
         return OraclePrediction(
             keypoints=keypoints, visible=visible, roi_prob=roi.astype(np.float32),
             confidence=np.ones((M, N), np.float32), keypoints_crop=crop.astype(np.float32),
