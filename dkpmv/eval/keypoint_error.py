@@ -15,8 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from dkpmv.geometry.camera import project_points
-from dkpmv.pose.symmetry import check_symmetries
+from dkpmv.pose.symmetry import check_symmetries, project_symmetric_points
 
 __all__ = ["DetectionKeypointErrors", "detection_keypoint_errors", "keypoint_error_summary",
            "symmetric_keypoint_errors"]
@@ -91,10 +90,7 @@ def detection_keypoint_errors(
     K = np.broadcast_to(K, (I, 3, 3)) if K.shape == (3, 3) else K
     if K.shape != (I, 3, 3):
         raise ValueError(f"K: expected shape (3, 3) or ({I}, 3, 3), got {K.shape}")
-    P_sym = np.einsum("mij,nj->mni", G[:, :3, :3], P) + G[:, None, :3, 3]  # (M, N, 3)
-    x_cam = (np.einsum("iab,mnb->imna", T[:, :3, :3], P_sym)
-             + T[:, None, None, :3, 3])  # (I, M, N, 3)
-    uv_gt, _ = project_points(K[:, None], x_cam)  # (I, M, N, 2)
+    uv_gt, _ = project_symmetric_points(P, G, T, K)  # (I, M, N, 2)
     err = np.linalg.norm(uv_gt - uv_pred[:, None], axis=-1)  # (I, M, N)
     masked = np.where(vis[:, None], err, np.nan)
     with np.errstate(invalid="ignore"):

@@ -19,6 +19,7 @@ from functools import lru_cache
 import numpy as np
 from scipy.spatial import cKDTree
 
+from dkpmv.geometry.camera import project_points
 from dkpmv.geometry.epipolar import fundamental_from_cameras, sampson_distance
 from dkpmv.pose.stage1 import reprojection_errors
 from dkpmv.pose.types import MultiViewKeypoints
@@ -26,6 +27,7 @@ from dkpmv.pose.types import MultiViewKeypoints
 __all__ = [
     "check_symmetries",
     "symmetric_model_points",
+    "project_symmetric_points",
     "model_point_errors",
     "resolve_view_symmetries",
     "per_view_model_points",
@@ -62,6 +64,28 @@ def check_symmetries(symmetries, default_identity: bool = False) -> np.ndarray |
 def symmetric_model_points(model_points: np.ndarray, symmetries: np.ndarray) -> np.ndarray:
     """(M, N, 3) model points ``S_m · p_n`` of (N, 3) model points under (M, 4, 4) S."""
     return model_points @ np.swapaxes(symmetries[:, :3, :3], 1, 2) + symmetries[:, None, :3, 3]
+
+
+def project_symmetric_points(
+    points_obj: np.ndarray, symmetries: np.ndarray, T_cam_obj: np.ndarray, K: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Projections of object points under every group element, for B object poses.
+
+    Args:
+        points_obj: (N, 3) object-frame points, mm (e.g. the model keypoints).
+        symmetries: (M, 4, 4) the group (identity included).
+        T_cam_obj: (B, 4, 4) object -> camera poses, mm.
+        K: (B, 3, 3) intrinsics of each pose's camera.
+
+    Returns:
+        ``(uv, depth)``: (B, M, N, 2) pixels of ``T_cam_obj[b] · S_m · p_n`` (NaN behind
+        the camera) and their (B, M, N) depths, mm: the symmetry-equivalent keypoint labels
+        of each pose (evaluation and training metrics score against the best of them).
+    """
+    T = np.asarray(T_cam_obj, dtype=np.float64)
+    X = symmetric_model_points(np.asarray(points_obj, dtype=np.float64), symmetries)
+    x_cam = np.einsum("bij,mnj->bmni", T[:, :3, :3], X) + T[:, None, None, :3, 3]
+    return project_points(np.asarray(K, dtype=np.float64)[:, None], x_cam)
 
 
 def transform_model_points(model_points: np.ndarray, T_world_obj: np.ndarray) -> np.ndarray:

@@ -3,8 +3,8 @@ TensorBoard panels of its first crops (:func:`draw_keypoint_panels`).
 
 Errors are measured in crop pixels and image pixels against the training labels and,
 for a symmetric object, against the symmetry-aware minimum over every equivalent label
-set (:func:`symmetric_labels`, projected with :mod:`dkpmv.geometry`), so ``sat=true`` and
-``sat=false`` runs of a symmetric object are comparable.
+set (:func:`symmetric_labels`, via :func:`dkpmv.pose.symmetry.project_symmetric_points`),
+so ``sat=true`` and ``sat=false`` runs of a symmetric object are comparable.
 """
 
 from __future__ import annotations
@@ -18,9 +18,9 @@ import numpy as np
 import torch
 from torch import nn
 
-from dkpmv.geometry.camera import project_points
 from dkpmv.geometry.crop import crops_contain, images_to_crops
 from dkpmv.models.calibration import ConfidenceCalibration, fit_confidence_calibration
+from dkpmv.pose.symmetry import project_symmetric_points
 from dkpmv.training.distributed import unwrap_ddp
 
 __all__ = ["KeypointMetrics", "draw_keypoint_panels", "evaluate_keypoints", "symmetric_labels"]
@@ -117,9 +117,8 @@ def symmetric_labels(keypoints_3d: np.ndarray, symmetries: np.ndarray, T_cam_obj
         ``T_cam_obj @ S`` (NaN behind the camera) and the (B, M, N) mask of those in front
         of the camera and inside the crop's extent.
     """
-    T = np.asarray(T_cam_obj, dtype=np.float64)[:, None] @ np.asarray(symmetries)[None]
-    x_cam = np.einsum("bmij,nj->bmni", T[..., :3, :3], keypoints_3d) + T[:, :, None, :3, 3]
-    uv_img, _ = project_points(np.asarray(K, dtype=np.float64)[:, None], x_cam)
+    uv_img, _ = project_symmetric_points(keypoints_3d, np.asarray(symmetries, np.float64),
+                                         T_cam_obj, K)
     B, M, N = uv_img.shape[:3]
     uv = images_to_crops(uv_img.reshape(B, M * N, 2), crops)
     return uv.reshape(B, M, N, 2), crops_contain(uv, crops).reshape(B, M, N)

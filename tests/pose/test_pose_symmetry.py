@@ -237,3 +237,24 @@ def test_relabelling_with_either_sampson_form(sampson):
                         symmetries=case.symmetries)
     rot, trans = _sym_errors(est.T_world_obj, case.T_world_obj, case.symmetries)
     assert est.success and rot < 1.5 and trans < 1.5
+
+
+def test_project_symmetric_points_projects_every_element_of_every_pose():
+    from dkpmv.geometry.camera import make_intrinsics, project_points
+    from dkpmv.pose.symmetry import project_symmetric_points
+
+    rng = np.random.default_rng(0)
+    P = rng.normal(0, 20, (7, 3))
+    G = part_symmetries(4)
+    T = np.stack([make_transform(random_rotation(rng), np.array([0.0, 0.0, z]))
+                  for z in (400.0, -400.0)])
+    K = np.stack([make_intrinsics(900, 910, 320, 240), make_intrinsics(800, 800, 300, 200)])
+    uv, depth = project_symmetric_points(P, G, T, K)
+    assert uv.shape == (2, len(G), 7, 2) and depth.shape == (2, len(G), 7)
+    for b in range(2):
+        for m in range(len(G)):
+            T_bm = T[b] @ G[m]
+            ref, z = project_points(K[b], P @ T_bm[:3, :3].T + T_bm[:3, 3])
+            np.testing.assert_allclose(uv[b, m], ref, atol=1e-9)
+            np.testing.assert_allclose(depth[b, m], z, atol=1e-9)
+    assert np.isnan(uv[1]).all() and np.isfinite(uv[0]).all()  # the second pose is behind
