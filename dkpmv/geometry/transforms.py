@@ -19,6 +19,7 @@ __all__ = [
     "rotation_angle_deg",
     "random_rotation",
     "canonical_symmetry_index",
+    "cross_rows",
 ]
 
 
@@ -92,6 +93,17 @@ def invert_transform(T: np.ndarray) -> np.ndarray:
     t = T[..., :3, 3]
     Rt = np.swapaxes(R, -1, -2)
     return make_transform(Rt, -np.einsum("...ij,...j->...i", Rt, t))
+
+
+def cross_rows(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Row-wise cross products (L, 3) of (L, 3) arrays: ``np.cross`` without its axis
+    handling, which costs more than the product itself on the pose solver's small
+    batches."""
+    out = np.empty_like(a)
+    out[:, 0] = a[:, 1] * b[:, 2] - a[:, 2] * b[:, 1]
+    out[:, 1] = a[:, 2] * b[:, 0] - a[:, 0] * b[:, 2]
+    out[:, 2] = a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]
+    return out
 
 
 def transform_points(T_a_b: np.ndarray, x_b: np.ndarray) -> np.ndarray:

@@ -33,6 +33,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.optimize import least_squares
 
+from dkpmv.geometry.transforms import cross_rows
 from dkpmv.pose.noise import residual_scale
 from dkpmv.pose.symmetry import model_point_errors
 from dkpmv.pose.types import MultiViewKeypoints, SolverConfig, check_model_points
@@ -121,15 +122,6 @@ def gate_observations(
     return model_point_errors(obs, model_points, T_world_obj) < tau_px
 
 
-def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Row-wise cross product of (L, 3) arrays (np.cross without its axis handling)."""
-    out = np.empty_like(a)
-    out[:, 0] = a[:, 1] * b[:, 2] - a[:, 2] * b[:, 1]
-    out[:, 1] = a[:, 2] * b[:, 0] - a[:, 0] * b[:, 2]
-    out[:, 2] = a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]
-    return out
-
-
 class _Problem:
     """Residuals (2L,) and Jacobian (2L, 6) of the reprojection cost on L observations.
 
@@ -204,8 +196,8 @@ class _Problem:
         J[:, 1, 3:] = dv
         # d(world point)/d omega = -[q]_x J_l: row g -> -(g x q) J_l (g^T [q]_x = (g x q)^T).
         nJl = -so3_left_jacobian(params[:3])
-        J[:, 0, :3] = _cross(du, self.q) @ nJl
-        J[:, 1, :3] = _cross(dv, self.q) @ nJl
+        J[:, 0, :3] = cross_rows(du, self.q) @ nJl
+        J[:, 1, :3] = cross_rows(dv, self.q) @ nJl
         return J.reshape(-1, 6)
 
 

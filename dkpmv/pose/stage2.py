@@ -16,6 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from dkpmv.geometry.ransac import ransac_iterations, sample_subsets
+from dkpmv.geometry.transforms import cross_rows
 from dkpmv.geometry.umeyama import umeyama
 from dkpmv.pose.noise import residual_scale
 from dkpmv.pose.types import SolverConfig
@@ -49,11 +50,6 @@ def _unit(v: np.ndarray) -> np.ndarray:
     return v / np.maximum(n, 1e-300)[:, None]
 
 
-def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    return np.stack([a[:, 1] * b[:, 2] - a[:, 2] * b[:, 1], a[:, 2] * b[:, 0] - a[:, 0] * b[:, 2],
-                     a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]], axis=1)
-
-
 def align_triplets(src: np.ndarray, dst: np.ndarray) -> np.ndarray:
     """Least-squares rigid transforms (H, 4, 4) of 3-point samples, dst ≈ R src + t.
 
@@ -67,11 +63,11 @@ def align_triplets(src: np.ndarray, dst: np.ndarray) -> np.ndarray:
     """
     cs, cd = src.mean(axis=1), dst.mean(axis=1)
     a, b = src - cs[:, None], dst - cd[:, None]
-    n_s = _unit(_cross(a[:, 1] - a[:, 0], a[:, 2] - a[:, 0]))
-    n_d = _unit(_cross(b[:, 1] - b[:, 0], b[:, 2] - b[:, 0]))
+    n_s = _unit(cross_rows(a[:, 1] - a[:, 0], a[:, 2] - a[:, 0]))
+    n_d = _unit(cross_rows(b[:, 1] - b[:, 0], b[:, 2] - b[:, 0]))
     # a[:, 0] is orthogonal to the normal (the points are centred in their plane).
     u_s, u_d = _unit(a[:, 0]), _unit(b[:, 0])
-    v_s, v_d = _cross(n_s, u_s), _cross(n_d, u_d)
+    v_s, v_d = cross_rows(n_s, u_s), cross_rows(n_d, u_d)
     F_s = np.stack([u_s, v_s, n_s], axis=2)  # (H, 3, 3) columns: in-plane frame + normal
     F_d = np.stack([u_d, v_d, n_d], axis=2)
     p = (a @ F_s)[..., :2]  # (H, 3, 2) in-plane coordinates
