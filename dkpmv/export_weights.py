@@ -27,7 +27,7 @@ import numpy as np
 import torch
 
 from dkpmv.eval.ladder import model_config_kind
-from dkpmv.io import atomic_torch_save
+from dkpmv.io import atomic_torch_save, to_container
 from dkpmv.models.checkpoint import build_model_from_checkpoint, load_checkpoint
 from dkpmv.models.zoo import (
     PretrainedEntry,
@@ -36,7 +36,7 @@ from dkpmv.models.zoo import (
     update_manifest,
     weights_dir,
 )
-from dkpmv.paths import PathsConfig
+from dkpmv.paths import PathsConfig, app_config
 
 __all__ = ["ExportConfig", "export_config", "export_run", "end_to_end_from_eval",
            "register_configs", "training_provenance"]
@@ -94,13 +94,7 @@ def register_configs() -> None:
 def export_config(node: Any) -> ExportConfig:
     """The typed :class:`ExportConfig` of a composed configs/export_weights.yaml node
     (interpolations resolved)."""
-    from omegaconf import OmegaConf
-
-    values = OmegaConf.to_container(node, resolve=True)
-    values.pop("hydra", None)
-    if isinstance(values.get("paths"), dict):
-        values["paths"] = PathsConfig(**values["paths"])
-    return ExportConfig(**values)
+    return app_config(ExportConfig, to_container(node))
 
 
 def training_provenance(run_dir: str | Path) -> dict[str, Any]:

@@ -4,11 +4,16 @@ and meshes are, written once and interpolated by the configs that use them
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
+from typing import Any, TypeVar
 
 from omegaconf import MISSING
 
-__all__ = ["MOVED_KEYS", "PathsConfig", "check_moved_keys", "moved_key_error", "register_configs"]
+T = TypeVar("T")
+
+__all__ = ["MOVED_KEYS", "PathsConfig", "app_config", "check_moved_keys", "moved_key_error",
+           "register_configs"]
 
 #: retired spellings -> the ``paths`` key that replaced them (every app checks them through
 #: :func:`check_moved_keys`, so an old command fails naming the new key instead of being
@@ -59,3 +64,15 @@ def check_moved_keys(cfg) -> None:
         for part in old.split("."):
             value = value.get(part) if hasattr(value, "get") else None
         moved_key_error(old, value, new)
+
+
+def app_config(cls: type[T], values: Mapping[str, Any]) -> T:
+    """The typed config ``cls(**values)`` of an app whose schema has a ``paths`` field.
+
+    ``values`` is the app's composed node as plain containers (``dkpmv.io.to_container``);
+    its ``hydra`` node is dropped and a ``paths`` mapping becomes a :class:`PathsConfig`.
+    """
+    values = {k: v for k, v in dict(values).items() if k != "hydra"}
+    if isinstance(values.get("paths"), Mapping):
+        values["paths"] = PathsConfig(**values["paths"])
+    return cls(**values)

@@ -26,9 +26,10 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from omegaconf import DictConfig, OmegaConf
+from omegaconf import DictConfig
 
 from dkpmv.data.sensors import SensorSpec
+from dkpmv.io import to_container
 from dkpmv.paths import PathsConfig
 
 log = logging.getLogger(__name__)
@@ -394,14 +395,10 @@ def show_keypoints(cfg: ShowKeypointsConfig, load=None) -> ShowKeypointsResult:
 def config_from_node(node: DictConfig | dict) -> ShowKeypointsConfig:
     """The typed config of a composed ``show_keypoints`` node (interpolations resolved; the
     retired ``object.models_root`` raises naming ``paths.models_root``)."""
-    from dkpmv.paths import check_moved_keys
+    from dkpmv.paths import app_config, check_moved_keys
 
     check_moved_keys(node)
-    values = OmegaConf.to_container(node, resolve=True) if isinstance(node, DictConfig) else node
-    values = {k: v for k, v in dict(values).items() if k != "hydra"}
-    if isinstance(values.get("paths"), dict):
-        values["paths"] = PathsConfig(**values["paths"])
-    return ShowKeypointsConfig(**values)
+    return app_config(ShowKeypointsConfig, to_container(node))
 
 
 def register_configs() -> None:

@@ -11,18 +11,16 @@ see dkpmv.detection.yolo_export for the layout; options: its YoloExportConfig.
 from __future__ import annotations
 
 import hydra
-from hydra.core.config_store import ConfigStore
-from omegaconf import DictConfig, OmegaConf
+from omegaconf import DictConfig
 
-from dkpmv.detection.yolo_export import YoloExportConfig, export_yolo_dataset
+from dkpmv.detection.yolo_export import export_yolo_dataset, register_configs, yolo_export_config
 
-ConfigStore.instance().store(name="export_yolo", node=YoloExportConfig)
+register_configs()
 
 
 @hydra.main(version_base=None, config_name="export_yolo")
 def main(cfg: DictConfig) -> None:
-    config = YoloExportConfig(**OmegaConf.to_container(cfg, resolve=True))
-    summary = export_yolo_dataset(config)
+    summary = export_yolo_dataset(yolo_export_config(cfg))
     for name, per in summary.images.items():
         print(
             f"{name}: {per['train']} train / {per['val']} val images, "

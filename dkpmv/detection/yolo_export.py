@@ -18,16 +18,18 @@ import os
 import shutil
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from tqdm import tqdm
 
 from dkpmv.data.boxes import boxes_from_mask
 from dkpmv.data.robi import list_synthetic_frames, read_synthetic_frame
-from dkpmv.io import atomic_write_text
+from dkpmv.io import atomic_path, atomic_write_text, to_container
 from dkpmv.objects import OBJECT_NAMES, resolve_name
 
-__all__ = ["YoloExportConfig", "YoloExportSummary", "export_yolo_dataset", "yolo_label_lines"]
+__all__ = ["YoloExportConfig", "YoloExportSummary", "export_yolo_dataset", "register_configs",
+           "yolo_export_config", "yolo_label_lines"]
 
 
 @dataclass
@@ -57,6 +59,21 @@ class YoloExportConfig:
     seed: int = 0
 
 
+def register_configs() -> None:
+    """Store ``export_yolo`` (the :class:`YoloExportConfig` schema scripts/export_yolo.py
+    composes; it has no YAML)."""
+    from hydra.core.config_store import ConfigStore
+
+    ConfigStore.instance().store(name="export_yolo", node=YoloExportConfig)
+
+
+def yolo_export_config(node: Any) -> YoloExportConfig:
+    """The typed :class:`YoloExportConfig` of a composed ``export_yolo`` node (interpolations
+    resolved; Hydra's own node dropped)."""
+    values = {k: v for k, v in dict(to_container(node)).items() if k != "hydra"}
+    return YoloExportConfig(**values)
+
+
 @dataclass
 class YoloExportSummary:
     """Counts written per object and split, and the data.yaml path."""
@@ -81,22 +98,22 @@ def yolo_label_lines(boxes_xyxy: np.ndarray, classes: np.ndarray, size: tuple[in
 
 
 def _place_image(src: Path, dst: Path, link: str) -> None:
-    dst.parent.mkdir(parents=True, exist_ok=True)
-    tmp = dst.parent / f".{dst.name}.{os.getpid()}.tmp"
-    if tmp.exists() or tmp.is_symlink():
-        tmp.unlink()
-    if link == "symlink":
-        tmp.symlink_to(src.resolve())
-    elif link == "hardlink":
-        try:
-            os.link(src, tmp)
-        except OSError:
-            shutil.copyfile(src, tmp)
-    elif link == "copy":
-        shutil.copyfile(src, tmp)
-    else:
+    """Copy, hard-link or symlink ``src`` to ``dst`` atomically (:func:`dkpmv.io.atomic_path`:
+    the empty temporary file it makes is replaced by the link or copy)."""
+    if link not in ("copy", "hardlink", "symlink"):
         raise ValueError(f"link: expected 'copy', 'hardlink' or 'symlink', got {link!r}")
-    os.replace(tmp, dst)
+    with atomic_path(dst) as tmp:
+        tmp.unlink()
+        if link == "symlink":
+            tmp.symlink_to(src.resolve())
+            return
+        if link == "hardlink":
+            try:
+                os.link(src, tmp)
+                return
+            except OSError:
+                pass
+        shutil.copyfile(src, tmp)
 
 
 def export_yolo_dataset(config: YoloExportConfig) -> YoloExportSummary:

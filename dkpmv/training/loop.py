@@ -31,6 +31,7 @@ import torch
 from torch import nn
 
 from dkpmv.configs import typed_config
+from dkpmv.io import to_container
 from dkpmv.training.config import TrainerConfig
 from dkpmv.training.distributed import (
     Dist,
@@ -225,7 +226,7 @@ class Trainer:
         seed_everything(tcfg.seed)
         resume_from, ckpt = load_resume_checkpoint(self.cfg.get("resume"), self.run_path)
         self.build(ckpt)
-        self.cfg_dict = OmegaConf.to_container(self.cfg, resolve=True)
+        self.cfg_dict = to_container(self.cfg)
 
         self.model = self.make_model().to(self.device)
         self.optimizer = torch.optim.AdamW(self.model.parameters(), lr=tcfg.lr,
