@@ -4,8 +4,8 @@
 #   python scripts/infer.py scene=data/synthetic/Gear/Scene_1 keypoints=oracle   # GT keypoints
 # The object comes from the checkpoint (keypoints=oracle, checkpoint=pretrained: from
 # object=, else the scene's folder). Schema dkpmv.infer.InferConfig (its defaults are not
-# restated here): views=4 (seeded subset, view_seed), device=cpu, symmetric_fusion=true|false
-# (default null = auto, as in eval_robi.yaml), pipeline.dedup=none (dkpmv.pipeline.PipelineConfig).
+# restated here). Example overrides: views=4 (a seeded subset, view_seed), device=cpu,
+# symmetric_fusion=true|false, pipeline.dedup=none (dkpmv.pipeline.PipelineConfig).
 defaults:
   - infer_schema
   - paths: default     # paths.models_root=<ROBI meshes>, paths.weights=...

@@ -228,7 +228,7 @@ def test_sat_canonical_keypoints_across_views(gear):
     matching is unaffected and most poses are still found (the view-pair RANSAC picks views
     that agree), but not all: with perfect SAT keypoints the (5 mm, 10°) recall of a 4-view
     Gear is ~85 % here, vs 100 % with raw-pose keypoints (test above). The evaluation gives
-    the solvers the symmetry group for SAT checkpoints (symmetric_fusion=auto)."""
+    the solvers the symmetry group for SAT checkpoints (symmetric_fusion=null: auto)."""
     recall, n_disagree = _sat_run(gear, seeds=(0, 1))
     assert n_disagree >= 5  # of 10 instances: the effect is real, not a corner case
     assert recall >= 0.7
