@@ -35,6 +35,7 @@ __all__ = [
     "KEYPOINT_COUNTS",
     "DENSE_POINTS",
     "cache_dir",
+    "clear_memory_cache",
     "compute_keypoints",
     "keypoint_symmetries",
     "object_keypoints",
@@ -50,6 +51,12 @@ DENSE_POINTS = 20000
 ALGORITHM_VERSION = 2
 
 _MEMORY: dict[tuple, np.ndarray] = {}
+
+
+def clear_memory_cache() -> None:
+    """Forget the keypoints held in memory (the disk cache is kept): the next
+    :func:`object_keypoints` reads ``cache_dir()`` again, e.g. after ``$DKPMV_CACHE`` changed."""
+    _MEMORY.clear()
 
 
 def cache_dir() -> Path:

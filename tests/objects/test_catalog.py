@@ -23,8 +23,9 @@ CONFIG_DIR = Path(__file__).resolve().parents[2] / "configs" / "object"
 def cache(tmp_path, monkeypatch):
     """A fresh keypoint cache (disk and memory)."""
     monkeypatch.setenv("DKPMV_CACHE", str(tmp_path / "cache"))
-    monkeypatch.setattr(kpmod, "_MEMORY", {})
-    return tmp_path / "cache" / "keypoints"
+    kpmod.clear_memory_cache()
+    yield tmp_path / "cache" / "keypoints"
+    kpmod.clear_memory_cache()  # nothing read from the temporary cache outlives the test
 
 
 def test_names_and_ids():
@@ -75,7 +76,7 @@ def test_keypoints_on_surface_deterministic_and_cached(cache):
     kp[:] = 0.0
     again = obj.keypoints(64)
     assert not np.all(again == 0.0)
-    kpmod._MEMORY.clear()
+    kpmod.clear_memory_cache()
     np.testing.assert_array_equal(obj.keypoints(64), again)
     # Equal to a fresh computation, and nested: the first 32 of 64 are the 32.
     fresh = kpmod.compute_keypoints(obj.mesh.vertices, obj.mesh.faces, 64)
@@ -89,7 +90,7 @@ def test_corrupt_cache_entry_is_recomputed(cache):
     kp = obj.keypoints(32)
     path = next(cache.glob("gear_*_n32_*.npy"))
     path.write_bytes(b"garbage")
-    kpmod._MEMORY.clear()
+    kpmod.clear_memory_cache()
     np.testing.assert_array_equal(obj.keypoints(32), kp)
     np.testing.assert_array_equal(np.load(path), kp)
 
