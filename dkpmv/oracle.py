@@ -47,9 +47,8 @@ network (no ``dkpmv.models``); SAT labels of a symmetric object import
 
 from __future__ import annotations
 
-import typing
 from collections.abc import Sequence
-from dataclasses import dataclass, field, fields, make_dataclass
+from dataclasses import dataclass, field, fields
 
 import numpy as np
 
@@ -57,6 +56,7 @@ from dkpmv.detection.base import Detection, DetectionContext
 from dkpmv.geometry.camera import project_points
 from dkpmv.geometry.crop import crop_window_from_box, crops_to_image, images_to_crops
 from dkpmv.geometry.transforms import rotation_from_axis_angle
+from dkpmv.io import mutable_schema
 from dkpmv.objects.symmetry import CONTINUOUS_STEPS
 
 __all__ = [
@@ -187,16 +187,12 @@ def oracle_label(cfg: OracleConfig) -> str:
 def _node_schema() -> type:
     """``name`` plus :class:`OracleConfig`'s fields and defaults, as a plain (mutable)
     dataclass for Hydra (one source of truth for the fields)."""
-    hints = typing.get_type_hints(OracleConfig)
-    node = make_dataclass(
-        "OracleKeypointsNode",
-        [("name", str, field(default="oracle"))]
-        + [(f.name, hints[f.name], field(default=f.default)) for f in fields(OracleConfig)],
-        namespace={"__module__": __name__})
-    node.__doc__ = ("Schema of ``configs/keypoints/oracle.yaml``: ``name`` plus "
-                    ":class:`OracleConfig`'s fields (a typo fails at composition; values "
-                    "are validated by :class:`OracleConfig`).")
-    return node
+    return mutable_schema(
+        OracleConfig, "OracleKeypointsNode", extra=[("name", str, field(default="oracle"))],
+        module=__name__,
+        doc=("Schema of ``configs/keypoints/oracle.yaml``: ``name`` plus :class:`OracleConfig`'s "
+             "fields (a typo fails at composition; values are validated by "
+             ":class:`OracleConfig`)."))
 
 
 OracleKeypointsNode = _node_schema()

@@ -17,9 +17,7 @@ estimator's methods implement. Construction from configs is :mod:`dkpmv.build`.
 
 from __future__ import annotations
 
-import dataclasses
 import time
-import typing
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Protocol
@@ -30,6 +28,7 @@ from scipy.spatial.distance import pdist
 from dkpmv.detection.base import Detection, DetectionContext, Detector, detections_to_arrays
 from dkpmv.geometry.camera import check_intrinsics
 from dkpmv.geometry.transforms import check_transforms, transform_points
+from dkpmv.io import mutable_schema
 from dkpmv.matching import MatchResult, MultiViewMatcher, keypoint_relabelings
 from dkpmv.pose import MultiViewKeypoints, PoseEstimate, Solver
 from dkpmv.pose.symmetry import symmetric_model_points
@@ -157,19 +156,7 @@ class PipelineConfig:
             raise ValueError(f"dedup_fraction: expected in (0, 1), got {self.dedup_fraction}")
 
 
-def _mutable_schema(cls: type, name: str) -> type:
-    """A plain dataclass with ``cls``'s fields, types and defaults (no validation, not
-    frozen): the Hydra schema of a frozen config, generated so that the YAML files and
-    the config they build cannot drift apart."""
-    hints = typing.get_type_hints(cls)
-    return dataclasses.make_dataclass(
-        name, [(f.name, hints[f.name], dataclasses.field(default=f.default))
-               for f in dataclasses.fields(cls)],
-        namespace={"__doc__": f"Hydra schema of :class:`{cls.__module__}.{cls.__name__}` "
-                              "(its fields and defaults, generated)."})
-
-
-PipelineSchema = _mutable_schema(PipelineConfig, "PipelineSchema")
+PipelineSchema = mutable_schema(PipelineConfig, "PipelineSchema")
 
 
 @dataclass

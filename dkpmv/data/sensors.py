@@ -20,8 +20,6 @@ maps pixel ``u`` to ``(u + 0.5) * s - 0.5``, so ``f' = s f`` and ``c' = (c + 0.5
 
 from __future__ import annotations
 
-import dataclasses
-import typing
 from collections.abc import Mapping
 from dataclasses import dataclass, fields
 from typing import Any
@@ -30,7 +28,7 @@ import numpy as np
 
 from dkpmv.configs import typed_config
 from dkpmv.geometry.camera import make_intrinsics
-from dkpmv.io import to_container
+from dkpmv.io import mutable_schema, to_container
 
 __all__ = ["SensorSpec", "SENSORS", "SENSOR_NAMES", "get_sensor", "sensor_spec",
            "scale_intrinsics", "register_configs"]
@@ -136,13 +134,10 @@ def sensor_spec(node: Any) -> SensorSpec:
 def _schema(spec: SensorSpec) -> type:
     """A mutable dataclass with :class:`SensorSpec`'s fields and ``spec``'s values as
     defaults: the Hydra node of ``configs/sensor/<name>.yaml``."""
-    hints = typing.get_type_hints(SensorSpec)
-    return dataclasses.make_dataclass(
-        f"{spec.name.capitalize()}SensorNode",
-        [(f.name, hints[f.name], dataclasses.field(default=getattr(spec, f.name)))
-         for f in fields(SensorSpec)],
-        namespace={"__module__": __name__,
-                   "__doc__": f"Schema of configs/sensor/{spec.name}.yaml (SENSORS values)."})
+    return mutable_schema(
+        SensorSpec, f"{spec.name.capitalize()}SensorNode",
+        defaults={f.name: getattr(spec, f.name) for f in fields(SensorSpec)}, module=__name__,
+        doc=f"Schema of configs/sensor/{spec.name}.yaml (SENSORS values).")
 
 
 def register_configs() -> None:
