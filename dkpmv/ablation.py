@@ -44,7 +44,8 @@ from pathlib import Path
 from typing import Any
 
 from dkpmv.configs import compose_config, plain_container
-from dkpmv.io import atomic_write_text
+from dkpmv.eval.tables import nan_to_none, write_table_files
+from dkpmv.io import atomic_write_json
 from dkpmv.paths import PathsConfig
 
 log = logging.getLogger(__name__)
@@ -427,18 +428,10 @@ def write_table(rows: Sequence[AblationRow], out_dir: str | Path, title: str, me
         w.writerow([r.variant, r.label, r.solver,
                     *["" if math.isnan(r.metrics.get(c, float("nan"))) else
                       f"{r.metrics[c]:.4f}" for c in cols]])
-
-    def clean(d: Mapping[str, float]) -> dict:
-        return {k: (None if isinstance(v, float) and math.isnan(v) else v) for k, v in d.items()}
-
     payload = {"title": title, "columns": cols, "labels": {c: LABELS[c] for c in cols},
-               "rows": [{**asdict(r), "metrics": clean(r.metrics)} for r in rows],
+               "rows": [{**asdict(r), "metrics": nan_to_none(r.metrics)} for r in rows],
                "meta": dict(meta)}
-    return {
-        "markdown": atomic_write_text(out_dir / "results.md", "\n".join(md) + "\n"),
-        "json": atomic_write_text(out_dir / "results.json", json.dumps(payload, indent=2) + "\n"),
-        "csv": atomic_write_text(out_dir / "results.csv", buf.getvalue()),
-    }
+    return write_table_files(out_dir, "results", "\n".join(md) + "\n", payload, buf.getvalue())
 
 
 # ------------------------------------------------------------------------------ running
@@ -459,7 +452,7 @@ def _train_variant(v: Variant, train_dir: Path, retrain: bool) -> None:
     overrides = [*v.train, f"run_dir={train_dir}", f"resume={'true' if resume else 'false'}"]
     cfg = _compose("train", overrides)
     train_dir.mkdir(parents=True, exist_ok=True)
-    atomic_write_text(train_dir / "overrides.json", json.dumps(list(v.train), indent=1))
+    atomic_write_json(train_dir / "overrides.json", list(v.train), indent=1)
     log.info("%s: training in %s%s", v.name, train_dir, " (resumed)" if resume else "")
     if retrain and finished:
         (train_dir / "metrics.json").unlink()
@@ -481,7 +474,7 @@ def _evaluate_variant(v: Variant, train_dir: Path | None, eval_dir: Path, reeval
         return
     cfg = _compose("eval_robi", overrides)
     evaluate(cfg, eval_dir)
-    atomic_write_text(stamp, json.dumps(record, indent=1))
+    atomic_write_json(stamp, record, indent=1)
 
 
 def _checkpoint_mtime(train_dir: Path) -> float | None:

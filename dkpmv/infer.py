@@ -14,7 +14,6 @@ ground-truth keypoints, :mod:`dkpmv.oracle`, no checkpoint; the object then come
 
 from __future__ import annotations
 
-import json
 import re
 import time
 from collections.abc import Sequence
@@ -25,7 +24,7 @@ from typing import Any
 import numpy as np
 
 from dkpmv.eval.protocol import DEFAULT_CRITERIA, EvalObject, criterion_errors
-from dkpmv.io import atomic_write_text, to_container
+from dkpmv.io import atomic_write_json, atomic_write_text, to_container
 from dkpmv.paths import PathsConfig
 from dkpmv.pipeline import PipelineSchema
 
@@ -237,7 +236,7 @@ def infer_scene(cfg, out_dir: str | Path, keypoint_source=None) -> InferResult:
             for o, st in zip(est.objects, status)
         ],
     }
-    files.append(atomic_write_text(out / "poses.json", json.dumps(poses_json, indent=1)))
+    files.append(atomic_write_json(out / "poses.json", poses_json, indent=1))
     header = "scene_id,im_id,obj_id,score,R,t,time"
     rows = bop_rows(scene.scene_number, obj.obj_id, scene.T_cam_world, est.poses, est.scores,
                     seconds, im_ids=[view_image_id(s, v) for v, s in enumerate(scene.view_stems)])

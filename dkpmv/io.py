@@ -75,9 +75,10 @@ def atomic_write_text(path: str | os.PathLike, text: str) -> Path:
 
 
 def atomic_write_json(path: str | os.PathLike, data: Any, *, indent: int = 2,
-                      allow_nan: bool = True) -> Path:
+                      allow_nan: bool = True, ensure_ascii: bool = True) -> Path:
     """``json.dumps(data)`` written atomically with a trailing newline."""
-    return atomic_write_text(path, json.dumps(data, indent=indent, allow_nan=allow_nan) + "\n")
+    text = json.dumps(data, indent=indent, allow_nan=allow_nan, ensure_ascii=ensure_ascii)
+    return atomic_write_text(path, text + "\n")
 
 
 def atomic_torch_save(payload: Any, path: str | os.PathLike) -> Path:

@@ -36,8 +36,8 @@ from pathlib import Path
 from typing import Any
 
 from dkpmv.configs import compose_config, plain_container
-from dkpmv.eval.tables import ALL_ROW
-from dkpmv.io import atomic_write_text
+from dkpmv.eval.tables import ALL_ROW, nan_to_none, write_table_files
+from dkpmv.io import atomic_write_json
 from dkpmv.paths import PathsConfig
 
 log = logging.getLogger(__name__)
@@ -309,7 +309,7 @@ def _evaluate_cell(overrides: list[str], eval_dir: Path, reevaluate: bool) -> No
         log.info("%s: already evaluated, skipping", eval_dir)
         return
     evaluate(_compose_eval(overrides), eval_dir)
-    atomic_write_text(stamp, json.dumps(overrides, indent=1))
+    atomic_write_json(stamp, overrides, indent=1)
 
 
 def _nanmean(values) -> float:
@@ -383,18 +383,11 @@ def write_ladder(entries: Sequence[LadderEntry], out_dir: str | Path, meta: dict
         w.writerow([e.rung, e.label, e.sensor, e.views, e.object, e.solver,
                     *["" if math.isnan(e.metrics[c]) else f"{e.metrics[c]:.4f}" for c in cols],
                     e.note])
-
-    def clean(d: dict) -> dict:
-        return {k: (None if isinstance(v, float) and math.isnan(v) else v) for k, v in d.items()}
-
     payload = {"title": meta.get("title"), "columns": cols, "labels": dict(METRICS),
-               "rows": [{**asdict(e), "metrics": clean(e.metrics)} for e in entries],
+               "rows": [{**asdict(e), "metrics": nan_to_none(e.metrics)} for e in entries],
                "meta": meta}
-    return {
-        "markdown": atomic_write_text(out_dir / "ladder.md", "\n".join(md) + "\n"),
-        "json": atomic_write_text(out_dir / "ladder.json", json.dumps(payload, indent=1) + "\n"),
-        "csv": atomic_write_text(out_dir / "ladder.csv", buf.getvalue()),
-    }
+    return write_table_files(out_dir, "ladder", "\n".join(md) + "\n", payload, buf.getvalue(),
+                             indent=1)
 
 
 # ------------------------------------------------------------------------------ running

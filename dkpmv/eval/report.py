@@ -8,7 +8,6 @@ records and the config; :func:`summarize` is the markdown a run prints.
 
 from __future__ import annotations
 
-import json
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -20,7 +19,7 @@ from dkpmv.build import is_pretrained_path
 from dkpmv.eval.keypoint_error import keypoint_error_summary
 from dkpmv.eval.protocol import DEFAULT_CRITERIA, RecallAccumulator, SceneResult
 from dkpmv.eval.tables import ResultTable, table_from_accumulator
-from dkpmv.io import atomic_write_text
+from dkpmv.io import atomic_write_json
 
 __all__ = ["SceneRecord", "EvalReport", "TABLE_DECIMALS", "build_tables", "write_tensorboard",
            "write_report", "summarize"]
@@ -216,9 +215,8 @@ def write_report(out: Path, records: Sequence[SceneRecord], solvers: Sequence[st
     for s, t in tables.items():
         t.write(out, stem=f"results_{s}")
     solver_table.write(out, stem="solvers")
-    atomic_write_text(out / "scenes.json",
-                      json.dumps([r.to_json() for r in records], indent=1))
-    atomic_write_text(out / "config.json", json.dumps(config, indent=1))
+    atomic_write_json(out / "scenes.json", [r.to_json() for r in records], indent=1)
+    atomic_write_json(out / "config.json", config, indent=1)
     write_tensorboard(out, tables, solver_table)
     return EvalReport(tables=tables, solver_table=solver_table, records=list(records),
                       out_dir=out, data_source=data_source)

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import csv
 import io
-import json
 import math
 import os
 from collections.abc import Mapping, Sequence
@@ -17,9 +16,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from dkpmv.eval.protocol import DEFAULT_CRITERIA, RecallAccumulator
-from dkpmv.io import atomic_write_text
+from dkpmv.io import atomic_write_json, atomic_write_text
 
-__all__ = ["ResultTable", "table_from_accumulator", "ALL_ROW"]
+__all__ = ["ResultTable", "table_from_accumulator", "nan_to_none", "write_table_files", "ALL_ROW"]
 
 ALL_ROW = "ALL"
 
@@ -89,18 +88,12 @@ class ResultTable:
 
     def to_dict(self) -> dict:
         """JSON-ready dict; NaN becomes null."""
-
-        def clean(d: Mapping[str, float]) -> dict:
-            return {
-                k: (None if isinstance(v, float) and math.isnan(v) else v) for k, v in d.items()
-            }
-
         return {
             "title": self.title,
             "columns": list(self.columns),
             "labels": {c: self.labels.get(c, c) for c in self.columns},
-            "rows": {k: clean(v) for k, v in self.rows.items()},
-            "all": clean(self.all_row()) if self.summary_row else None,
+            "rows": {k: nan_to_none(v) for k, v in self.rows.items()},
+            "all": nan_to_none(self.all_row()) if self.summary_row else None,
             "meta": self.meta,
         }
 
@@ -116,14 +109,27 @@ class ResultTable:
 
     def write(self, out_dir: str | os.PathLike, stem: str = "results") -> dict[str, Path]:
         """Write ``<stem>.md``, ``<stem>.json`` and ``<stem>.csv`` into ``out_dir`` atomically."""
-        out_dir = Path(out_dir)
-        return {
-            "markdown": atomic_write_text(out_dir / f"{stem}.md", self.to_markdown()),
-            "json": atomic_write_text(
-                out_dir / f"{stem}.json", json.dumps(self.to_dict(), indent=2) + "\n"
-            ),
-            "csv": atomic_write_text(out_dir / f"{stem}.csv", self.to_csv()),
-        }
+        return write_table_files(out_dir, stem, self.to_markdown(), self.to_dict(), self.to_csv())
+
+
+def nan_to_none(d: Mapping[str, float]) -> dict:
+    """``d`` with float NaN values replaced by None (JSON null)."""
+    return {k: (None if isinstance(v, float) and math.isnan(v) else v) for k, v in d.items()}
+
+
+def write_table_files(out_dir: str | os.PathLike, stem: str, markdown: str, payload: Mapping,
+                      csv_text: str, *, indent: int = 2) -> dict[str, Path]:
+    """The one writer of a results table: ``<stem>.md`` (``markdown``), ``<stem>.json``
+    (``payload``, NaN already made null, ``indent``) and ``<stem>.csv`` in ``out_dir``, each
+    atomically; returns ``{"markdown", "json", "csv"}`` -> path. Used by
+    :meth:`ResultTable.write` and by the ablation and ladder tables, whose rows have more
+    keys than one name."""
+    out_dir = Path(out_dir)
+    return {
+        "markdown": atomic_write_text(out_dir / f"{stem}.md", markdown),
+        "json": atomic_write_json(out_dir / f"{stem}.json", payload, indent=indent),
+        "csv": atomic_write_text(out_dir / f"{stem}.csv", csv_text),
+    }
 
 
 def table_from_accumulator(

@@ -30,7 +30,7 @@ from typing import Any
 
 import torch
 
-from dkpmv.io import atomic_write_text
+from dkpmv.io import atomic_write_json
 from dkpmv.models.checkpoint import MODEL_CHECKPOINT_KEYS
 
 __all__ = [
@@ -202,6 +202,6 @@ def _write_section(root: Path, key: str, entries: dict[str, Any]) -> Path:
     path = root / MANIFEST_NAME
     data = json.loads(path.read_text()) if path.is_file() else {}
     data = {"format": 1, **data, key: entries}
-    atomic_write_text(path, json.dumps(data, indent=1, ensure_ascii=False) + "\n")
+    atomic_write_json(path, data, indent=1, ensure_ascii=False)
     return path
 
