@@ -2,8 +2,11 @@
 #   python scripts/bench_solver.py               # full setting (make bench)
 #   python scripts/bench_solver.py quick=true    # quick setting (make demo)
 #   python scripts/bench_solver.py fig4=true     # Fig. 4: accuracy and time vs N keypoints
+# Schema (fields and defaults): dkpmv.bench.solver.BenchSolverConfig; this file sets only
+# what differs. Results go to output_dir (default <paths.outputs_root>/bench_solver).
 defaults:
   - bench_solver_schema
+  - paths: default
   - /solver@solvers.dkpmv: dkpmv
   - /solver@solvers.dkpmv_fast: dkpmv_fast
   - /solver@solvers.dkpmv_no_refine: dkpmv_no_refine
@@ -19,26 +22,11 @@ defaults:
   - /solver@solvers.pnp_fusion_refine: pnp_fusion_refine
   - _self_
 
-quick: false
-instances: 200          # per setting (full)
-quick_instances: 20     # per setting (quick)
-seed: 0
-views: [4, 8]
-num_points: 256
-extra_num_points: [32, 512]   # also run these N for the settings in extra_settings
+extra_num_points: [32, 512]
 extra_settings: [hard]
 quick_settings: [outliers, hard]
-oracle: true
-symmetry_unaware: [dkpmv]     # in symmetric settings also run these without the group (<name>_nosym)
-output_dir: outputs/bench_solver
-
-# Fig. 4 of the paper (fig4=true): recall and time vs the number of keypoints, per view
-# count, for these settings and solvers (+ the oracle); fig4.{md,json,png} in output_dir.
-fig4: false
-fig4_num_points: [32, 64, 128, 256, 512]
-fig4_settings: [noisy]
+symmetry_unaware: [dkpmv]
 fig4_solvers: [dkpmv, dkpmv_no_refine, min3p, min3p_plain, min3p_plain_refine]
-fig4_instances: 100
 
 # Corruptions per setting: fields of dkpmv.pose.simulation.SimulationConfig.
 settings:

@@ -6,27 +6,15 @@
 # Resumable: complete scenes are skipped, so rerun the same command after a kill.
 # Scene i uses seed base_seed + i (null: dkpmv.data.synthetic.config.SPLIT_BASE_SEED, 0 for
 # train and 100000 for test, so test piles never repeat training piles).
-# Schema: dkpmv.data.synthetic.render_synthetic.RenderSyntheticConfig; scene / camera /
-# render are SceneConfig / CameraConfig / RenderConfig (dkpmv.data.synthetic.config): set
-# any of their fields, e.g. scene.max_instances=10 camera.max_tilt=30.
+# Schema (fields and defaults): dkpmv.data.synthetic.render_synthetic.RenderSyntheticConfig;
+# scene / camera / render are SceneConfig / CameraConfig / RenderConfig
+# (dkpmv.data.synthetic.config): set any of their fields, e.g. scene.max_instances=10.
 defaults:
   - render_synthetic_schema
   - object: gear
   - sensor: ensenso
   - paths: default      # output_root=<paths.data_root>/synthetic, meshes: paths.models_root
   - _self_
-
-split: train            # train: <Obj>_synthetic/ frames | test: <Obj>/Scene_<k>/
-num_scenes: 200
-start_scene: 0
-base_seed: null         # null: SPLIT_BASE_SEED[split]
-views: null             # views per pile; null: 4 for train (one frame each), 8 for test
-output_root: ${paths.data_root}/synthetic
-workers: 2              # worker processes, each with its own EGL renderer
-cache_dir: null         # collision meshes; null = <output_root>/.cache
-write_depth: true       # test layout: <Sensor>/Depth/DEPTH_<stem>.png
-write_mask: true        # test layout: <Sensor>/Mask/MASK_<stem>.png
-progress: true
 
 render:                 # RenderConfig; the other fields: the dataclass defaults
   scale: 0.5            # resolution factor (0.5 = 640x512 Ensenso); cam_K is scaled to match

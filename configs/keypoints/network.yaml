@@ -3,5 +3,3 @@
 defaults:
   - network_schema
   - _self_
-
-name: network

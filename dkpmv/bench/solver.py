@@ -22,6 +22,7 @@ from tqdm import tqdm
 
 from dkpmv.eval.metrics import pose_errors
 from dkpmv.io import atomic_write_json
+from dkpmv.paths import PathsConfig
 from dkpmv.pose import BaselineUnavailable, SolverConfig, refine_pose
 from dkpmv.pose.simulation import SimulationConfig, simulate_case
 
@@ -40,10 +41,29 @@ __all__ = [
 
 @dataclass
 class BenchSolverConfig:
-    """Schema of configs/bench_solver.yaml (typos fail at composition).
+    """Schema of configs/bench_solver.yaml (typos fail at composition; the YAML sets only
+    what differs from these defaults).
 
-    ``settings``: setting name -> fields of :class:`SimulationConfig`; ``solvers``: method
-    name -> a composed ``configs/solver`` node; the other fields are documented in the yaml.
+    Attributes:
+        quick: the quick setting (``make demo``): ``quick_instances`` per setting and only
+            ``quick_settings``.
+        instances: simulated instances per setting (full); quick_instances: (quick).
+        seed: simulation seed.
+        views: view counts run.
+        num_points: N keypoints per instance.
+        extra_num_points: also run these N for the settings in ``extra_settings``.
+        quick_settings: the settings of the quick run.
+        oracle: also run the oracle (least squares on the true inliers from the true pose).
+        symmetry_unaware: in symmetric settings also run these solvers without the group
+            (``<name>_nosym``).
+        output_dir: results folder (default ``<paths.outputs_root>/bench_solver``).
+        settings: setting name -> fields of :class:`SimulationConfig`.
+        solvers: method name -> a composed ``configs/solver`` node.
+        fig4: Fig. 4 of the paper: recall and time vs the number of keypoints, per view
+            count, for ``fig4_settings`` x ``fig4_solvers`` (+ the oracle) at
+            ``fig4_num_points``, ``fig4_instances`` each; ``fig4.{md,json,png}`` in
+            ``output_dir``.
+        paths: the ``configs/paths`` node.
     """
 
     quick: bool = False
@@ -57,7 +77,7 @@ class BenchSolverConfig:
     quick_settings: list[str] = field(default_factory=list)
     oracle: bool = True
     symmetry_unaware: list[str] = field(default_factory=list)
-    output_dir: str = "outputs/bench_solver"
+    output_dir: str = "${paths.outputs_root}/bench_solver"
     settings: dict[str, Any] = field(default_factory=dict)
     solvers: dict[str, Any] = field(default_factory=dict)
     fig4: bool = False
@@ -65,16 +85,19 @@ class BenchSolverConfig:
     fig4_settings: list[str] = field(default_factory=lambda: ["noisy"])
     fig4_solvers: list[str] = field(default_factory=list)
     fig4_instances: int = 100
+    paths: PathsConfig = field(default_factory=PathsConfig)
 
 
 def register_configs() -> None:
     """Register ``bench_solver_schema`` and the solver schemas its defaults compose."""
     from hydra.core.config_store import ConfigStore
 
+    from dkpmv.paths import register_configs as register_paths
     from dkpmv.pose.schemas import register_solver_schemas
 
     ConfigStore.instance().store(name="bench_solver_schema", node=BenchSolverConfig)
     register_solver_schemas()
+    register_paths()
 
 
 class OracleSolver:

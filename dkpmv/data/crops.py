@@ -116,7 +116,8 @@ class CropConfig:
         sat: label with the SAT-canonical pose (symmetric objects).
         augment: apply :class:`AugmentConfig` (training) or not (validation).
         augmentation: the photometric augmentation parameters.
-        min_visibility: instances with a smaller visible fraction are skipped.
+        min_visibility: instances with a smaller visible fraction are skipped (0.3: what
+            the shipped weights were trained with).
         n_continuous: steps per continuous symmetry axis when more than one axis exists
             (one axis is solved in closed form, see ``ObjectModel.canonical_pose``).
         max_raster_faces: meshes with more triangles are simplified (vertex clustering)
@@ -134,7 +135,7 @@ class CropConfig:
     sat: bool = True
     augment: bool = True
     augmentation: AugmentConfig = field(default_factory=AugmentConfig)
-    min_visibility: float = 0.2
+    min_visibility: float = 0.3
     n_continuous: int = CONTINUOUS_STEPS
     max_raster_faces: int = 8000
     sensor: SensorSpec | str = "ensenso"

@@ -18,8 +18,8 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Any
 
+from dkpmv.data.crops import CropConfig
 from dkpmv.models.config import LossConfig
-from dkpmv.objects.symmetry import CONTINUOUS_STEPS
 from dkpmv.paths import PathsConfig
 
 #: ``data.root`` of the training schemas: the synthetic sets under the ``paths`` group.
@@ -184,14 +184,11 @@ class DataConfig(TrainingSetConfig):
             config's value.
         crop_size: crop side in pixels; None = the model config's value.
         levels: bit levels L of the 2^L grid; None = the model config's value.
-        enlarge: crop side / box side.
-        jitter: box jitter magnitude of training crops (centre shift and side scale, see
-            ``CropConfig.jitter``); validation crops are never jittered.
-        augment: photometric augmentation of training crops; validation crops never.
-        min_visibility: instances less visible than this are not used (0.3: what the
-            shipped weights were trained with).
-        n_continuous: steps per continuous symmetry axis for SAT labels and the
-            symmetry-aware validation error.
+        enlarge, jitter, augment, min_visibility, n_continuous: the
+            :class:`dkpmv.data.crops.CropConfig` fields of the same name, defaults taken
+            from it (declared here so ``data.<field>=...`` is a typed override); validation
+            crops are never jittered nor augmented; ``n_continuous`` also sets the
+            symmetry-aware validation error's steps.
         crop_overrides: further ``dkpmv.data.crops.CropConfig`` fields (e.g.
             ``jitter_scale``, ``augmentation``), passed through verbatim.
     """
@@ -199,11 +196,11 @@ class DataConfig(TrainingSetConfig):
     num_keypoints: int | None = None
     crop_size: int | None = None
     levels: int | None = None
-    enlarge: float = 1.5
-    jitter: float = 0.1
-    augment: bool = True
-    min_visibility: float = 0.3
-    n_continuous: int = CONTINUOUS_STEPS
+    enlarge: float = CropConfig.enlarge
+    jitter: float = CropConfig.jitter
+    augment: bool = CropConfig.augment
+    min_visibility: float = CropConfig.min_visibility
+    n_continuous: int = CropConfig.n_continuous
     crop_overrides: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:

@@ -32,7 +32,24 @@ __all__ = ["RenderSyntheticConfig", "dataset_config", "main", "register_configs"
 
 @dataclass
 class RenderSyntheticConfig:
-    """Schema of configs/render_synthetic.yaml (fields documented there)."""
+    """Schema of configs/render_synthetic.yaml (the YAML sets only what differs).
+
+    Attributes:
+        object: the ``configs/object`` node; sensor: the ``configs/sensor`` node.
+        split: ``train`` (``<Obj>_synthetic/`` frames) or ``test`` (``<Obj>/Scene_<k>/``).
+        num_scenes: piles rendered; start_scene: index of the first.
+        base_seed: scene i uses seed base_seed + i; None: ``SPLIT_BASE_SEED[split]``.
+        views: views per pile; None: 4 for train (one frame each), 8 for test.
+        output_root: where the split's layout is written.
+        workers: worker processes, each with its own EGL renderer.
+        cache_dir: collision meshes; None: ``<output_root>/.cache``.
+        write_depth: test layout ``<Sensor>/Depth/DEPTH_<stem>.png``.
+        write_mask: test layout ``<Sensor>/Mask/MASK_<stem>.png``.
+        progress: a progress bar.
+        scene, camera, render: :class:`SceneConfig`, :class:`CameraConfig`,
+            :class:`RenderConfig` (dkpmv.data.synthetic.config).
+        paths: the ``configs/paths`` node (meshes: ``paths.models_root``).
+    """
 
     object: Any = MISSING
     sensor: Any = MISSING
