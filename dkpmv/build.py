@@ -228,7 +228,6 @@ def build_pipeline(cfg: Mapping[str, Any], keypoint_source=None) -> BuiltPipelin
 
     from dkpmv.objects import get_object
     from dkpmv.pipeline import MultiViewPoseEstimator, PipelineConfig
-    from dkpmv.pose import make_solver
 
     solver_nodes = dict(_get(cfg, "solvers") or {})
     if not solver_nodes:
@@ -252,7 +251,7 @@ def build_pipeline(cfg: Mapping[str, Any], keypoint_source=None) -> BuiltPipelin
     if trained_for != obj.name:
         raise ValueError(f"checkpoint {checkpoint}: trained for object {trained_for!r}, "
                          f"evaluated on {obj.name!r}")
-    solvers = {n: make_solver(instantiate(node)) for n, node in solver_nodes.items()}
+    solvers = {n: instantiate(node) for n, node in solver_nodes.items()}
     pipeline = _get(cfg, "pipeline") or {}
     if not isinstance(pipeline, Mapping):
         pipeline = dict(pipeline)

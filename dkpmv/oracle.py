@@ -273,7 +273,7 @@ class OracleKeypointSource:
         :attr:`sat` (``ObjectModel.canonical_pose``, the training labels' call),
         else the poses themselves."""
         T = np.asarray(T_cam_obj, dtype=np.float64)
-        if not self.sat:
+        if not self.config.sat:
             return T
         return self._obj.canonical_pose(T, self.config.n_continuous).T_canon
 

@@ -429,9 +429,8 @@ class KeypointCropDataset(torch.utils.data.Dataset):
         return obj_dir, frame.stem, frame.instances[k].key
 
     def canonical(self, T_cam_obj: np.ndarray) -> np.ndarray:
-        """SAT-canonical pose of (4, 4) or (B, 4, 4) poses of this object."""
-        if not self.symmetric:
-            return np.asarray(T_cam_obj, dtype=np.float64)
+        """SAT-canonical pose of (4, 4) or (B, 4, 4) poses of this object (the poses
+        themselves for an object without symmetries)."""
         return self._obj.canonical_pose(T_cam_obj, self.config.n_continuous).T_canon
 
     def item_rng(self, index: int) -> np.random.Generator:

@@ -152,7 +152,12 @@ class ObjectModel:
         the one entry point for an object's BOP symmetries (training labels, the oracle,
         tests). One continuous axis is solved in closed form over the discrete group;
         several are discretised into ``n_continuous`` steps each and searched (see
-        :func:`~dkpmv.objects.symmetry.canonical_pose`). Without symmetries T_canon = T."""
+        :func:`~dkpmv.objects.symmetry.canonical_pose`). Without symmetries T_canon is T
+        (float64) and S the identity, without a search, so callers need not check
+        :attr:`symmetric` first."""
+        if not self.symmetric:
+            T = np.asarray(T_cam_obj, dtype=np.float64)
+            return CanonicalPose(T_canon=T, S=np.broadcast_to(np.eye(4), T.shape).copy())
         G, continuous = self._sat_group(int(n_continuous))
         return canonical_pose(T_cam_obj, G, continuous=continuous or None)
 
