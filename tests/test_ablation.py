@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from hydra import compose, initialize_config_dir
+from config_helpers import compose_config
 
 from dkpmv.ablation import (
     assemble_rows,
@@ -22,9 +22,7 @@ from dkpmv.eval.tables import ResultTable
 
 
 def compose_runner(overrides):
-    register_configs()
-    with initialize_config_dir(config_dir=str(CONFIG_DIR), version_base="1.3"):
-        return compose("ablations", overrides=overrides)
+    return compose_config("ablations", overrides, register=register_configs)
 
 
 def test_every_shipped_ablation_composes_and_expands(tmp_path):

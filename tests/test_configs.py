@@ -12,8 +12,7 @@ import sys
 from pathlib import Path
 
 import pytest
-from hydra import compose, initialize_config_dir
-from hydra.core.global_hydra import GlobalHydra
+from config_helpers import compose_config
 from hydra.utils import instantiate
 from omegaconf import OmegaConf
 
@@ -32,6 +31,7 @@ TOP_LEVEL = {
     "ladder": "ladder.py",
     "export_weights": "export_weights.py",
     "show_keypoints": "show_keypoints.py",
+    "show_dataset": "show_dataset.py",
     "write_models_info": "write_models_info.py",
 }
 
@@ -45,9 +45,7 @@ def _import_script(name: str) -> None:
 
 
 def _compose(config: str, overrides=()):
-    GlobalHydra.instance().clear()
-    with initialize_config_dir(config_dir=str(CONFIGS), version_base="1.3"):
-        return compose(config, overrides=list(overrides))
+    return compose_config(config, overrides)
 
 
 def test_every_top_level_config_is_covered():

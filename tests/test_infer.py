@@ -8,7 +8,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
-from hydra import compose, initialize_config_dir
+from config_helpers import compose_config
 from integration_helpers import (
     OracleKeypoints,
     make_scene,
@@ -36,9 +36,7 @@ def scene_fixture(tmp_path_factory):
 
 
 def compose_infer(overrides):
-    register_configs()
-    with initialize_config_dir(config_dir=str(CONFIGS), version_base="1.3"):
-        return compose("infer", overrides=overrides)
+    return compose_config("infer", overrides, register=register_configs)
 
 
 def _oracle(scene, **kw):

@@ -9,8 +9,7 @@ import sys
 from pathlib import Path
 
 import pytest
-from hydra import compose, initialize_config_dir
-from hydra.core.global_hydra import GlobalHydra
+from config_helpers import compose_config
 from omegaconf import OmegaConf
 
 from dkpmv.paths import check_moved_keys
@@ -19,7 +18,8 @@ ROOT = Path(__file__).resolve().parents[1]
 SCRIPTS = {"train": "train.py", "train_detector": "train_detector.py",
            "render_synthetic": "render_synthetic.py", "show_keypoints": "show_keypoints.py",
            "export_weights": "export_weights.py", "write_models_info": "write_models_info.py",
-           "eval_robi": "eval_robi.py", "infer": "infer.py"}
+           "eval_robi": "eval_robi.py", "infer": "infer.py", "show_dataset": "show_dataset.py",
+           "bench_solver": "bench_solver.py"}
 MOVED = "moved to paths.models_root"
 
 
@@ -29,9 +29,7 @@ def _compose(config: str, overrides=(), hydra_config: bool = False):
     module = importlib.util.module_from_spec(spec)
     sys.modules[spec.name] = module  # registers the app's schemas
     spec.loader.exec_module(module)
-    GlobalHydra.instance().clear()
-    with initialize_config_dir(config_dir=str(ROOT / "configs"), version_base="1.3"):
-        return compose(config, overrides=list(overrides), return_hydra_config=hydra_config)
+    return compose_config(config, overrides, return_hydra_config=hydra_config)
 
 
 def _run_dir(cfg) -> str:
@@ -113,11 +111,13 @@ DEFAULTS = {  # app -> (key, default value before the paths group, CLI override)
     "train_detector": ("data.root", "data/synthetic"),
     "render_synthetic": ("output_root", "data/synthetic"),
     "show_keypoints": ("data_root", "data/synthetic"),
+    "show_dataset": ("root", "data/synthetic"),
     "write_models_info": ("out_dir", "data/models"),
 }
 RUN_DIRS = {  # app -> hydra.run.dir below outputs_root, before the timestamp
     "train": "train/gear", "train_detector": "train_detector/gear",
     "show_keypoints": "show_keypoints/gear", "export_weights": "export_weights",
+    "show_dataset": "show_dataset/gear",
     "write_models_info": "write_models_info",
 }
 
@@ -147,5 +147,11 @@ def test_output_files_follow_paths(tmp_path):
     ex = _compose("export_weights", [f"paths.outputs_root={tmp_path}", "paths.weights=/w"])
     assert (ex.run, ex.weights_dir) == (f"{tmp_path}/train/gear/zoo_tiny", "/w")
     assert _compose("export_weights").weights_dir is None
+    assert _compose("show_dataset").out == "outputs/show_dataset/gear.png"
+    assert _compose("show_dataset", [f"paths.outputs_root={tmp_path}", "object=zigzag"]).out \
+        == f"{tmp_path}/show_dataset/zigzag.png"
+    assert _compose("bench_solver").output_dir == "outputs/bench_solver"
+    assert _compose("bench_solver", [f"paths.outputs_root={tmp_path}"]).output_dir == \
+        f"{tmp_path}/bench_solver"
     assert _run_dir(_compose("render_synthetic", [f"paths.outputs_root={tmp_path}"],
                              hydra_config=True)).startswith(f"{tmp_path}/")

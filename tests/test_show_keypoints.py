@@ -10,8 +10,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
-from hydra import compose, initialize_config_dir
-from hydra.core.global_hydra import GlobalHydra
+from config_helpers import compose_config
 from integration_helpers import OracleKeypoints, make_scene, write_robi_scene, write_tiny_checkpoint
 
 import dkpmv.show_keypoints as sk
@@ -227,11 +226,9 @@ def test_bad_arguments_name_the_field(data, tmp_path):
 
 
 def test_config_composes_into_the_schema():
-    GlobalHydra.instance().clear()
-    with initialize_config_dir(config_dir=str(ROOT / "configs"), version_base="1.3"):
-        node = compose("show_keypoints", overrides=[
-            "object=tube_fitting", "checkpoints=[pretrained,outputs/train/tube_fitting/r1]",
-            "labels=[shipped,r1]", "num_crops=4"])
+    node = compose_config("show_keypoints", [
+        "object=tube_fitting", "checkpoints=[pretrained,outputs/train/tube_fitting/r1]",
+        "labels=[shipped,r1]", "num_crops=4"])
     cfg = sk.config_from_node(node)
     assert cfg.object["name"] == "tube_fitting" and cfg.sensor["name"] == "ensenso"
     assert cfg.checkpoints == ["pretrained", "outputs/train/tube_fitting/r1"]

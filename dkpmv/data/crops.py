@@ -18,7 +18,7 @@ once per epoch for fresh augmentation.
 
 Why one module of over 500 lines: it is the training-crop contract in one place, the
 config, the label pieces, the frame split and the dataset that composes them, plus the
-two small label-drawing helpers of :mod:`dkpmv.data.show_dataset`; the pieces are small
+two small label-drawing helpers of :mod:`dkpmv.show_dataset`; the pieces are small
 functions tested one by one (tests/data/test_crops.py).
 """
 

@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from config_helpers import compose_config
 
 from dkpmv.bench import solver as bench
 from dkpmv.bench.fig4 import run_fig4
@@ -18,11 +19,7 @@ bench.register_configs()
 
 def _compose(overrides: list[str] | None = None):
     """configs/bench_solver.yaml composed with ``overrides``."""
-    pytest.importorskip("hydra")
-    from hydra import compose, initialize_config_dir
-
-    with initialize_config_dir(config_dir=str(ROOT / "configs"), version_base="1.3"):
-        return compose(config_name="bench_solver", overrides=overrides or [])
+    return compose_config("bench_solver", overrides or [])
 
 
 def test_bench_solver_quick_runs(tmp_path):

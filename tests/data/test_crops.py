@@ -219,20 +219,6 @@ def test_split_holds_out_whole_scenes(rendered_gear):
     assert [p[1] for p in split_frames(pairs, 0.34, seed=0)[1]] == [f.stem for _, f in va]
 
 
-def test_show_dataset_writes_a_grid(rendered_gear, tmp_path):
-    from dkpmv.data import show_dataset as mod
-
-    obj_dir, _ = rendered_gear
-    out = tmp_path / "grid.png"
-    mod.main(["--obj-dir", str(obj_dir), "--object", "gear", "--out", str(out), "--num", "5",
-              "--cols", "3", "--crop-size", "64", "--num-keypoints", "32", "--min-visibility",
-              "0.1"])
-    img = cv2.imread(str(out))
-    assert img.shape == (2 * (128 + 4), 3 * (128 + 4), 3)
-    green = (img[..., 1] > 200) & (img[..., 0] < 30) & (img[..., 2] < 30)
-    assert green.sum() > 50  # keypoints with ROI bit 1 are drawn
-
-
 def test_dataloader_workers_give_the_same_items(rendered_gear, gear):
     obj_dir, _ = rendered_gear
     ds = KeypointCropDataset(obj_dir, gear, _cfg(seed=5))

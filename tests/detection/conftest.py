@@ -14,15 +14,12 @@ def compose_detector():
     """``compose_detector(name, *overrides)``: the ``detector`` node of
     configs/detector/<name>.yaml as the top-level configs compose it (its generated schema
     registered, :mod:`dkpmv.schemas`)."""
-    from hydra import compose, initialize_config_dir
-    from hydra.core.global_hydra import GlobalHydra
+    from config_helpers import compose_config
 
     from dkpmv.schemas import register_component_schemas
 
     def _compose(name: str, *overrides: str):
-        register_component_schemas()
-        GlobalHydra.instance().clear()
-        with initialize_config_dir(config_dir=str(CONFIGS), version_base="1.3"):
-            return compose(None, overrides=[f"+detector={name}", *overrides]).detector
+        return compose_config(None, [f"+detector={name}", *overrides],
+                              register=register_component_schemas).detector
 
     return _compose

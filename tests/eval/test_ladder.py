@@ -9,10 +9,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from hydra import compose, initialize_config_dir
+from config_helpers import CONFIGS, compose_config
 from integration_helpers import make_scene, write_robi_scene
 
-from dkpmv.configs import CONFIG_DIR
 from dkpmv.eval.ladder import (
     LadderEntry,
     checkpoint_model_kind,
@@ -25,9 +24,7 @@ from dkpmv.eval.ladder import (
 
 
 def compose_ladder(overrides):
-    register_configs()
-    with initialize_config_dir(config_dir=str(CONFIG_DIR), version_base="1.3"):
-        return compose("ladder", overrides=overrides)
+    return compose_config("ladder", overrides, register=register_configs)
 
 
 def write_tiny_arch_checkpoint(path: Path, object_name: str = "gear") -> Path:
@@ -38,7 +35,7 @@ def write_tiny_arch_checkpoint(path: Path, object_name: str = "gear") -> Path:
     from dkpmv.models import KeypointNetConfig, KeypointNetSAT, model_checkpoint_entries
     from dkpmv.objects import get_object
 
-    node = OmegaConf.to_container(OmegaConf.load(CONFIG_DIR / "model" / "tiny.yaml"))
+    node = OmegaConf.to_container(OmegaConf.load(CONFIGS / "model" / "tiny.yaml"))
     node.pop("defaults", None)
     node.update(gnn="attention", num_keypoints=16, knn=8)
     torch.manual_seed(0)
@@ -145,6 +142,6 @@ def test_ladder_script(tmp_path):
         [sys.executable, "scripts/ladder.py", "objects=[gear]", "rungs=[oracle_clean]",
          "views=[4]", "extra_rows=[]", "solvers=[dkpmv]", f"out_dir={tmp_path / 'l'}",
          f"extra_eval=['data.robi_root={robi}']"],
-        cwd=CONFIG_DIR.parent, capture_output=True, text=True)
+        cwd=CONFIGS.parent, capture_output=True, text=True)
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert "| oracle clean (1 px) | ensenso | 4 | gear |" in proc.stdout

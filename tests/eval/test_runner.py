@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from hydra import compose, initialize_config_dir
+from config_helpers import compose_config
 from integration_helpers import (
     OracleKeypoints,
     make_scene,
@@ -36,9 +36,7 @@ N_KP = 32
 
 
 def compose_eval(overrides: list[str]):
-    register_configs()
-    with initialize_config_dir(config_dir=str(CONFIGS), version_base="1.3"):
-        return compose("eval_robi", overrides=overrides)
+    return compose_config("eval_robi", overrides, register=register_configs)
 
 
 @pytest.fixture(scope="module")

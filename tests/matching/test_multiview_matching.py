@@ -223,23 +223,16 @@ def test_low_noise_scene_is_perfect_in_both_scoring_modes(candidate_triangulatio
 
 
 def test_hydra_config_instantiates_matcher_and_rejects_typos():
-    from pathlib import Path
-
-    from hydra import compose, initialize_config_dir
-    from hydra.core.global_hydra import GlobalHydra
+    from config_helpers import compose_config
     from hydra.utils import instantiate
 
     from dkpmv.matching import MultiViewMatcher
     from dkpmv.schemas import register_component_schemas
 
-    register_component_schemas()  # configs/matching/default.yaml extends multiview_schema
-    GlobalHydra.instance().clear()
-    with initialize_config_dir(config_dir=str(Path(__file__).resolve().parents[2] / "configs"),
-                               version_base="1.3"):
-        cfg = compose(None, overrides=["+matching=default"]).matching
-        with pytest.raises(Exception, match="sampson_treshold_px"):
-            compose(None, overrides=["+matching=default",
-                                     "matching.config.sampson_treshold_px=3"])
+    # configs/matching/default.yaml extends multiview_schema
+    cfg = compose_config(None, ["+matching=default"], register=register_component_schemas).matching
+    with pytest.raises(Exception, match="sampson_treshold_px"):
+        compose_config(None, ["+matching=default", "matching.config.sampson_treshold_px=3"])
     matcher = instantiate(cfg)
     assert isinstance(matcher, MultiViewMatcher)
     assert matcher.config == MatchingConfig()  # the YAML holds only the defaults

@@ -11,15 +11,12 @@ SHIPPED_SOLVERS = tuple(sorted(p.stem for p in (CONFIGS / "solver").glob("*.yaml
 
 def compose_solver(name: str, overrides=()):
     """The composed ``solver`` node of ``configs/solver/<name>.yaml`` (schemas registered)."""
-    from hydra import compose, initialize_config_dir
-    from hydra.core.global_hydra import GlobalHydra
+    from config_helpers import compose_config
 
     from dkpmv.pose.schemas import register_solver_schemas
 
-    register_solver_schemas()
-    GlobalHydra.instance().clear()
-    with initialize_config_dir(config_dir=str(CONFIGS), version_base="1.3"):
-        return compose(overrides=[f"+solver={name}", *overrides]).solver
+    return compose_config(None, [f"+solver={name}", *overrides],
+                          register=register_solver_schemas).solver
 
 
 def shipped_solver(name: str, overrides=()):

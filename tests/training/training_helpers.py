@@ -4,15 +4,9 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from hydra import compose, initialize_config_dir
+from config_helpers import compose_config  # noqa: F401  (re-exported to the training tests)
 
 REPO = Path(__file__).resolve().parents[2]
-
-
-def compose_config(name: str, overrides: list[str]):
-    """``configs/<name>.yaml`` composed with ``overrides`` (schemas registered by the caller)."""
-    with initialize_config_dir(config_dir=str(REPO / "configs"), version_base="1.3"):
-        return compose(name, overrides=overrides)
 
 
 def run_overrides(root: Path, run_dir: Path) -> list[str]:
