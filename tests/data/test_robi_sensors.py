@@ -5,7 +5,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from hydra import compose, initialize_config_dir
+from config_helpers import compose_config
 
 from dkpmv.data.sensors import (
     SENSOR_NAMES,
@@ -22,15 +22,17 @@ REPO = Path(__file__).resolve().parents[2]
 def test_composed_sensor_group_is_the_full_spec(name, tmp_path):
     """configs/sensor/<name>.yaml composes to every SensorSpec field with the packaged
     values; a field override reaches the spec; a typo fails at composition."""
-    register_configs()
     shutil.copytree(REPO / "configs" / "sensor", tmp_path / "sensor")
     (tmp_path / "app.yaml").write_text("defaults:\n  - sensor: ensenso\n  - _self_\n")
-    with initialize_config_dir(config_dir=str(tmp_path), version_base="1.3"):
-        assert sensor_spec(compose("app", [f"sensor={name}"]).sensor) == get_sensor(name)
-        spec = sensor_spec(compose("app", [f"sensor={name}", "sensor.cx=400.5"]).sensor)
-        assert spec.cx == 400.5 and spec.K()[0, 2] == 400.5 and spec.fx == get_sensor(name).fx
-        with pytest.raises(Exception, match="cxx"):
-            compose("app", [f"sensor={name}", "sensor.cxx=1"])
+
+    def compose(overrides):
+        return compose_config("app", overrides, register=register_configs, config_dir=tmp_path)
+
+    assert sensor_spec(compose([f"sensor={name}"]).sensor) == get_sensor(name)
+    spec = sensor_spec(compose([f"sensor={name}", "sensor.cx=400.5"]).sensor)
+    assert spec.cx == 400.5 and spec.K()[0, 2] == 400.5 and spec.fx == get_sensor(name).fx
+    with pytest.raises(Exception, match="cxx"):
+        compose([f"sensor={name}", "sensor.cxx=1"])
 
 
 def test_sensors_need_no_configs_folder(tmp_path):

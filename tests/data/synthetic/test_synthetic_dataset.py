@@ -115,26 +115,24 @@ def test_test_split_resumes_and_ignores_half_written_scenes(tmp_path):
 
 
 def test_hydra_config_composes_to_dataset_config():
-    from hydra import compose, initialize_config_dir
+    from config_helpers import compose_config
     from hydra.errors import ConfigCompositionException
 
     from dkpmv.data.synthetic import render_synthetic as mod
     from dkpmv.data.synthetic.config import SPLIT_BASE_SEED
 
-    mod.register_configs()
-    with initialize_config_dir(config_dir=str(REPO / "configs"), version_base="1.3"):
-        cfg = compose("render_synthetic", overrides=["object=zigzag", "split=test",
-                                                     "num_scenes=9", "sensor=realsense"])
-        dc = mod.dataset_config(cfg)
-        assert (dc.object, dc.split, dc.num_scenes, dc.engine.views) == ("zigzag", "test", 9, 8)
-        assert dc.engine.sensor == get_sensor("realsense")
-        assert dc.base_seed == SPLIT_BASE_SEED["test"] == 100000
-        assert isinstance(dc.engine.scene, SceneConfig) and dc.engine.render.scale == 0.5
-        train = mod.dataset_config(compose("render_synthetic", overrides=["views=2"]))
-        assert (train.object, train.split, train.engine.views, train.base_seed) == (
-            "gear", "train", 2, 0)
-        with pytest.raises(ConfigCompositionException):
-            compose("render_synthetic", overrides=["scene.max_instancez=3"])
+    cfg = compose_config("render_synthetic", ["object=zigzag", "split=test", "num_scenes=9",
+                                              "sensor=realsense"], register=mod.register_configs)
+    dc = mod.dataset_config(cfg)
+    assert (dc.object, dc.split, dc.num_scenes, dc.engine.views) == ("zigzag", "test", 9, 8)
+    assert dc.engine.sensor == get_sensor("realsense")
+    assert dc.base_seed == SPLIT_BASE_SEED["test"] == 100000
+    assert isinstance(dc.engine.scene, SceneConfig) and dc.engine.render.scale == 0.5
+    train = mod.dataset_config(compose_config("render_synthetic", ["views=2"]))
+    assert (train.object, train.split, train.engine.views, train.base_seed) == (
+        "gear", "train", 2, 0)
+    with pytest.raises(ConfigCompositionException):
+        compose_config("render_synthetic", ["scene.max_instancez=3"])
 
 
 def test_sensor_override_reaches_the_rendered_cam_K(tmp_path):
@@ -142,14 +140,13 @@ def test_sensor_override_reaches_the_rendered_cam_K(tmp_path):
     name) and the ``cam_K`` written with a rendered test scene (scaled with the images)."""
     from dataclasses import replace
 
-    from hydra import compose, initialize_config_dir
+    from config_helpers import compose_config
 
     from dkpmv.data.synthetic import render_synthetic as mod
 
-    mod.register_configs()
-    with initialize_config_dir(config_dir=str(REPO / "configs"), version_base="1.3"):
-        dc = mod.dataset_config(compose("render_synthetic", overrides=[
-            "split=test", "num_scenes=1", "views=1", "sensor.cx=400.5", "sensor.fy=1000"]))
+    dc = mod.dataset_config(compose_config("render_synthetic", [
+        "split=test", "num_scenes=1", "views=1", "sensor.cx=400.5", "sensor.fy=1000"],
+        register=mod.register_configs))
     spec = dc.engine.sensor
     assert (spec.name, spec.cx, spec.fy, spec.fx) == ("ensenso", 400.5, 1000.0,
                                                       get_sensor("ensenso").fx)
