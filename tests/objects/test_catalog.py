@@ -228,3 +228,19 @@ def test_symmetric_keypoints_are_orbits(cache):
         assert exact.sum() == 128 - 128 % len(G)
         assert len(np.unique(np.round(kp, 6), axis=0)) == 128
     assert kpmod.keypoint_symmetries(get_object("zigzag")) is None
+
+
+def test_canonical_pose_of_an_object_without_symmetries_is_the_pose():
+    """Callers (the oracle, the crop dataset) need not check ``symmetric`` first."""
+    import dataclasses
+
+    plain = dataclasses.replace(get_object("gear"), symmetries_discrete=[],
+                                symmetries_continuous=[])
+    assert not plain.symmetric
+    T = np.tile(np.eye(4), (3, 1, 1))
+    T[:, :3, 3] = [[1.0, 2.0, 500.0], [3.0, -4.0, 600.0], [0.0, 0.0, 700.0]]
+    canon = plain.canonical_pose(T)
+    np.testing.assert_array_equal(canon.T_canon, T)
+    np.testing.assert_array_equal(canon.S, np.tile(np.eye(4), (3, 1, 1)))
+    single = plain.canonical_pose(T[0])
+    assert single.T_canon.shape == single.S.shape == (4, 4)
