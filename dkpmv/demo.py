@@ -20,14 +20,15 @@ weights were made: ``weights/manifest.json`` and README "Shipped weights".
 
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import shlex
 import subprocess
 import sys
 import time
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 #: the repository root: the steps run its scripts/ (a source checkout, as ``make demo``)
 ROOT = Path(__file__).resolve().parents[1]
@@ -48,23 +49,46 @@ def _row(eval_dir: Path, object_name: str) -> dict[str, float]:
     return table["rows"][object_name]
 
 
-def main(argv: list[str] | None = None) -> None:
-    """``scripts/demo.py [--object gear] [--train-minutes 5] ...`` (see the module doc)."""
+@dataclass
+class DemoConfig:
+    """Schema of configs/demo.yaml (``python scripts/demo.py train_minutes=15``).
+
+    Attributes:
+        object: the object shown (its shipped weights must exist).
+        out: checkpoints, tables and overlays (default ``<paths.outputs_root>/demo``).
+        data: the rendered test data root (default ``<paths.data_root>/synthetic``).
+        test_scenes: 8-view test scenes (10 = the embedded test set of the manifest).
+        train_scenes: training piles rendered for the short run; train_views: frames each.
+        train_minutes: time budget of the from-scratch training run (0: skip it).
+        train_steps: optimiser steps (the LR schedule length); the time budget anneals sooner.
+        paths: the ``paths`` group.
+    """
+
+    object: str = "gear"
+    out: str = "${paths.outputs_root}/demo"
+    data: str = "${paths.data_root}/synthetic"
+    test_scenes: int = 10
+    train_scenes: int = 60
+    train_views: int = 4
+    train_minutes: float = 5.0
+    train_steps: int = 1000
+    paths: Any = None
+
+
+def register_configs() -> None:
+    """Register ``demo_schema`` and the ``paths`` group's schema."""
+    from hydra.core.config_store import ConfigStore
+
+    from dkpmv.paths import register_configs as register_paths
+
+    ConfigStore.instance().store(name="demo_schema", node=DemoConfig)
+    register_paths()
+
+
+def main(a: Any) -> None:
+    """``scripts/demo.py [object=gear] [train_minutes=5] ...`` (see the module doc)."""
     from dkpmv.data.synthetic.config import SPLIT_BASE_SEED
 
-    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
-    p.add_argument("--object", default="gear")
-    p.add_argument("--out", default="outputs/demo", help="checkpoints, tables and overlays")
-    p.add_argument("--data", default="data/synthetic", help="rendered data root")
-    p.add_argument("--test-scenes", type=int, default=10,
-                   help="8-view test scenes (10 = the embedded test set of the manifest)")
-    p.add_argument("--train-scenes", type=int, default=60, help="training piles to render")
-    p.add_argument("--train-views", type=int, default=4, help="frames per training pile")
-    p.add_argument("--train-minutes", type=float, default=5.0,
-                   help="time budget of the from-scratch training run (0: skip it)")
-    p.add_argument("--train-steps", type=int, default=1000,
-                   help="optimiser steps (the LR schedule length); the time budget anneals sooner")
-    a = p.parse_args(argv)
     os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
     out = Path(a.out)
     run_dir = out / "train" / a.object

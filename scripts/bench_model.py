@@ -2,10 +2,22 @@
 shipped model configs, CPU and (when available) GPU (:mod:`dkpmv.bench.model`).
 
     python scripts/bench_model.py                       # tiny + full, batch 1 and 32
-    python scripts/bench_model.py --models tiny --batch-sizes 1 8 --gnn edgeconv
+    python scripts/bench_model.py models=[tiny] batch_sizes=[1,8] gnn=edgeconv threads=1
 """
 
-from dkpmv.bench.model import main
+import hydra
+from omegaconf import DictConfig
+
+from dkpmv.bench.model import main as bench_model
+from dkpmv.bench.model import register_configs
+
+register_configs()
+
+
+@hydra.main(version_base="1.3", config_path="../configs", config_name="bench_model")
+def main(cfg: DictConfig) -> None:
+    bench_model(cfg)
+
 
 if __name__ == "__main__":
     main()

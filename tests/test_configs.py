@@ -28,6 +28,8 @@ TOP_LEVEL = {
     "render_synthetic": "render_synthetic.py",
     "ablations": "ablation.py",
     "bench_solver": "bench_solver.py",
+    "bench_model": "bench_model.py",
+    "demo": "demo.py",
     "ladder": "ladder.py",
     "export_weights": "export_weights.py",
     "show_keypoints": "show_keypoints.py",

@@ -3,20 +3,20 @@
 For each shipped model config (``configs/model/<name>.yaml``, composed with Hydra exactly
 as training does) and batch size, times inference on the CPU (``--threads`` torch threads)
 and, when CUDA is available, on the GPU; :func:`main` is ``scripts/bench_model.py``
-(argparse CLI, Markdown table, JSON report).
+(Hydra app, configs/bench_model.yaml: Markdown table, JSON report).
 """
 
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import platform
 import statistics
 import sys
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch
@@ -24,7 +24,8 @@ import torch
 from dkpmv.models.config import KeypointNetConfig, load_model_config
 from dkpmv.models.keypoint_net import KeypointNetSAT
 
-__all__ = ["ForwardTiming", "count_parameters", "format_table", "main", "run", "time_forward"]
+__all__ = ["BenchModelConfig", "ForwardTiming", "count_parameters", "format_table", "main",
+           "register_configs", "run", "time_forward"]
 
 
 @dataclass
@@ -147,30 +148,58 @@ def format_table(report: dict) -> str:
     return "\n".join(lines)
 
 
-def main(argv: list[str] | None = None) -> dict:
-    """``scripts/bench_model.py [--models tiny full] [--batch-sizes 1 32] ...``: run, print
-    the table and the JSON, write the JSON to ``--out`` (atomically); returns the report."""
+@dataclass
+class BenchModelConfig:
+    """Schema of configs/bench_model.yaml.
+
+    Attributes:
+        models: model configs timed (``configs/model/<name>.yaml``).
+        batch_sizes: crops per forward pass.
+        gnn: node update of the keypoint graph, "attention" or "edgeconv".
+        threads: torch CPU threads.
+        min_seconds: time at least this long per setting (and at least 3 passes).
+        cpu: time the CPU (false: the GPU only, which needs CUDA).
+        out: the JSON report (default ``<paths.outputs_root>/bench_model.json``).
+        paths: the ``paths`` group.
+    """
+
+    models: list[str] = field(default_factory=lambda: ["tiny", "full"])
+    batch_sizes: list[int] = field(default_factory=lambda: [1, 32])
+    gnn: str = "attention"
+    threads: int = 2
+    min_seconds: float = 3.0
+    cpu: bool = True
+    out: str = "${paths.outputs_root}/bench_model.json"
+    paths: Any = None
+
+
+def register_configs() -> None:
+    """Register ``bench_model_schema`` and the ``paths`` group's schema."""
+    from hydra.core.config_store import ConfigStore
+
+    from dkpmv.paths import register_configs as register_paths
+
+    ConfigStore.instance().store(name="bench_model_schema", node=BenchModelConfig)
+    register_paths()
+
+
+def main(cfg: Any) -> dict:
+    """``scripts/bench_model.py [models=[tiny]] [batch_sizes=[1,8]] [threads=1] ...``: run,
+    print the table and the JSON, write the JSON to ``cfg.out`` (atomically); returns the
+    report."""
     from dkpmv.io import atomic_write_json
 
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--models", nargs="+", default=["tiny", "full"])
-    p.add_argument("--batch-sizes", nargs="+", type=int, default=[1, 32])
-    p.add_argument("--gnn", default="attention", choices=["attention", "edgeconv"])
-    p.add_argument("--threads", type=int, default=2, help="torch CPU threads")
-    p.add_argument("--min-seconds", type=float, default=3.0,
-                   help="time at least this long per setting (and >= 3 passes)")
-    p.add_argument("--no-cpu", action="store_true", help="skip the CPU (GPU only)")
-    p.add_argument("--out", type=Path, default=Path("outputs/bench_model.json"))
-    args = p.parse_args(argv)
-    devices = [] if args.no_cpu else ["cpu"]
+    if cfg.gnn not in ("attention", "edgeconv"):
+        raise ValueError(f"gnn: expected 'attention' or 'edgeconv', got {cfg.gnn!r}")
+    devices = ["cpu"] if cfg.cpu else []
     if torch.cuda.is_available():
         devices.append("cuda")
     if not devices:
-        p.error("--no-cpu given and no CUDA device available")
-    report = run(args.models, args.batch_sizes, args.gnn, args.threads, args.min_seconds,
-                 devices)
+        raise ValueError("cpu=false and no CUDA device available: nothing to time")
+    report = run(list(cfg.models), [int(b) for b in cfg.batch_sizes], str(cfg.gnn),
+                 int(cfg.threads), float(cfg.min_seconds), devices)
     print(format_table(report))
     print(json.dumps(report, indent=2))
-    atomic_write_json(args.out, report, indent=2)
-    print(f"wrote {args.out}", file=sys.stderr)
+    atomic_write_json(Path(str(cfg.out)), report, indent=2)
+    print(f"wrote {cfg.out}", file=sys.stderr)
     return report
