@@ -8,6 +8,7 @@ A leaf like :mod:`dkpmv.io` and :mod:`dkpmv.paths` (it imports no other dkpmv mo
   app or not (the caller registers the schemas the config names first);
 - :func:`plain_container`: a composed node, a dataclass or a plain value as plain
   dicts/lists;
+- :func:`mutable_schema`: the mutable Hydra schema of a frozen config dataclass;
 - :func:`typed_config`: the one unknown-key check: ``cls(**values)`` from a node, nested
   dataclass fields built from mappings too, an unknown key raising ``ValueError`` with
   its config path.
@@ -16,6 +17,7 @@ A leaf like :mod:`dkpmv.io` and :mod:`dkpmv.paths` (it imports no other dkpmv mo
 from __future__ import annotations
 
 import dataclasses
+import typing
 from collections.abc import Mapping, Sequence
 from dataclasses import asdict, fields
 from pathlib import Path
@@ -23,7 +25,7 @@ from typing import Any
 
 from dkpmv.io import to_container
 
-__all__ = ["CONFIG_DIR", "compose_config", "plain_container", "typed_config"]
+__all__ = ["CONFIG_DIR", "compose_config", "mutable_schema", "plain_container", "typed_config"]
 
 #: The project's Hydra configs (used when no Hydra app is running).
 CONFIG_DIR = Path(__file__).resolve().parents[1] / "configs"
@@ -80,3 +82,36 @@ def typed_config(cls: type, values: Mapping[str, Any] | None, where: str,
             value = tuple(value)
         kwargs[key] = value
     return cls(**kwargs)
+
+
+def mutable_schema(cls: type, name: str, *, defaults: Mapping[str, Any] | None = None,
+                   extra: Sequence[tuple] = (), module: str | None = None,
+                   doc: str | None = None) -> type:
+    """A plain (mutable, unvalidated) dataclass with ``cls``'s fields, types and defaults:
+    the Hydra schema of a frozen config dataclass, generated so that the YAML files and the
+    config they build cannot drift apart.
+
+    Args:
+        cls: the config dataclass whose fields are copied (in order).
+        name: the generated class's name.
+        defaults: field name -> default replacing ``cls``'s (e.g. one sensor's values).
+        extra: ``make_dataclass`` field specs ``(name, type, dataclasses.field(...))`` put
+            before ``cls``'s fields (e.g. a group's ``name`` key).
+        module: the generated class's ``__module__`` (default: ``cls``'s).
+        doc: its docstring (default: "Hydra schema of <cls>").
+    """
+    defaults = dict(defaults or {})
+    hints = typing.get_type_hints(cls)
+    specs = list(extra)
+    for f in dataclasses.fields(cls):
+        if f.name in defaults:
+            spec = dataclasses.field(default=defaults[f.name])
+        elif f.default_factory is not dataclasses.MISSING:
+            spec = dataclasses.field(default_factory=f.default_factory)
+        else:
+            spec = dataclasses.field(default=f.default)
+        specs.append((f.name, hints[f.name], spec))
+    doc = doc or (f"Hydra schema of :class:`{cls.__module__}.{cls.__name__}` "
+                  "(its fields and defaults, generated).")
+    return dataclasses.make_dataclass(
+        name, specs, namespace={"__module__": module or cls.__module__, "__doc__": doc})

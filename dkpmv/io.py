@@ -1,5 +1,4 @@
-"""File output that is never left half-written, config nodes as plain containers, and the
-mutable Hydra schema of a frozen config dataclass (:func:`mutable_schema`).
+"""File output that is never left half-written, and config nodes as plain containers.
 
 Every writer in the package goes through :func:`atomic_path`: the content is written to a
 hidden temporary file in the destination folder (same file system, so the final
@@ -14,12 +13,10 @@ needs it.
 from __future__ import annotations
 
 import contextlib
-import dataclasses
 import json
 import os
 import tempfile
-import typing
-from collections.abc import Iterator, Mapping, Sequence
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -30,7 +27,6 @@ __all__ = [
     "atomic_write_json",
     "atomic_torch_save",
     "to_container",
-    "mutable_schema",
 ]
 
 
@@ -101,35 +97,3 @@ def to_container(node: Any, *, resolve: bool = True) -> Any:
         return OmegaConf.to_container(node, resolve=resolve)
     return node
 
-
-def mutable_schema(cls: type, name: str, *, defaults: Mapping[str, Any] | None = None,
-                   extra: Sequence[tuple] = (), module: str | None = None,
-                   doc: str | None = None) -> type:
-    """A plain (mutable, unvalidated) dataclass with ``cls``'s fields, types and defaults:
-    the Hydra schema of a frozen config dataclass, generated so that the YAML files and the
-    config they build cannot drift apart.
-
-    Args:
-        cls: the config dataclass whose fields are copied (in order).
-        name: the generated class's name.
-        defaults: field name -> default replacing ``cls``'s (e.g. one sensor's values).
-        extra: ``make_dataclass`` field specs ``(name, type, dataclasses.field(...))`` put
-            before ``cls``'s fields (e.g. a group's ``name`` key).
-        module: the generated class's ``__module__`` (default: ``cls``'s).
-        doc: its docstring (default: "Hydra schema of <cls>").
-    """
-    defaults = dict(defaults or {})
-    hints = typing.get_type_hints(cls)
-    specs = list(extra)
-    for f in dataclasses.fields(cls):
-        if f.name in defaults:
-            spec = dataclasses.field(default=defaults[f.name])
-        elif f.default_factory is not dataclasses.MISSING:
-            spec = dataclasses.field(default_factory=f.default_factory)
-        else:
-            spec = dataclasses.field(default=f.default)
-        specs.append((f.name, hints[f.name], spec))
-    doc = doc or (f"Hydra schema of :class:`{cls.__module__}.{cls.__name__}` "
-                  "(its fields and defaults, generated).")
-    return dataclasses.make_dataclass(
-        name, specs, namespace={"__module__": module or cls.__module__, "__doc__": doc})

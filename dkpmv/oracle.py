@@ -52,11 +52,11 @@ from dataclasses import dataclass, field, fields
 
 import numpy as np
 
+from dkpmv.configs import mutable_schema
 from dkpmv.detection.base import Detection, DetectionContext
 from dkpmv.geometry.camera import project_points
 from dkpmv.geometry.crop import crop_window_from_box, crops_to_image, images_to_crops
 from dkpmv.geometry.transforms import rotation_from_axis_angle
-from dkpmv.io import mutable_schema
 from dkpmv.objects.symmetry import CONTINUOUS_STEPS
 
 __all__ = [

@@ -25,10 +25,10 @@ from typing import Protocol
 import numpy as np
 from scipy.spatial.distance import pdist
 
+from dkpmv.configs import mutable_schema
 from dkpmv.detection.base import Detection, DetectionContext, Detector, detections_to_arrays
 from dkpmv.geometry.camera import check_intrinsics
 from dkpmv.geometry.transforms import check_transforms, transform_points
-from dkpmv.io import mutable_schema
 from dkpmv.matching import MatchResult, MultiViewMatcher, keypoint_relabelings
 from dkpmv.pose import MultiViewKeypoints, PoseEstimate, Solver
 from dkpmv.pose.symmetry import symmetric_model_points

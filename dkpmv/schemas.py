@@ -24,7 +24,7 @@ detector's module imports torch).
 from __future__ import annotations
 
 import importlib
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 __all__ = ["DETECTORS", "MATCHERS", "Component", "register_component_schemas"]
 
@@ -62,13 +62,14 @@ def _config_node(component: Component):
     fields ``???``."""
     from omegaconf import MISSING, OmegaConf
 
+    from dkpmv.configs import mutable_schema
+
     module, _, name = component.config.rpartition(".")
     cls = getattr(importlib.import_module(module), name)
-    node = OmegaConf.merge({"_target_": component.config}, OmegaConf.structured(cls))
-    OmegaConf.set_readonly(node, False)
-    for key in component.required:
-        node[key] = MISSING
-    return node
+    schema = mutable_schema(cls, f"{name}Schema", defaults=dict.fromkeys(component.required,
+                                                                         MISSING),
+                            extra=[("_target_", str, field(default=component.config))])
+    return OmegaConf.structured(schema)
 
 
 def register_component_schemas() -> None:

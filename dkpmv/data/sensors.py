@@ -26,9 +26,9 @@ from typing import Any
 
 import numpy as np
 
-from dkpmv.configs import typed_config
+from dkpmv.configs import mutable_schema, typed_config
 from dkpmv.geometry.camera import make_intrinsics
-from dkpmv.io import mutable_schema, to_container
+from dkpmv.io import to_container
 
 __all__ = ["SensorSpec", "SENSORS", "SENSOR_NAMES", "get_sensor", "sensor_spec",
            "scale_intrinsics", "register_configs"]
