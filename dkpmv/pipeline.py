@@ -30,6 +30,7 @@ from dkpmv.detection.base import Detection, DetectionContext, Detector, detectio
 from dkpmv.geometry.camera import check_intrinsics
 from dkpmv.geometry.transforms import check_transforms, transform_points
 from dkpmv.matching import MatchResult, MultiViewMatcher, keypoint_relabelings
+from dkpmv.matching.orientation import detection_orientations
 from dkpmv.pose import MultiViewKeypoints, PoseEstimate, Solver
 from dkpmv.pose.symmetry import symmetric_model_points
 
@@ -352,6 +353,7 @@ class MultiViewPoseEstimator:
             per_view.append(ViewKeypoints(kp, visible, conf, weights))
         t2 = time.perf_counter()
         extra = {} if self.relabelings is None else {"relabelings": self.relabelings}
+        extra.update(self._orientations(per_view, K, T_cam_world))
         matches = self.matcher.match(
             [vk.keypoints for vk in per_view], [vk.visible for vk in per_view], K, T_cam_world,
             **extra,
@@ -371,6 +373,22 @@ class MultiViewPoseEstimator:
         )
 
     # -- the solver part ---------------------------------------------------------------
+    def _orientations(self, per_view: Sequence[ViewKeypoints], K: np.ndarray,
+                      T_cam_world: np.ndarray) -> dict:
+        """The matcher's orientation cue (``MatchingConfig.orientation_gate_deg``) for a
+        symmetric object's SAT keypoints: each detection's single-view PnP orientation and
+        the group's rotations; {} when off or without a group (there the cue would only
+        veto: on the weaker networks' keypoints of parts without symmetry it cost more
+        recall than it gave precision, docs/benchmarks.md)."""
+        mcfg = getattr(self.matcher, "config", None)
+        if self.relabelings is None or getattr(mcfg, "orientation_gate_deg", None) is None:
+            return {}
+        R = [detection_orientations(vk.keypoints, vk.visible, K[v], T_cam_world[v],
+                                    self.model_points, mcfg.orientation_threshold_px,
+                                    min_inlier_fraction=mcfg.orientation_min_inliers)
+             for v, vk in enumerate(per_view)]
+        return {"orientations": R, "element_rotations": self.symmetries[:, :3, :3]}
+
     def track_keypoints(self, obs: SceneObservations, members: Mapping[int, int],
                         relabeling: Mapping[int, int] | None = None) -> MultiViewKeypoints:
         """The solver input of one track: (V, N) arrays, views outside the track invisible.

@@ -25,7 +25,7 @@ import numpy as np
 from dkpmv.data.boxes import boxes_from_projection
 from dkpmv.data.sensors import get_sensor
 from dkpmv.data.synthetic.cameras import look_at as camera_look_at
-from dkpmv.geometry.camera import project_world_points
+from dkpmv.geometry.camera import project_points, project_world_points
 from dkpmv.geometry.transforms import invert_transform, make_transform, rotation_from_axis_angle
 
 
@@ -274,3 +274,26 @@ def write_tiny_checkpoint(path: Path, object_name: str = "gear", num_keypoints: 
     path.parent.mkdir(parents=True, exist_ok=True)
     torch.save({**model_checkpoint_entries(model, obj.name, {"enlarge": 1.5}), "step": 0}, path)
     return path
+
+
+def sat_views(obj, scene, model_points, noise_px, rng, sat=True):
+    """SAT-labelled keypoints of a simulated pile (matching tests). Per view: (G, N, 2) keypoints of every instance labelled with the view's own SAT
+    element, (G, N) visibility, (G,) gt ids (shuffled order), and the number of
+    instances whose views chose different elements."""
+    kps, vis, ids = [], [], []
+    chosen = []
+    for v in range(scene.num_views):
+        T = scene.T_cam_world[v] @ scene.T_world_obj  # (G, 4, 4)
+        Tc = obj.canonical_pose(T).T_canon if sat else T
+        chosen.append(np.linalg.inv(T) @ Tc)
+        x = np.einsum("gij,nj->gni", Tc[:, :3, :3], model_points) + Tc[:, None, :3, 3]
+        uv, _ = project_points(scene.K[v], x.reshape(-1, 3))
+        noise = rng.normal(scale=noise_px, size=(len(T), len(model_points), 2))
+        uv = uv.reshape(len(T), -1, 2) + noise
+        order = rng.permutation(len(T))
+        kps.append(uv[order])
+        vis.append(np.ones(uv.shape[:2], bool)[order])
+        ids.append(scene.instance_ids[order])
+    S = np.stack(chosen, axis=1)  # (G, V, 4, 4)
+    differ = int(np.sum([not np.allclose(s, s[0], atol=1e-6) for s in S]))
+    return kps, vis, ids, differ

@@ -61,6 +61,21 @@ class MatchingConfig:
             wrong seeds and fragments are fixed (``repair.repair_tracks``).
         relabel_rounds: (symmetric objects, with ``repair``) rounds of re-choosing each
             member's relabelling against its track's other members (2D reprojection).
+        orientation_gate_deg: with per-detection orientations (single-view PnP,
+            :mod:`~dkpmv.matching.orientation`; the pipeline computes them for symmetric
+            objects only), a detection may join a track, or seed one with another
+            detection, under relabelling m only if its orientation composed with element m
+            is within this angle (degrees) of the track's; None = no orientation cue (the
+            keypoint distances alone choose among the group). 30° with
+            ``orientation_nearest``: measured best of 12-60° on degraded-oracle and
+            network keypoints (docs/benchmarks.md, "Orientation cue").
+        orientation_threshold_px: the single-view PnP RANSAC threshold, px.
+        orientation_min_inliers: a detection whose PnP explains less than this fraction of
+            its visible keypoints has no orientation (it agrees with every element).
+        orientation_nearest: the relabelling is the element nearest in orientation (within
+            the gate); False = any element within the gate, the keypoint distances choose.
+        orientation_veto: a candidate with no element within the gate may not join; False
+            = it is scored under every relabelling, as without the cue.
     """
 
     sampson_threshold_px: float = 6.0
@@ -80,8 +95,19 @@ class MatchingConfig:
     candidate_elements: int = 4
     repair: bool = True
     relabel_rounds: int = 2
+    orientation_gate_deg: float | None = 30.0
+    orientation_threshold_px: float = 8.0
+    orientation_min_inliers: float = 0.0
+    orientation_nearest: bool = True
+    orientation_veto: bool = True
 
     def __post_init__(self) -> None:
+        if self.orientation_gate_deg is not None and not 0 < self.orientation_gate_deg <= 180:
+            raise ValueError("MatchingConfig.orientation_gate_deg: expected None or an angle "
+                             f"in (0, 180] degrees, got {self.orientation_gate_deg}")
+        if not self.orientation_threshold_px > 0:
+            raise ValueError("MatchingConfig.orientation_threshold_px: expected > 0 px, got "
+                             f"{self.orientation_threshold_px}")
         if self.candidate_elements < 1:
             raise ValueError("MatchingConfig.candidate_elements: expected >= 1, got "
                              f"{self.candidate_elements}")

@@ -68,6 +68,7 @@ from dkpmv.matching.costs import (
     reprojection_costs,
     retriangulated_errors,
 )
+from dkpmv.matching.orientation import OrientationCue
 from dkpmv.matching.relabel import check_relabelings, relabel
 from dkpmv.matching.repair import repair_tracks
 from dkpmv.matching.tracks import track_normals, track_rows, triangulate_full, triangulate_members
@@ -112,6 +113,8 @@ def match_instances(
     T_cam_world: np.ndarray,
     config: MatchingConfig | None = None,
     relabelings: np.ndarray | None = None,
+    orientations: Sequence[np.ndarray] | None = None,
+    element_rotations: np.ndarray | None = None,
 ) -> MatchResult:
     """Group per-view instances of one object type into multi-view tracks.
 
@@ -127,6 +130,13 @@ def match_instances(
             then the minimum over the M relabellings of the second instance's keypoints,
             and each track member records the relabelling that maps it onto the labelling
             of the track's first seed view (``Track.relabeling``). None = one labelling.
+        orientations: optional, per view (I_v, 3, 3) world-frame orientation of each
+            detection under its own labelling (:func:`~dkpmv.matching.orientation.
+            detection_orientations`; NaN = unknown). With ``config.orientation_gate_deg``,
+            a seed pair or a join is only scored under the relabellings whose orientation
+            agrees with the track's (:class:`~dkpmv.matching.orientation.OrientationCue`).
+        element_rotations: (M, 3, 3) rotation parts of the group behind ``relabelings``
+            (row m = relabelling m); required with ``orientations`` and ``relabelings``.
 
     Returns:
         :class:`MatchResult`. Deterministic; invariant to the order of instances in a view
@@ -138,6 +148,7 @@ def match_instances(
     N_all = next((kp.shape[1] for kp in kps_all if kp.shape[0]), 0)
     perm = check_relabelings(relabelings, N_all) if N_all else np.zeros((1, 0), np.int64)
     S = _Views.build(kps_all, viss_all, K, T_cw, perm, cfg.max_keypoints)
+    S.cue = _orientation_cue(orientations, element_rotations, perm.shape[0], kps_all, cfg)
     assignment = [np.full(len(kp), -1, dtype=np.int64) for kp in kps_all]
     tracks: list[Track] = []
     active = [v for v in range(S.V) if len(kps_all[v]) > 0]
@@ -191,7 +202,7 @@ def match_instances(
             if free_w.size == 0:
                 continue
             if plain:
-                C, elem_w = _plain_costs(S, points, w, free_w, cfg)
+                C, elem_w = _plain_costs(S, points, [tracks[t] for t in new], w, free_w, cfg)
             else:
                 C, elem_w = _retriangulated_costs(S, tracks, new, (u, v), w, free_w, join_thr,
                                                   cfg)
@@ -207,7 +218,7 @@ def match_instances(
                 points = S.triangulate([tracks[t] for t in new])
     if cfg.repair and not plain and tracks:
         tracks = repair_tracks(tracks, assignment, S.M, S.kpR, S.visR, S.normals, K, T_cw, S.N,
-                               join_thr, cfg)
+                               join_thr, cfg, cue=S.cue)
     if tracks:  # final points from every member of every track, one batched DLT
         pts = triangulate_full(tracks, kps_all, viss_all, perm, K, T_cw)
         for k, track in enumerate(tracks):
@@ -234,6 +245,7 @@ class _Views:
     radii: list[np.ndarray]
     _Q: list[np.ndarray] = field(default_factory=list)
     _have: list[np.ndarray] = field(default_factory=list)
+    cue: OrientationCue | None = None
 
     @classmethod
     def build(cls, kps, viss, K, T_cw, perm, max_keypoints) -> _Views:
@@ -283,17 +295,21 @@ def _seed_distances(S: _Views, u, v, free_u, free_v, cfg) -> tuple[np.ndarray, n
         S.kpR[u][free_u * S.M], S.visR[u][free_u * S.M],  # element 0: u's own labelling
         S.kpR[v][rows_v], S.visR[v][rows_v], F_vu, cfg.min_common_keypoints, cfg.reduction,
     ).reshape(free_u.size, free_v.size, S.M)
+    if S.cue is not None:  # u's own labelling is the reference
+        DM[~S.cue.agree(S.cue.of(u, free_u), v, free_v)] = np.inf
     elem = np.argmin(DM, axis=2)
     return np.take_along_axis(DM, elem[..., None], axis=2)[..., 0], elem
 
 
-def _plain_costs(S: _Views, points, w, free_w, cfg) -> tuple[np.ndarray, np.ndarray]:
+def _plain_costs(S: _Views, points, tracks, w, free_w, cfg) -> tuple[np.ndarray, np.ndarray]:
     """(T, F) reprojection cost of the tracks' current points (T, N, 3) in view w's free
     instances (best relabelling), and (T, F) that relabelling."""
     rows_w = S.rows(free_w).reshape(-1)
     CM = reprojection_costs(points, S.kpR[w][rows_w], S.visR[w][rows_w], S.K[w], S.T_cw[w],
                             cfg.min_common_keypoints, cfg.reduction
                             ).reshape(len(points), free_w.size, S.M)
+    if S.cue is not None:
+        CM[~S.cue.agree(S.cue.tracks(tracks), w, free_w)] = np.inf
     elem_w = np.argmin(CM, axis=2)
     return np.take_along_axis(CM, elem_w[..., None], axis=2)[..., 0], elem_w
 
@@ -312,6 +328,9 @@ def _retriangulated_costs(S: _Views, tracks, new, seed_views, w, free_w, join_th
     # points by plain reprojection (a poorly known depth shifts the pattern, it does not
     # change which element fits it).
     rows_all = S.rows(free_w[f_idx])  # (P, M)
+    agree = None
+    if S.cue is not None:
+        agree = S.cue.agree(S.cue.tracks([tracks[t] for t in new]), w, free_w)[t_idx, f_idx]
     if S.M > cfg.candidate_elements:
         X = solve3x3(Q[..., :3, :3], -Q[..., :3, 3])  # (T, N, 3) current points
         X[n_seen < 2] = np.nan
@@ -319,6 +338,8 @@ def _retriangulated_costs(S: _Views, tracks, new, seed_views, w, free_w, join_th
         plain_cost = paired_reprojection(
             X[t_idx][:, few], S.kpR[w][rows_all][..., few, :],
             S.visR[w][rows_all][..., few], S.K[w], S.T_cw[w], cfg)
+        if agree is not None:
+            plain_cost[~agree] = np.inf
         top = np.argsort(plain_cost, axis=1, kind="stable")[:, :cfg.candidate_elements]
         rows_p = np.take_along_axis(rows_all, top, axis=1)
     else:
@@ -327,6 +348,8 @@ def _retriangulated_costs(S: _Views, tracks, new, seed_views, w, free_w, join_th
         Q[t_idx, None], n_seen[t_idx, None], S.kpR[w][rows_p], S.visR[w][rows_p],
         S.normals(w, rows_p), S.K[w], S.T_cw[w])
     CP = reduce_errors(err, ok, cfg.reduction, cfg.min_common_keypoints)  # (P, k)
+    if agree is not None:
+        CP[~np.take_along_axis(agree, rows_p % S.M, axis=1)] = np.inf
     C = np.full((len(new), free_w.size), np.inf)
     elem_w = np.zeros((len(new), free_w.size), dtype=np.int64)
     if len(t_idx):
@@ -336,13 +359,34 @@ def _retriangulated_costs(S: _Views, tracks, new, seed_views, w, free_w, join_th
     return C, elem_w
 
 
+def _orientation_cue(orientations, element_rotations, M: int, kps, cfg: MatchingConfig
+                     ) -> OrientationCue | None:
+    """The orientation cue of one call (None: no orientations or no gate)."""
+    if orientations is None or cfg.orientation_gate_deg is None:
+        return None
+    if len(orientations) != len(kps):
+        raise ValueError(f"orientations: expected {len(kps)} views, got {len(orientations)}")
+    for v, (R, kp) in enumerate(zip(orientations, kps)):
+        if np.shape(R) != (len(kp), 3, 3):
+            raise ValueError(f"orientations[{v}]: expected shape ({len(kp)}, 3, 3), got "
+                             f"{np.shape(R)}")
+    G = np.eye(3)[None] if element_rotations is None else np.asarray(element_rotations)
+    if G.shape != (M, 3, 3):
+        raise ValueError(f"element_rotations: expected shape ({M}, 3, 3) (one per "
+                         f"relabelling), got {G.shape}")
+    return OrientationCue(orientations, G, cfg.orientation_gate_deg, cfg.orientation_nearest,
+                          cfg.orientation_veto)
+
+
 class MultiViewMatcher:
     """Callable wrapper holding a :class:`MatchingConfig` (what the pipeline instantiates)."""
 
     def __init__(self, config: MatchingConfig | None = None) -> None:
         self.config = config or MatchingConfig()
 
-    def __call__(self, keypoints, visible, K, T_cam_world, relabelings=None) -> MatchResult:
-        return match_instances(keypoints, visible, K, T_cam_world, self.config, relabelings)
+    def __call__(self, keypoints, visible, K, T_cam_world, relabelings=None,
+                 orientations=None, element_rotations=None) -> MatchResult:
+        return match_instances(keypoints, visible, K, T_cam_world, self.config, relabelings,
+                               orientations, element_rotations)
 
     match = __call__

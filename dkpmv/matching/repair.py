@@ -20,7 +20,7 @@ from dkpmv.matching.tracks import track_normals, track_rows
 __all__ = ["relabel_members", "repair_tracks"]
 
 
-def relabel_members(tracks, M, kpR, visR, normals, K, T_cw, N, cfg) -> None:
+def relabel_members(tracks, M, kpR, visR, normals, K, T_cw, N, cfg, cue=None) -> None:
     """Re-choose every member's relabelling against the rest of its track (in place): the
     element whose keypoints best fit, by 2D reprojection error, the points triangulated
     from the track's other members. Seeds and joins chose it with one or two views and a
@@ -40,6 +40,10 @@ def relabel_members(tracks, M, kpR, visR, normals, K, T_cw, N, cfg) -> None:
         cand = inst[:, None] * M + np.arange(M)  # (P, M) every relabelling of the member
         cost = paired_reprojection(X, kpR[w][cand], visR[w][cand], K[w], T_cw[w], cfg,
                                     msac_px=cfg.reprojection_threshold_px)
+        if cue is not None:  # each member against its track's other members' orientation
+            R_ref = cue.tracks([tracks[int(k)] for k in a], skip=w)
+            agree = np.einsum("ppm->pm", cue.agree(R_ref, w, inst)) if len(a) else None
+            cost = np.where(agree | (np.arange(M) == (own % M)[:, None]), cost, np.inf)
         best = np.argmin(cost, axis=1)
         rows_ = np.arange(len(a))
         current = cost[rows_, own % M]
@@ -51,8 +55,8 @@ def relabel_members(tracks, M, kpR, visR, normals, K, T_cw, N, cfg) -> None:
             tracks[int(k)].relabeling[w] = int(e)
 
 
-def repair_tracks(tracks, assignment, M, kpR, visR, normals, K, T_cw, N, join_thr, cfg
-                   ) -> list[Track]:
+def repair_tracks(tracks, assignment, M, kpR, visR, normals, K, T_cw, N, join_thr, cfg,
+                  cue=None) -> list[Track]:
     """Fix what the greedy, seed-pair-first construction gets wrong (in place on
     ``assignment``; returns the new track list):
 
@@ -68,12 +72,15 @@ def repair_tracks(tracks, assignment, M, kpR, visR, normals, K, T_cw, N, join_th
 
     Before 1, with symmetries, every member's relabelling in a track of 4+ members is
     re-chosen against the rest of its track (``relabel_rounds`` times, :func:`relabel_members`).
+    With an orientation ``cue`` (:class:`~dkpmv.matching.orientation.OrientationCue`) the
+    relabellings re-chosen and the joins offered in 2 are those that agree with the track's
+    orientation.
     """
     big = [t for t in tracks if len(t.members) >= 3]
     wide = [t for t in tracks if len(t.members) >= 4]  # 3+ views left out of one member
     if wide and M > 1:
         for _ in range(cfg.relabel_rounds):
-            relabel_members(wide, M, kpR, visR, normals, K, T_cw, N, cfg)
+            relabel_members(wide, M, kpR, visR, normals, K, T_cw, N, cfg, cue)
     if big:
         member_rows = [track_rows(t, M) for t in big]
         Q, n = track_normals(member_rows, normals, visR, N)
@@ -108,6 +115,8 @@ def repair_tracks(tracks, assignment, M, kpR, visR, normals, K, T_cw, N, join_th
                                          kpR[w][rows_w][None], visR[w][rows_w][None],
                                          normals(w, rows_w)[None], K[w], T_cw[w])
         CM = reduce_errors(err, ok, cfg.reduction, cfg.min_common_keypoints)  # (T, F, M)
+        if cue is not None:
+            CM[~cue.agree(cue.tracks([tracks[k] for k in open_t]), w, free_w)] = np.inf
         elem = np.argmin(CM, axis=2)
         C = np.take_along_axis(CM, elem[..., None], axis=2)[..., 0]
         for a, c in assign_pairs(C, join_thr, cfg.assignment):

@@ -1,0 +1,163 @@
+"""A symmetry-aware orientation cue for matching: each detection's single-view orientation.
+
+A SAT network labels view v's keypoints with the projections of ``T_world_obj · S_v · p``
+(DESIGN.md §7), so a single-view PnP of one detection recovers ``W_v = T_world_obj · S_v``
+up to the view's noise: a poorly known depth, but an orientation good to a few degrees.
+Two detections u, v of one object then agree up to the group: the relabelling m that maps
+v's labels onto u's (``S_m = S_v⁻¹ S_u``, the rows of
+:func:`dkpmv.matching.keypoint_relabelings`) has ``R_m ≈ R_v⁻¹ R_u``. Comparing rotations
+is label-free and cheap, and it rules out almost every element of a large group before any
+keypoint distance is computed (with 28 elements, a neighbour in the pile lands within 20°
+of one of them with probability ~3 %), which the minimum of keypoint distances over the
+group does not.
+
+:func:`detection_orientations` runs OpenCV's PnP RANSAC per detection (OpenCV is a core
+dependency; imported on first use); :func:`orientation_agreement` is the batched test the
+matcher applies. Rotations are world-frame ``R_world_obj`` (3, 3); NaN = unknown (too few
+visible keypoints, PnP failed), which every test treats as agreement.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from dkpmv.geometry.transforms import rotation_from_axis_angle
+
+__all__ = ["OrientationCue", "detection_orientations", "orientation_agreement",
+           "reference_orientation"]
+
+
+def detection_orientations(
+    keypoints: np.ndarray, visible: np.ndarray, K: np.ndarray, T_cam_world: np.ndarray,
+    model_points: np.ndarray, threshold_px: float = 8.0, iterations: int = 100,
+    min_points: int = 6, min_inlier_fraction: float = 0.0,
+) -> np.ndarray:
+    """World-frame orientation of each detection of one view from its own keypoints.
+
+    Args:
+        keypoints: (I, N, 2) pixels; visible: (I, N) bool.
+        K: (3, 3) the view's intrinsics; T_cam_world: (4, 4) world -> camera, mm.
+        model_points: (N, 3) object-frame keypoints, mm.
+        threshold_px: PnP RANSAC inlier threshold, px.
+        iterations: RANSAC iterations per detection.
+        min_points: fewer visible keypoints leave the orientation unknown.
+        min_inlier_fraction: a PnP with fewer inliers (fraction of the visible keypoints)
+            leaves it unknown too: keypoints that grossly wrong give no reliable orientation.
+
+    Returns:
+        (I, 3, 3) ``R_world_obj`` under each detection's own labelling; NaN where unknown.
+    """
+    import cv2
+
+    kp = np.asarray(keypoints, dtype=np.float64)
+    vis = np.asarray(visible, dtype=bool) & np.all(np.isfinite(kp), axis=-1)
+    P = np.asarray(model_points, dtype=np.float64)
+    out = np.full((len(kp), 3, 3), np.nan)
+    R_world_cam = np.asarray(T_cam_world, dtype=np.float64)[:3, :3].T
+    Kf = np.asarray(K, dtype=np.float64)
+    for i in range(len(kp)):  # one OpenCV call per detection: no batched PnP RANSAC exists
+        m = vis[i]
+        if m.sum() < min_points:
+            continue
+        obj_pts, img_pts = P[m], kp[i, m]
+        ok, rvec, tvec, inliers = cv2.solvePnPRansac(
+            obj_pts, img_pts, Kf, None, iterationsCount=iterations,
+            reprojectionError=float(threshold_px), confidence=0.999, flags=cv2.SOLVEPNP_AP3P)
+        if (not ok or inliers is None or len(inliers) < min_points
+                or len(inliers) < min_inlier_fraction * m.sum()):
+            continue
+        inl = inliers.reshape(-1)
+        # RANSAC's own polish is EPnP on the inliers; Levenberg-Marquardt on them is the
+        # maximum-likelihood orientation (halves the median error on noisy keypoints).
+        rvec, tvec = cv2.solvePnPRefineLM(obj_pts[inl], img_pts[inl], Kf, None, rvec, tvec)
+        out[i] = R_world_cam @ rotation_from_axis_angle(rvec.reshape(3))
+    return out
+
+
+def orientation_agreement(
+    R_ref: np.ndarray, R_cand: np.ndarray, element_rotations: np.ndarray, gate_deg: float,
+    nearest: bool = False, veto: bool = True,
+) -> np.ndarray:
+    """(A, B, M) bool: candidate b relabelled by element m agrees with reference a.
+
+    ``R_cand[b] · G_m`` is compared with ``R_ref[a]``: the angle of the relative rotation
+    must be at most ``gate_deg``. Unknown (NaN) orientations agree with everything.
+
+    Args:
+        R_ref: (A, 3, 3) reference orientations (a track's labelling).
+        R_cand: (B, 3, 3) candidate detections' orientations (their own labelling).
+        element_rotations: (M, 3, 3) rotation parts of the group (row m = relabelling m).
+        gate_deg: largest angle, degrees.
+        nearest: only the element nearest to the reference may agree (the orientation, not
+            the keypoint distances, then picks the relabelling).
+        veto: a pair with no element within the gate disagrees; False = such a pair is
+            left to the keypoint distances alone (every element agrees), so a detection
+            whose single-view orientation is grossly wrong can still join.
+    """
+    tr = np.einsum("bik,mkj,aij->abm", R_cand, element_rotations, R_ref)
+    cos_gate = np.cos(np.radians(gate_deg))
+    with np.errstate(invalid="ignore"):
+        ok = (tr - 1.0) / 2.0 >= cos_gate
+        if nearest:
+            ok &= tr >= np.max(tr, axis=-1, keepdims=True)
+    ok |= ~np.isfinite(tr)
+    if not veto:
+        ok |= ~np.any(ok, axis=-1, keepdims=True)
+    return ok
+
+
+def reference_orientation(members: dict[int, int], relabeling: dict[int, int],
+                          orientations, element_rotations: np.ndarray,
+                          order: list[int] | None = None, skip: int | None = None
+                          ) -> np.ndarray:
+    """(3, 3) a track's orientation in its own labelling: ``R_w · G_m`` of the first member
+    (in ``order``, else insertion order; view ``skip`` left out) whose orientation is known;
+    NaN when none is."""
+    views = list(order or []) + [w for w in members if w not in (order or [])]
+    for w in views:
+        if w == skip or w not in members:
+            continue
+        R = orientations[w][members[w]]
+        if np.all(np.isfinite(R)):
+            return R @ element_rotations[relabeling.get(w, 0)]
+    return np.full((3, 3), np.nan)
+
+
+class OrientationCue:
+    """What the matcher asks of the orientations: does candidate (view w, instances) under
+    each relabelling agree with a reference, and what is a track's reference.
+
+    Args:
+        orientations: per view, (I_v, 3, 3) ``R_world_obj`` of its detections (NaN unknown).
+        element_rotations: (M, 3, 3) rotation parts of the group, row m = relabelling m
+            (the identity alone without symmetries).
+        gate_deg: the agreement angle, degrees.
+        nearest, veto: see :func:`orientation_agreement`.
+    """
+
+    def __init__(self, orientations, element_rotations: np.ndarray, gate_deg: float,
+                 nearest: bool = False, veto: bool = True) -> None:
+        self.orientations = [np.asarray(R, dtype=np.float64).reshape(-1, 3, 3)
+                             for R in orientations]
+        self.G = np.asarray(element_rotations, dtype=np.float64).reshape(-1, 3, 3)
+        self.gate_deg = float(gate_deg)
+        self.nearest = bool(nearest)
+        self.veto = bool(veto)
+
+    def agree(self, R_ref: np.ndarray, w: int, instances: np.ndarray) -> np.ndarray:
+        """(A, B, M) bool for references (A, 3, 3) and view w's ``instances`` (B,)."""
+        return orientation_agreement(R_ref, self.orientations[w][instances], self.G,
+                                     self.gate_deg, self.nearest, self.veto)
+
+    def of(self, w: int, instances: np.ndarray) -> np.ndarray:
+        """(B, 3, 3) the orientations of view w's ``instances`` in their own labelling."""
+        return self.orientations[w][instances]
+
+    def track(self, track, skip: int | None = None) -> np.ndarray:
+        """(3, 3) the track's reference orientation (seed views first; view ``skip`` out)."""
+        return reference_orientation(track.members, track.relabeling, self.orientations,
+                                     self.G, order=list(track.seed_views), skip=skip)
+
+    def tracks(self, tracks, skip: int | None = None) -> np.ndarray:
+        """(T, 3, 3) :meth:`track` of each track."""
+        return np.stack([self.track(t, skip) for t in tracks]).reshape(-1, 3, 3)
