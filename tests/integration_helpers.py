@@ -277,9 +277,11 @@ def write_tiny_checkpoint(path: Path, object_name: str = "gear", num_keypoints: 
 
 
 def sat_views(obj, scene, model_points, noise_px, rng, sat=True):
-    """SAT-labelled keypoints of a simulated pile (matching tests). Per view: (G, N, 2) keypoints of every instance labelled with the view's own SAT
-    element, (G, N) visibility, (G,) gt ids (shuffled order), and the number of
-    instances whose views chose different elements."""
+    """SAT-labelled keypoints of a simulated pile (matching tests).
+
+    Per view: (G, N, 2) keypoints of every instance labelled with the view's own SAT
+    element, (G, N) visibility, (G,) gt ids (shuffled order); and the number of instances
+    whose views chose different elements."""
     kps, vis, ids = [], [], []
     chosen = []
     for v in range(scene.num_views):
