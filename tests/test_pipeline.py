@@ -409,3 +409,37 @@ def test_min_score_drops_poorly_supported_estimates(gear):
     assert len(_estimator(gear, oracle, min_score=0.0).solve(obs, _ShiftedSolver()).objects) == 3
     with pytest.raises(ValueError, match="min_score"):
         PipelineConfig(min_score=1.5)
+
+
+class _RecordingMatcher(MultiViewMatcher):
+    """The pipeline's matcher, recording the extra arguments it is called with."""
+
+    def match(self, keypoints, visible, K, T_cam_world, **kwargs):
+        self.kwargs = kwargs
+        return super().match(keypoints, visible, K, T_cam_world, **kwargs)
+
+
+@pytest.mark.parametrize("with_group", [True, False])
+def test_orientation_cue_only_for_a_symmetry_group(gear, with_group):
+    """The pipeline computes each detection's single-view orientation for the matcher's
+    orientation cue only when it has a symmetry group (SAT keypoints of a symmetric part):
+    without one the cue would only veto joins."""
+    scene = make_scene(4, 3, np.random.default_rng(7))
+    oracle = SatOracle(gear, gear.keypoints(64), gear.mesh.vertices, {1: scene},
+                       noise_px=0.5, seed=7)
+    matcher = _RecordingMatcher()
+    est = MultiViewPoseEstimator(
+        GtDetector(GtDetectorConfig(source="projection")), oracle, matcher,
+        oracle.model_points, make_solver("dkpmv"), class_id=gear.obj_id - 1,
+        symmetries=gear.symmetry_transforms() if with_group else None)
+    obs = est.observe(scene.images(), scene.K, scene.T_cam_world, _context(scene, gear))
+    if not with_group:
+        assert "orientations" not in matcher.kwargs
+        return
+    R = matcher.kwargs["orientations"]
+    assert [r.shape for r in R] == [(len(d), 3, 3) for d in obs.detections]
+    assert matcher.kwargs["element_rotations"].shape == (len(gear.symmetry_transforms()), 3, 3)
+    gt_ids = [np.array([d.gt_instance_id for d in dets]) for dets in obs.detections]
+    m = matching_precision_recall(obs.matches, gt_ids)
+    assert m.precision == 1.0 and m.recall == 1.0
+    assert est.solve(obs).poses.shape == (4, 4, 4)

@@ -124,12 +124,20 @@ class LossConfig:
         code_weight: weight of the summed per-level code BCE (keypoints with GT ROI = 1).
         level_weights: optional per-level weights (length L, MSB first); default all 1.
         mask_weight: weight of the visible+full mask BCE (only when the model has masks).
+        symmetry: for a symmetric object, ``"sat"`` trains on the (SAT) labels as given;
+            ``"min"`` on each crop's best relabelling under the group, the minimum of the
+            loss over the group (:func:`dkpmv.models.losses.best_relabeling`).
     """
 
     roi_weight: float = 1.0
     code_weight: float = 1.0
     level_weights: list[float] | None = None
     mask_weight: float = 1.0
+    symmetry: str = "sat"
+
+    def __post_init__(self) -> None:
+        if self.symmetry not in ("sat", "min"):
+            raise ValueError(f"loss.symmetry: expected 'sat' or 'min', got {self.symmetry!r}")
 
 
 def register_model_schema() -> None:

@@ -110,6 +110,14 @@ class KeypointTrainer(Trainer):
                 f"held out, data.val_fraction={data.val_fraction}; instances below "
                 f"data.min_visibility={data.min_visibility} are skipped); render more scenes")
         self.symmetries = obj.symmetry_transforms(n_continuous=data.n_continuous)
+        self.relabelings = None
+        if self.loss_config.symmetry == "min" and obj.symmetric:
+            from dkpmv.matching import keypoint_relabelings
+
+            perm = keypoint_relabelings(self.keypoints_3d, self.symmetries)
+            if perm is not None:  # a keypoint without an exact partner keeps its own labels
+                perm = np.where(perm >= 0, perm, np.arange(perm.shape[1])[None])
+                self.relabelings = torch.as_tensor(perm, dtype=torch.long)
         self.val_loader = torch.utils.data.DataLoader(
             self.val_set, batch_size=tcfg.val_batch_size or tcfg.batch_size, shuffle=False,
             num_workers=tcfg.num_workers, generator=torch.Generator().manual_seed(tcfg.seed))
@@ -135,7 +143,8 @@ class KeypointTrainer(Trainer):
 
         with self.autocast():
             out = self.net(batch["image"], batch["codes"])
-            return keypoint_loss(out, batch, self.loss_config)
+            perm = None if self.relabelings is None else self.relabelings.to(out.roi_logits.device)
+            return keypoint_loss(out, batch, self.loss_config, perm)
 
     def evaluate(self, at_step: int) -> KeypointMetrics:
         tcfg = self.tcfg

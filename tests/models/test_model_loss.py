@@ -88,3 +88,42 @@ def test_bad_batch_shapes_raise():
         keypoint_loss(out, {"roi": torch.zeros(2, 4), "codes": torch.zeros(2, 4, 2, 4)})
     with pytest.raises(ValueError, match="roi"):
         keypoint_loss(out, {"codes": torch.zeros(2, 4, 2, 3)})
+
+
+def _random_batch(b=3, n=6, levels=3, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    roi_logits = torch.randn(b, n, generator=g)
+    bit_logits = torch.randn(b, n, 2, levels, generator=g, requires_grad=True)
+    roi = (torch.rand(b, n, generator=g) > 0.3).float()
+    codes = (torch.rand(b, n, 2, levels, generator=g) > 0.5).float()
+    return _output(roi_logits, bit_logits), {"roi": roi, "codes": codes}
+
+
+def test_min_over_group_loss_takes_each_crops_best_relabelling():
+    """``relabelings``: each crop is scored against its best relabelled targets, so targets
+    relabelled by any group element give the loss of the matching (identity) targets, and
+    an identity-only group is the plain loss."""
+    out, batch = _random_batch()
+    n = batch["roi"].shape[1]
+    cyc = torch.stack([torch.roll(torch.arange(n), k) for k in range(3)])  # a cyclic group
+    plain = keypoint_loss(out, batch).total
+    assert keypoint_loss(out, batch, relabelings=torch.arange(n)[None]).total == plain
+    # Crop 1's targets permuted by the inverse of element 2: relabelling them by element 2
+    # (keypoint j takes keypoint cyc[2, j]'s targets) recovers the originals.
+    inv = torch.argsort(cyc[2])
+    moved = {"roi": batch["roi"].clone(), "codes": batch["codes"].clone()}
+    moved["roi"][1] = batch["roi"][1][inv]
+    moved["codes"][1] = batch["codes"][1][inv]
+    assert keypoint_loss(out, moved).total > keypoint_loss(out, moved, relabelings=cyc).total
+    best = keypoint_loss(out, moved, relabelings=cyc).total
+    assert best <= plain + 1e-6  # crop 1 can take its original targets back
+    best.backward()
+    assert out.bit_logits.grad is not None and out.bit_logits.grad.abs().sum() > 0
+
+
+def test_min_over_group_loss_checks_its_arguments():
+    out, batch = _random_batch()
+    with pytest.raises(ValueError, match="relabelings"):
+        keypoint_loss(out, batch, relabelings=torch.arange(5)[None])
+    with pytest.raises(ValueError, match="loss.symmetry"):
+        LossConfig(symmetry="both")
