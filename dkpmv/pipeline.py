@@ -384,8 +384,7 @@ class MultiViewPoseEstimator:
         if self.relabelings is None or getattr(mcfg, "orientation_gate_deg", None) is None:
             return {}
         R = [detection_orientations(vk.keypoints, vk.visible, K[v], T_cam_world[v],
-                                    self.model_points, mcfg.orientation_threshold_px,
-                                    min_inlier_fraction=mcfg.orientation_min_inliers)
+                                    self.model_points, mcfg.orientation_threshold_px)
              for v, vk in enumerate(per_view)]
         return {"orientations": R, "element_rotations": self.symmetries[:, :3, :3]}
 

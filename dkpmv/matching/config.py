@@ -70,8 +70,6 @@ class MatchingConfig:
             ``orientation_nearest``: measured best of 12-60° on degraded-oracle and
             network keypoints (docs/benchmarks.md, "Orientation cue").
         orientation_threshold_px: the single-view PnP RANSAC threshold, px.
-        orientation_min_inliers: a detection whose PnP explains less than this fraction of
-            its visible keypoints has no orientation (it agrees with every element).
         orientation_nearest: the relabelling is the element nearest in orientation (within
             the gate); False = any element within the gate, the keypoint distances choose.
         orientation_veto: a candidate with no element within the gate may not join; False
@@ -97,7 +95,6 @@ class MatchingConfig:
     relabel_rounds: int = 2
     orientation_gate_deg: float | None = 30.0
     orientation_threshold_px: float = 8.0
-    orientation_min_inliers: float = 0.0
     orientation_nearest: bool = True
     orientation_veto: bool = True
 

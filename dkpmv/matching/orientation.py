@@ -30,7 +30,7 @@ __all__ = ["OrientationCue", "detection_orientations", "orientation_agreement",
 def detection_orientations(
     keypoints: np.ndarray, visible: np.ndarray, K: np.ndarray, T_cam_world: np.ndarray,
     model_points: np.ndarray, threshold_px: float = 8.0, iterations: int = 100,
-    min_points: int = 6, min_inlier_fraction: float = 0.0,
+    min_points: int = 6,
 ) -> np.ndarray:
     """World-frame orientation of each detection of one view from its own keypoints.
 
@@ -40,9 +40,7 @@ def detection_orientations(
         model_points: (N, 3) object-frame keypoints, mm.
         threshold_px: PnP RANSAC inlier threshold, px.
         iterations: RANSAC iterations per detection.
-        min_points: fewer visible keypoints leave the orientation unknown.
-        min_inlier_fraction: a PnP with fewer inliers (fraction of the visible keypoints)
-            leaves it unknown too: keypoints that grossly wrong give no reliable orientation.
+        min_points: fewer visible keypoints (or PnP inliers) leave the orientation unknown.
 
     Returns:
         (I, 3, 3) ``R_world_obj`` under each detection's own labelling; NaN where unknown.
@@ -63,8 +61,7 @@ def detection_orientations(
         ok, rvec, tvec, inliers = cv2.solvePnPRansac(
             obj_pts, img_pts, Kf, None, iterationsCount=iterations,
             reprojectionError=float(threshold_px), confidence=0.999, flags=cv2.SOLVEPNP_AP3P)
-        if (not ok or inliers is None or len(inliers) < min_points
-                or len(inliers) < min_inlier_fraction * m.sum()):
+        if not ok or inliers is None or len(inliers) < min_points:
             continue
         inl = inliers.reshape(-1)
         # RANSAC's own polish is EPnP on the inliers; Levenberg-Marquardt on them is the
