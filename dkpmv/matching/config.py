@@ -68,8 +68,18 @@ class MatchingConfig:
             is within this angle (degrees) of the track's; None = no orientation cue (the
             keypoint distances alone choose among the group). 30° with
             ``orientation_nearest``: measured best of 12-60° on degraded-oracle and
-            network keypoints (docs/benchmarks.md, "Orientation cue").
+            network keypoints (docs/benchmarks.md, "The orientation cue"); with
+            ``orientation_adaptive_factor`` it is the narrowest gate.
         orientation_threshold_px: the single-view PnP RANSAC threshold, px.
+        orientation_adaptive_factor: widen the gate with the orientation noise measured on
+            the first seed pair (the median angle, to the nearest element, between the
+            orientations of its mutual-nearest pairs by keypoint distance): gate =
+            max(orientation_gate_deg, factor x median). A network whose single-view
+            orientations are poor (the shipped Eye bolt's true pairs disagree by 41°
+            median, the Gear's by 13°, the degraded oracle's by ~10°) would otherwise lose
+            true matches to the veto. None = the fixed gate.
+        orientation_max_gate_deg: a scene whose adaptive gate would exceed this drops the
+            cue (its orientations are too noisy to tell elements apart).
         orientation_nearest: the relabelling is the element nearest in orientation (within
             the gate); False = any element within the gate, the keypoint distances choose.
         orientation_veto: a candidate with no element within the gate may not join; False
@@ -95,6 +105,8 @@ class MatchingConfig:
     relabel_rounds: int = 2
     orientation_gate_deg: float | None = 30.0
     orientation_threshold_px: float = 8.0
+    orientation_adaptive_factor: float | None = 2.5
+    orientation_max_gate_deg: float = 90.0
     orientation_nearest: bool = True
     orientation_veto: bool = True
 
@@ -179,6 +191,8 @@ class MatchResult:
             noise scale with ``adaptive_thresholds``).
         noise_px: the robust noise scale of the first seed pair, px (None when not
             estimated).
+        orientation_gate_deg: the orientation cue's gate, degrees (None without the cue).
+        orientation_used: whether the cue was applied (False: off, or dropped as too noisy).
     """
 
     tracks: list[Track]
@@ -186,6 +200,8 @@ class MatchResult:
     timings_ms: dict[str, float] = field(default_factory=dict)
     thresholds_px: tuple[float, float] | None = None
     noise_px: float | None = None
+    orientation_gate_deg: float | None = None
+    orientation_used: bool = False
 
     @property
     def unmatched(self) -> list[tuple[int, int]]:

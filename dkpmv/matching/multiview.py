@@ -164,13 +164,16 @@ def match_instances(
     plain = not cfg.candidate_triangulation
     seed_thr, join_thr = cfg.sampson_threshold_px, cfg.reprojection_threshold_px
     noise_px = None
+    cue_calibrated = False
+    cue_gate = None  # the gate of a cue dropped as too noisy (reported, not used)
 
     for _, u, v in pairs:
         free_u = np.flatnonzero(assignment[u] < 0)
         free_v = np.flatnonzero(assignment[v] < 0)
         if free_u.size == 0 or free_v.size == 0:
             continue
-        D, elem = _seed_distances(S, u, v, free_u, free_v, cfg)
+        DM = _seed_distances(S, u, v, free_u, free_v, cfg)  # (A, B, M)
+        D = DM.min(axis=2)
         if cfg.adaptive_thresholds and noise_px is None:
             noise_px = noise_scale(D, cfg.sampson_threshold_px * cfg.max_threshold_scale)
             if noise_px is not None:
@@ -178,6 +181,21 @@ def match_instances(
                                 cfg.min_threshold_scale, cfg.max_threshold_scale)
                 seed_thr = cfg.sampson_threshold_px * scale
                 join_thr = cfg.reprojection_threshold_px * scale
+        if S.cue is not None:
+            if cfg.orientation_adaptive_factor is not None and not cue_calibrated:
+                # the orientation noise of the pairs the keypoint distances alone match
+                kp = mutual_nearest_pairs(D, seed_thr)
+                usable = S.cue.calibrate(
+                    S.cue.pair_angles(u, free_u[kp[:, 0]], v, free_v[kp[:, 1]]),
+                    cfg.orientation_adaptive_factor, cfg.orientation_gate_deg,
+                    cfg.orientation_max_gate_deg)
+                cue_calibrated = True
+                if not usable:
+                    cue_gate, S.cue = S.cue.gate_deg, None
+        if S.cue is not None:  # u's own labelling is the reference
+            DM[~S.cue.agree(S.cue.of(u, free_u), v, free_v)] = np.inf
+        elem = np.argmin(DM, axis=2)
+        D = np.take_along_axis(DM, elem[..., None], axis=2)[..., 0]
         seeds = mutual_nearest_pairs(D, seed_thr)
         if seeds.size == 0:
             continue
@@ -225,7 +243,9 @@ def match_instances(
             track.points_3d = pts[k]
     timings = {"total": (time.perf_counter() - t0) * 1e3}
     return MatchResult(tracks, assignment, timings,
-                       thresholds_px=(float(seed_thr), float(join_thr)), noise_px=noise_px)
+                       thresholds_px=(float(seed_thr), float(join_thr)), noise_px=noise_px,
+                       orientation_gate_deg=cue_gate if S.cue is None else S.cue.gate_deg,
+                       orientation_used=S.cue is not None)
 
 
 @dataclass
@@ -286,19 +306,16 @@ class _Views:
                                    self.visR, self.K, self.T_cw, self.N)
 
 
-def _seed_distances(S: _Views, u, v, free_u, free_v, cfg) -> tuple[np.ndarray, np.ndarray]:
-    """(A, B) Sampson distances of view u's free instances (their own labelling) to view
-    v's (best relabelling), and (A, B) that relabelling."""
+def _seed_distances(S: _Views, u, v, free_u, free_v, cfg) -> np.ndarray:
+    """(A, B, M) Sampson distances of view u's free instances (their own labelling) to
+    view v's under each relabelling."""
     F_vu = fundamental_from_cameras(S.K[u], S.T_cw[u], S.K[v], S.T_cw[v])
     rows_v = S.rows(free_v).reshape(-1)
     DM = pair_sampson_distances(
         S.kpR[u][free_u * S.M], S.visR[u][free_u * S.M],  # element 0: u's own labelling
         S.kpR[v][rows_v], S.visR[v][rows_v], F_vu, cfg.min_common_keypoints, cfg.reduction,
     ).reshape(free_u.size, free_v.size, S.M)
-    if S.cue is not None:  # u's own labelling is the reference
-        DM[~S.cue.agree(S.cue.of(u, free_u), v, free_v)] = np.inf
-    elem = np.argmin(DM, axis=2)
-    return np.take_along_axis(DM, elem[..., None], axis=2)[..., 0], elem
+    return DM
 
 
 def _plain_costs(S: _Views, points, tracks, w, free_w, cfg) -> tuple[np.ndarray, np.ndarray]:

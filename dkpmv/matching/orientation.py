@@ -141,6 +141,28 @@ class OrientationCue:
         self.nearest = bool(nearest)
         self.veto = bool(veto)
 
+    def pair_angles(self, u: int, inst_u: np.ndarray, v: int, inst_v: np.ndarray
+                    ) -> np.ndarray:
+        """(P,) degrees between detection pairs' orientations, to the nearest element
+        (NaN where one is unknown): the orientation noise when the pairs are true."""
+        tr = np.einsum("pik,mkj,pij->pm", self.orientations[v][inst_v], self.G,
+                       self.orientations[u][inst_u])
+        with np.errstate(invalid="ignore"):
+            return np.degrees(np.arccos(np.clip((tr.max(axis=1) - 1.0) / 2.0, -1.0, 1.0)))
+
+    def calibrate(self, angles_deg: np.ndarray, factor: float, lo: float, hi: float,
+                  min_pairs: int = 3) -> bool:
+        """Gate = max(lo, factor x median of ``angles_deg``) (unchanged with fewer than
+        ``min_pairs`` finite angles). Returns False when that exceeds ``hi``: orientations
+        this noisy carry no usable cue (the caller drops it)."""
+        a = np.asarray(angles_deg, dtype=np.float64)
+        a = a[np.isfinite(a)]
+        if a.size < min_pairs:
+            return True
+        gate = factor * float(np.median(a))
+        self.gate_deg = max(float(lo), gate)
+        return gate <= hi
+
     def agree(self, R_ref: np.ndarray, w: int, instances: np.ndarray) -> np.ndarray:
         """(A, B, M) bool for references (A, 3, 3) and view w's ``instances`` (B,)."""
         return orientation_agreement(R_ref, self.orientations[w][instances], self.G,

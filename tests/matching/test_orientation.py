@@ -175,3 +175,31 @@ def test_cue_reference_of_a_track(gear):
 
     np.testing.assert_allclose(cue.track(T()), R0 @ G[3])
     assert np.isnan(cue.track(T(), skip=1)).all()
+
+
+def test_adaptive_gate_widens_with_orientation_noise_and_drops_a_useless_cue(gear):
+    """The gate follows the orientation noise of the first seed pair's matches
+    (``orientation_adaptive_factor``); orientations noisier than the widest gate drop the
+    cue, and the matching is then exactly the keypoint distances' own."""
+    G = gear.symmetry_transforms()
+    cue = OrientationCue([np.zeros((0, 3, 3))], G[:, :3, :3], 30.0)
+    assert cue.calibrate(np.array([4.0, 5.0, 6.0]), 2.5, 30.0, 90.0) and cue.gate_deg == 30.0
+    assert cue.calibrate(np.array([20.0, 22.0, 18.0, np.nan]), 2.5, 30.0, 90.0)
+    assert cue.gate_deg == pytest.approx(50.0)
+    assert not cue.calibrate(np.array([40.0, 45.0, 50.0]), 2.5, 30.0, 90.0)
+    assert cue.calibrate(np.array([80.0]), 2.5, 30.0, 90.0)  # too few pairs: unchanged
+
+    scene, P, kps, vis, ids = _degraded_sat_pile(gear, 0)
+    perm = keypoint_relabelings(P, G)
+    rng = np.random.default_rng(0)
+    noisy = [Rotation.random(len(k), random_state=rng).as_matrix() for k in kps]  # useless
+    res = match_instances(kps, vis, scene.K, scene.T_cam_world, MatchingConfig(), perm, noisy,
+                          G[:, :3, :3])
+    plain = match_instances(kps, vis, scene.K, scene.T_cam_world, MatchingConfig(), perm)
+    assert not res.orientation_used and res.orientation_gate_deg > 90.0
+    assert [t.members for t in res.tracks] == [t.members for t in plain.tracks]
+    good = [detection_orientations(kp, vs, scene.K[v], scene.T_cam_world[v], P)
+            for v, (kp, vs) in enumerate(zip(kps, vis))]
+    used = match_instances(kps, vis, scene.K, scene.T_cam_world, MatchingConfig(), perm, good,
+                           G[:, :3, :3])
+    assert used.orientation_used and 30.0 <= used.orientation_gate_deg <= 90.0
