@@ -80,6 +80,12 @@ class MatchingConfig:
             true matches to the veto. None = the fixed gate.
         orientation_max_gate_deg: a scene whose adaptive gate would exceed this drops the
             cue (its orientations are too noisy to tell elements apart).
+        orientation_reoffer_veto: in the repair's last pass (every unmatched detection
+            offered to the tracks lacking its view) the cue vetoes too; False (default): it
+            only picks the element where one agrees, else the keypoint distances choose, so
+            a detection the veto kept out of its track still joins it instead of staying
+            out (with the shipped networks at 8 views: Gear estimates per valid GT 1.31 ->
+            1.14, match R 89 -> 96 %; the degraded oracle's figures unchanged).
         orientation_nearest: the relabelling is the element nearest in orientation (within
             the gate); False = any element within the gate, the keypoint distances choose.
         orientation_veto: a candidate with no element within the gate may not join; False
@@ -107,6 +113,7 @@ class MatchingConfig:
     orientation_threshold_px: float = 8.0
     orientation_adaptive_factor: float | None = 2.5
     orientation_max_gate_deg: float = 90.0
+    orientation_reoffer_veto: bool = False
     orientation_nearest: bool = True
     orientation_veto: bool = True
 

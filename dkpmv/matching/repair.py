@@ -15,6 +15,7 @@ from dkpmv.matching.costs import (
     reduce_errors,
     retriangulated_errors,
 )
+from dkpmv.matching.orientation import orientation_agreement
 from dkpmv.matching.tracks import track_normals, track_rows
 
 __all__ = ["relabel_members", "repair_tracks"]
@@ -73,8 +74,10 @@ def repair_tracks(tracks, assignment, M, kpR, visR, normals, K, T_cw, N, join_th
     Before 1, with symmetries, every member's relabelling in a track of 4+ members is
     re-chosen against the rest of its track (``relabel_rounds`` times, :func:`relabel_members`).
     With an orientation ``cue`` (:class:`~dkpmv.matching.orientation.OrientationCue`) the
-    relabellings re-chosen and the joins offered in 2 are those that agree with the track's
-    orientation.
+    relabellings re-chosen are those that agree with the track's orientation; a join
+    offered in 2 takes the agreeing element where there is one and is scored under every
+    relabelling where there is none (``MatchingConfig.orientation_reoffer_veto`` false), so
+    a detection the cue kept out of its object's track still joins it.
     """
     big = [t for t in tracks if len(t.members) >= 3]
     wide = [t for t in tracks if len(t.members) >= 4]  # 3+ views left out of one member
@@ -115,8 +118,13 @@ def repair_tracks(tracks, assignment, M, kpR, visR, normals, K, T_cw, N, join_th
                                          kpR[w][rows_w][None], visR[w][rows_w][None],
                                          normals(w, rows_w)[None], K[w], T_cw[w])
         CM = reduce_errors(err, ok, cfg.reduction, cfg.min_common_keypoints)  # (T, F, M)
-        if cue is not None:
+        if cue is not None and cfg.orientation_reoffer_veto:
             CM[~cue.agree(cue.tracks([tracks[k] for k in open_t]), w, free_w)] = np.inf
+        elif cue is not None:  # the nearest element where one agrees, else any
+            agree = orientation_agreement(cue.tracks([tracks[k] for k in open_t]),
+                                          cue.of(w, free_w), cue.G, cue.gate_deg,
+                                          cue.nearest, veto=False)
+            CM[~agree] = np.inf
         elem = np.argmin(CM, axis=2)
         C = np.take_along_axis(CM, elem[..., None], axis=2)[..., 0]
         for a, c in assign_pairs(C, join_thr, cfg.assignment):
