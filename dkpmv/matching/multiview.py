@@ -26,7 +26,10 @@ points whenever the elements differ. With ``relabelings`` (the group's keypoint
 permutations, :func:`keypoint_relabelings`) every distance above is the minimum over the
 group of the distance after relabelling the second instance's keypoints, all elements in
 the same array op as the instances; each member records the relabelling that maps it onto
-its track's labelling, so the track's triangulation combines physical points.
+its track's labelling, so the track's triangulation combines physical points. Under noise
+that minimum picks wrong elements of a large group; with per-detection orientations
+(single-view PnP, :mod:`~dkpmv.matching.orientation`) only the element nearest in
+orientation, within a noise-adapted gate, is scored.
 
 Gates: the fixed pixel thresholds suit ~1 px keypoints; ``adaptive_thresholds`` widens
 them with the noise scale measured on the first seed pair (see :class:`MatchingConfig`).
@@ -184,9 +187,9 @@ def match_instances(
         if S.cue is not None:
             if cfg.orientation_adaptive_factor is not None and not cue_calibrated:
                 # the orientation noise of the pairs the keypoint distances alone match
-                kp = mutual_nearest_pairs(D, seed_thr)
+                matched = mutual_nearest_pairs(D, seed_thr)
                 usable = S.cue.calibrate(
-                    S.cue.pair_angles(u, free_u[kp[:, 0]], v, free_v[kp[:, 1]]),
+                    S.cue.pair_angles(u, free_u[matched[:, 0]], v, free_v[matched[:, 1]]),
                     cfg.orientation_adaptive_factor, cfg.orientation_gate_deg,
                     cfg.orientation_max_gate_deg)
                 cue_calibrated = True
