@@ -195,7 +195,8 @@ def test_ladder_falls_back_to_shipped_weights_of_the_same_architecture(zoo, tmp_
     assert find_model_checkpoint("zigzag", "tiny", tmp_path / "none") is None
 
 
-@pytest.mark.parametrize("name", ("gear", "tube_fitting", "eye_bolt", "chrome_screw"))
+@pytest.mark.parametrize("name", ("gear", "tube_fitting", "eye_bolt", "chrome_screw",
+                                  "din_connector"))
 def test_shipped_detector_matches_its_provenance_and_detects(name, monkeypatch):
     """weights/detector_<object>.pt (detector=learned weights=pretrained) is the file its
     JSON describes and runs on a view."""
