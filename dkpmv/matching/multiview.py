@@ -167,8 +167,7 @@ def match_instances(
     plain = not cfg.candidate_triangulation
     seed_thr, join_thr = cfg.sampson_threshold_px, cfg.reprojection_threshold_px
     noise_px = None
-    cue_calibrated = False
-    cue_gate = None  # the gate of a cue dropped as too noisy (reported, not used)
+    dropped = None  # a cue dropped as too noisy (its gate is reported, not used)
 
     for _, u, v in pairs:
         free_u = np.flatnonzero(assignment[u] < 0)
@@ -184,17 +183,15 @@ def match_instances(
                                 cfg.min_threshold_scale, cfg.max_threshold_scale)
                 seed_thr = cfg.sampson_threshold_px * scale
                 join_thr = cfg.reprojection_threshold_px * scale
-        if S.cue is not None:
-            if cfg.orientation_adaptive_factor is not None and not cue_calibrated:
-                # the orientation noise of the pairs the keypoint distances alone match
-                matched = mutual_nearest_pairs(D, seed_thr)
-                usable = S.cue.calibrate(
+        if (S.cue is not None and cfg.orientation_adaptive_factor is not None
+                and not S.cue.calibrated):
+            # the orientation noise of the pairs the keypoint distances alone match
+            matched = mutual_nearest_pairs(D, seed_thr)
+            if not S.cue.calibrate(
                     S.cue.pair_angles(u, free_u[matched[:, 0]], v, free_v[matched[:, 1]]),
                     cfg.orientation_adaptive_factor, cfg.orientation_gate_deg,
-                    cfg.orientation_max_gate_deg)
-                cue_calibrated = True
-                if not usable:
-                    cue_gate, S.cue = S.cue.gate_deg, None
+                    cfg.orientation_max_gate_deg):
+                dropped, S.cue = S.cue, None
         if S.cue is not None:  # u's own labelling is the reference
             DM[~S.cue.agree(S.cue.of(u, free_u), v, free_v)] = np.inf
         elem = np.argmin(DM, axis=2)
@@ -245,9 +242,10 @@ def match_instances(
         for k, track in enumerate(tracks):
             track.points_3d = pts[k]
     timings = {"total": (time.perf_counter() - t0) * 1e3}
+    cue = S.cue or dropped
     return MatchResult(tracks, assignment, timings,
                        thresholds_px=(float(seed_thr), float(join_thr)), noise_px=noise_px,
-                       orientation_gate_deg=cue_gate if S.cue is None else S.cue.gate_deg,
+                       orientation_gate_deg=None if cue is None else cue.gate_deg,
                        orientation_used=S.cue is not None)
 
 

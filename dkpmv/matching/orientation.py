@@ -71,9 +71,18 @@ def detection_orientations(
     return out
 
 
+def _traces(R_ref: np.ndarray, R_cand: np.ndarray, G: np.ndarray, paired: bool
+            ) -> np.ndarray:
+    """``trace((R_cand · G_m)ᵀ R_ref)`` = 1 + 2 cos(angle): (A, B, M), or (P, M) for
+    ``paired`` rows (R_ref[p] against R_cand[p])."""
+    if paired:
+        return np.einsum("pik,mkj,pij->pm", R_cand, G, R_ref)
+    return np.einsum("bik,mkj,aij->abm", R_cand, G, R_ref)
+
+
 def orientation_agreement(
     R_ref: np.ndarray, R_cand: np.ndarray, element_rotations: np.ndarray, gate_deg: float,
-    nearest: bool = False, veto: bool = True,
+    nearest: bool = False, veto: bool = True, paired: bool = False,
 ) -> np.ndarray:
     """(A, B, M) bool: candidate b relabelled by element m agrees with reference a.
 
@@ -90,8 +99,9 @@ def orientation_agreement(
         veto: a pair with no element within the gate disagrees; False = such a pair is
             left to the keypoint distances alone (every element agrees), so a detection
             whose single-view orientation is grossly wrong can still join.
+        paired: R_ref and R_cand are (P, 3, 3) pairs, row p against row p: (P, M).
     """
-    tr = np.einsum("bik,mkj,aij->abm", R_cand, element_rotations, R_ref)
+    tr = _traces(R_ref, R_cand, element_rotations, paired)
     cos_gate = np.cos(np.radians(gate_deg))
     with np.errstate(invalid="ignore"):
         ok = (tr - 1.0) / 2.0 >= cos_gate
@@ -140,13 +150,14 @@ class OrientationCue:
         self.gate_deg = float(gate_deg)
         self.nearest = bool(nearest)
         self.veto = bool(veto)
+        self.calibrated = False  # :meth:`calibrate` was called (once per matching)
 
     def pair_angles(self, u: int, inst_u: np.ndarray, v: int, inst_v: np.ndarray
                     ) -> np.ndarray:
         """(P,) degrees between detection pairs' orientations, to the nearest element
         (NaN where one is unknown): the orientation noise when the pairs are true."""
-        tr = np.einsum("pik,mkj,pij->pm", self.orientations[v][inst_v], self.G,
-                       self.orientations[u][inst_u])
+        tr = _traces(self.orientations[u][inst_u], self.orientations[v][inst_v], self.G,
+                     paired=True)
         with np.errstate(invalid="ignore"):
             return np.degrees(np.arccos(np.clip((tr.max(axis=1) - 1.0) / 2.0, -1.0, 1.0)))
 
@@ -155,6 +166,7 @@ class OrientationCue:
         """Gate = max(lo, factor x median of ``angles_deg``) (unchanged with fewer than
         ``min_pairs`` finite angles). Returns False when that exceeds ``hi``: orientations
         this noisy carry no usable cue (the caller drops it)."""
+        self.calibrated = True
         a = np.asarray(angles_deg, dtype=np.float64)
         a = a[np.isfinite(a)]
         if a.size < min_pairs:
@@ -163,10 +175,13 @@ class OrientationCue:
         self.gate_deg = max(float(lo), gate)
         return gate <= hi
 
-    def agree(self, R_ref: np.ndarray, w: int, instances: np.ndarray) -> np.ndarray:
-        """(A, B, M) bool for references (A, 3, 3) and view w's ``instances`` (B,)."""
+    def agree(self, R_ref: np.ndarray, w: int, instances: np.ndarray, paired: bool = False,
+              veto: bool | None = None) -> np.ndarray:
+        """(A, B, M) bool for references (A, 3, 3) and view w's ``instances`` (B,); (P, M)
+        with ``paired`` (reference p against instance p). ``veto`` None = the cue's own."""
         return orientation_agreement(R_ref, self.orientations[w][instances], self.G,
-                                     self.gate_deg, self.nearest, self.veto)
+                                     self.gate_deg, self.nearest,
+                                     self.veto if veto is None else veto, paired)
 
     def of(self, w: int, instances: np.ndarray) -> np.ndarray:
         """(B, 3, 3) the orientations of view w's ``instances`` in their own labelling."""

@@ -15,7 +15,6 @@ from dkpmv.matching.costs import (
     reduce_errors,
     retriangulated_errors,
 )
-from dkpmv.matching.orientation import orientation_agreement
 from dkpmv.matching.tracks import track_normals, track_rows
 
 __all__ = ["relabel_members", "repair_tracks"]
@@ -43,7 +42,7 @@ def relabel_members(tracks, M, kpR, visR, normals, K, T_cw, N, cfg, cue=None) ->
                                     msac_px=cfg.reprojection_threshold_px)
         if cue is not None:  # each member against its track's other members' orientation
             R_ref = cue.tracks([tracks[int(k)] for k in a], skip=w)
-            agree = np.einsum("ppm->pm", cue.agree(R_ref, w, inst)) if len(a) else None
+            agree = cue.agree(R_ref, w, inst, paired=True)  # (P, M)
             cost = np.where(agree | (np.arange(M) == (own % M)[:, None]), cost, np.inf)
         best = np.argmin(cost, axis=1)
         rows_ = np.arange(len(a))
@@ -118,13 +117,9 @@ def repair_tracks(tracks, assignment, M, kpR, visR, normals, K, T_cw, N, join_th
                                          kpR[w][rows_w][None], visR[w][rows_w][None],
                                          normals(w, rows_w)[None], K[w], T_cw[w])
         CM = reduce_errors(err, ok, cfg.reduction, cfg.min_common_keypoints)  # (T, F, M)
-        if cue is not None and cfg.orientation_reoffer_veto:
-            CM[~cue.agree(cue.tracks([tracks[k] for k in open_t]), w, free_w)] = np.inf
-        elif cue is not None:  # the nearest element where one agrees, else any
-            agree = orientation_agreement(cue.tracks([tracks[k] for k in open_t]),
-                                          cue.of(w, free_w), cue.G, cue.gate_deg,
-                                          cue.nearest, veto=False)
-            CM[~agree] = np.inf
+        if cue is not None:  # without the re-offer veto: the agreeing element, else any
+            CM[~cue.agree(cue.tracks([tracks[k] for k in open_t]), w, free_w,
+                          veto=cue.veto and cfg.orientation_reoffer_veto)] = np.inf
         elem = np.argmin(CM, axis=2)
         C = np.take_along_axis(CM, elem[..., None], axis=2)[..., 0]
         for a, c in assign_pairs(C, join_thr, cfg.assignment):
