@@ -39,6 +39,9 @@ class MatchingConfig:
             short-baseline seed pair; with many members both agree.
         max_keypoints: distances use an evenly spread fixed subset of at most this many
             keypoints (None = all); the tracks' ``points_3d`` always use all keypoints.
+            128: two views that see different faces of a part may share only ~10 % of
+            its keypoints, too few of 64 for ``min_common_keypoints`` (clean-oracle Gear,
+            4 views: match recall 95.9 % at 64, 98.9 % at 128).
         min_baseline_mm: view pairs closer than this are skipped (degenerate epipolar
             geometry).
         adaptive_thresholds: scale both thresholds with the observed keypoint noise: the
@@ -100,7 +103,7 @@ class MatchingConfig:
     assignment: str = "hungarian"
     seed_all_pairs: bool = True
     candidate_triangulation: bool = True
-    max_keypoints: int | None = 64
+    max_keypoints: int | None = 128
     min_baseline_mm: float = 1.0
     adaptive_thresholds: bool = True
     adaptive_factor: float = 3.0

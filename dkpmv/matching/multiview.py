@@ -342,26 +342,11 @@ def _retriangulated_costs(S: _Views, tracks, new, seed_views, w, free_w, join_th
     # test on the seed members get the re-triangulated cost.
     t_idx, f_idx = np.nonzero(epipolar_candidates(
         tracks, new, seed_views, w, free_w, S.centres, S.radii, S.K, S.T_cw, join_thr))
-    # Relabellings worth the re-triangulated cost: the k that best fit the track's current
-    # points by plain reprojection (a poorly known depth shifts the pattern, it does not
-    # change which element fits it).
     rows_all = S.rows(free_w[f_idx])  # (P, M)
     agree = None
     if S.cue is not None:
         agree = S.cue.agree(S.cue.tracks([tracks[t] for t in new]), w, free_w)[t_idx, f_idx]
-    if S.M > cfg.candidate_elements:
-        X = solve3x3(Q[..., :3, :3], -Q[..., :3, 3])  # (T, N, 3) current points
-        X[n_seen < 2] = np.nan
-        few = slice(None, None, max(1, S.N // 32))  # 32 keypoints rank elements
-        plain_cost = paired_reprojection(
-            X[t_idx][:, few], S.kpR[w][rows_all][..., few, :],
-            S.visR[w][rows_all][..., few], S.K[w], S.T_cw[w], cfg)
-        if agree is not None:
-            plain_cost[~agree] = np.inf
-        top = np.argsort(plain_cost, axis=1, kind="stable")[:, :cfg.candidate_elements]
-        rows_p = np.take_along_axis(rows_all, top, axis=1)
-    else:
-        rows_p = rows_all
+    rows_p = _candidate_rows(S, Q, n_seen, t_idx, rows_all, agree, w, cfg)
     err, ok = retriangulated_errors(
         Q[t_idx, None], n_seen[t_idx, None], S.kpR[w][rows_p], S.visR[w][rows_p],
         S.normals(w, rows_p), S.K[w], S.T_cw[w])
@@ -375,6 +360,39 @@ def _retriangulated_costs(S: _Views, tracks, new, seed_views, w, free_w, join_th
         C[t_idx, f_idx] = CP[np.arange(len(t_idx)), best]
         elem_w[t_idx, f_idx] = rows_p[np.arange(len(t_idx)), best] % S.M
     return C, elem_w
+
+
+def _candidate_rows(S: _Views, Q, n_seen, t_idx, rows_all, agree, w, cfg) -> np.ndarray:
+    """(P, k) the relabellings of each (track, candidate) pair worth the re-triangulated
+    cost: the elements the orientation cue lets through where they are at most
+    ``candidate_elements`` (with ``orientation_nearest``, the one nearest element), else the
+    ``candidate_elements`` whose keypoints best fit the track's current points by plain
+    reprojection (a poorly known depth shifts the pattern, it does not change which element
+    fits it)."""
+    P, M = rows_all.shape
+    k = cfg.candidate_elements
+    if M <= k:
+        return rows_all
+    key = np.zeros((P, M)) if agree is None else np.where(agree, 0.0, np.inf)
+    need = np.ones(P, bool) if agree is None else agree.sum(axis=1) > k
+    if need.any():
+        X = solve3x3(Q[..., :3, :3], -Q[..., :3, 3])  # (T, N, 3) current points
+        X[n_seen < 2] = np.nan
+        few = slice(None, None, max(1, S.N // 32))  # 32 keypoints rank elements
+        rows_n = rows_all[need]
+        plain = paired_reprojection(
+            X[t_idx[need]][:, few], S.kpR[w][rows_n][..., few, :],
+            S.visR[w][rows_n][..., few], S.K[w], S.T_cw[w], cfg)
+        # An undefined plain cost (too few of the 32 keypoints seen by the track's points)
+        # ranks after the defined ones but before every element the cue rules out: an
+        # agreeing element must not be cut because its cheap cost could not be computed.
+        big = np.finfo(float).max
+        key[need] = np.where(np.isinf(key[need]), np.inf,
+                             np.nan_to_num(plain, nan=big, posinf=big))
+    if agree is not None:
+        k = min(k, max(1, int(agree.sum(axis=1).max(initial=1))))
+    top = np.argsort(key, axis=1, kind="stable")[:, :k]
+    return np.take_along_axis(rows_all, top, axis=1)
 
 
 def _orientation_cue(orientations, element_rotations, M: int, kps, cfg: MatchingConfig

@@ -129,13 +129,18 @@ def test_degraded_sat_views_get_one_consistent_labelling(gear, seed):
 
 def test_keypoint_distances_alone_mislabel_degraded_views(gear):
     """The defect the cue fixes: without orientations, the minimum over the 28
-    relabellings picks a wrong element for a member in every one of these piles."""
+    relabellings picks a wrong element for a member of some track (with 64 of the 128
+    keypoints in every one of these piles, with all 128 in one of them)."""
     G = gear.symmetry_transforms()
-    for seed in range(4):
-        scene, P, kps, vis, ids = _degraded_sat_pile(gear, seed)
-        res = match_instances(kps, vis, scene.K, scene.T_cam_world, MatchingConfig(),
-                              keypoint_relabelings(P, G))
-        assert _worst_track_mm(res, scene, ids, P) > 6.0
+    for max_keypoints, n_wrong in ((64, 4), (128, 1)):
+        worst = []
+        for seed in range(4):
+            scene, P, kps, vis, ids = _degraded_sat_pile(gear, seed)
+            res = match_instances(kps, vis, scene.K, scene.T_cam_world,
+                                  MatchingConfig(max_keypoints=max_keypoints),
+                                  keypoint_relabelings(P, G))
+            worst.append(_worst_track_mm(res, scene, ids, P))
+        assert sum(w > 6.0 for w in worst) >= n_wrong, (max_keypoints, worst)
 
 
 def test_orientation_inputs_are_checked(gear):
