@@ -27,7 +27,7 @@ from scipy.spatial.distance import pdist
 
 from dkpmv.configs import mutable_schema
 from dkpmv.detection.base import Detection, DetectionContext, Detector, detections_to_arrays
-from dkpmv.geometry.camera import check_intrinsics
+from dkpmv.geometry.camera import check_intrinsics, project_world_points
 from dkpmv.geometry.transforms import check_transforms, transform_points
 from dkpmv.matching import MatchResult, MultiViewMatcher, keypoint_relabelings
 from dkpmv.matching.orientation import detection_orientations
@@ -122,6 +122,14 @@ class PipelineConfig:
             labels and the group go to the solver, which resolves each view's element.
         relabel_min_score: a relabelled track whose estimate scores below this is also
             solved with per-view labels and the group; the better-scored estimate is kept.
+        relabel_at_pose: rounds of re-choosing each member view's relabelling at the
+            track's estimate (the element whose relabelled keypoints best fit the
+            estimate's projection, median error) and re-solving when one changed, kept when
+            it scores at least as well. The matcher chooses elements before any pose is
+            known; a track with one view under a wrong element gives an estimate between
+            two elements (degraded-oracle Chrome screw, 8 views: 6 of 115 objects 22-29°
+            off about the axis, 1 mm in translation), at which every view's right element
+            is plain. 0 = off.
     """
 
     min_track_views: int = 2
@@ -135,6 +143,7 @@ class PipelineConfig:
     dedup_fraction: float = 0.1
     relabel_tracks: bool = True
     relabel_min_score: float = 0.9
+    relabel_at_pose: int = 1
 
     def __post_init__(self) -> None:
         if self.min_track_views < 2:
@@ -143,6 +152,8 @@ class PipelineConfig:
             raise ValueError(
                 f"min_confidence: expected a value in [0, 1], got {self.min_confidence}"
             )
+        if self.relabel_at_pose < 0:
+            raise ValueError(f"relabel_at_pose: expected >= 0 rounds, got {self.relabel_at_pose}")
         if self.score not in ("inlier_fraction", "inlier_count"):
             raise ValueError(
                 f"score: expected 'inlier_fraction' or 'inlier_count', got {self.score!r}"
@@ -455,8 +466,11 @@ class MultiViewPoseEstimator:
             track_obs, group = self.track_input(obs, track)
             est = solver.estimate(track_obs, self.model_points, symmetries=group)
             score = self._score(est, track_obs) if est.success else 0.0
-            weak = score < self.config.relabel_min_score
-            if group is None and self.symmetries is not None and weak:
+            relabelled = group is None and self.symmetries is not None
+            if relabelled:
+                est, score = self._relabel_at_pose(obs, track.members, est, score,
+                                                   track.relabeling, solver)
+            if relabelled and score < self.config.relabel_min_score:
                 # A member relabelled with a wrong element: let the solver resolve every
                 # view's element itself, and keep the better-scored estimate.
                 raw_obs = self.track_keypoints(obs, track.members)
@@ -479,6 +493,47 @@ class MultiViewPoseEstimator:
         timings["solver"] = 1e3 * (time.perf_counter() - t0)
         return SceneEstimate(objects=objects, timings_ms=timings, failures=failures,
                              n_duplicates=n_before - len(objects))
+
+    def relabeling_at_pose(self, obs: SceneObservations, members: Mapping[int, int],
+                           T_world_obj: np.ndarray) -> dict[int, int]:
+        """Each member view's relabelling (row of ``self.relabelings``) whose relabelled
+        keypoints best fit the projection of the model keypoints at ``T_world_obj``
+        (4, 4): the median pixel error over the keypoints visible after relabelling.
+        Views where no relabelling sees a keypoint keep row 0."""
+        views = sorted(members)
+        perm = self.relabelings  # (M, N), -1 = no partner
+        idx = np.maximum(perm, 0)
+        uv, _ = project_world_points(transform_points(T_world_obj, self.model_points),
+                                     obs.K[views], obs.T_cam_world[views])  # (W, N, 2)
+        kp = np.stack([obs.keypoints[v].keypoints[members[v]] for v in views])  # (W, N, 2)
+        vis = np.stack([obs.keypoints[v].visible[members[v]] for v in views])  # (W, N)
+        err = np.linalg.norm(kp[:, idx] - uv[:, None], axis=-1)  # (W, M, N)
+        ok = vis[:, idx] & (perm >= 0) & np.isfinite(err)
+        with np.errstate(invalid="ignore"):
+            cost = np.nanmedian(np.where(ok, err, np.nan), axis=-1)  # (W, M)
+        best = np.argmin(np.nan_to_num(cost, nan=np.inf), axis=1)
+        return {v: int(m) for v, m in zip(views, best)}
+
+    def _relabel_at_pose(self, obs: SceneObservations, members: Mapping[int, int],
+                         est: PoseEstimate, score: float, used: dict[int, int] | None,
+                         solver: Solver) -> tuple[PoseEstimate, float]:
+        """``relabel_at_pose`` rounds: re-choose the views' elements at the estimate and
+        re-solve while one changes (``used``: the relabelling ``est`` was solved with, None
+        = per-view labels and the group); the re-solved estimate is kept when it scores at
+        least as well (:class:`PipelineConfig`)."""
+        if not est.success:
+            return est, score
+        for _ in range(self.config.relabel_at_pose):
+            relabeling = self.relabeling_at_pose(obs, members, est.T_world_obj)
+            if used is not None and relabeling == {v: used.get(v, 0) for v in relabeling}:
+                break
+            track_obs = self.track_keypoints(obs, members, relabeling)
+            alt = solver.estimate(track_obs, self.model_points, symmetries=None)
+            alt_score = self._score(alt, track_obs) if alt.success else 0.0
+            if alt_score < score:
+                break
+            est, score, used = alt, alt_score, relabeling
+        return est, score
 
     # -- one estimate per object -------------------------------------------------------
     def same_object(self, poses: np.ndarray) -> np.ndarray:
