@@ -86,3 +86,50 @@ def test_relabelled_track_keypoints_are_one_labelling(gear):
     e_raw = model_point_errors(raw, P, T_u)
     assert np.nanmax(np.where(np.isfinite(e_rel), e_rel, np.nan)) < 1e-6
     assert np.nanmax(np.where(np.isfinite(e_raw), e_raw, np.nan)) > 1.0
+
+
+def _sat_track(gear, seed, noise_px=0.5):
+    """One Gear in 4 views with SAT labels through observe(): (estimator, obs, track)."""
+    P = gear.keypoints(64)
+    scene = make_scene(1, 4, np.random.default_rng(seed))
+    oracle = SatOracle(gear, P, gear.mesh.vertices, {1: scene}, noise_px=noise_px, seed=seed)
+    est = MultiViewPoseEstimator(
+        detector=GtDetector(GtDetectorConfig(source="projection")), keypoints=oracle,
+        matcher=MultiViewMatcher(), model_points=P, solver=make_solver("dkpmv"),
+        class_id=gear.obj_id - 1, symmetries=gear.symmetry_transforms())
+    ctx = DetectionContext(class_id=gear.obj_id - 1, T_world_obj=scene.T_world_obj,
+                           instance_ids=scene.instance_ids, visibility=scene.visibility,
+                           model_vertices=np.asarray(gear.mesh.vertices))
+    obs = est.observe(scene.images(), scene.K, scene.T_cam_world, ctx)
+    (track,) = obs.matches.tracks
+    return est, obs, track, scene
+
+
+def test_relabeling_at_pose_recovers_the_matchers_elements(gear):
+    """At the track's pose (or the ground truth) every view's relabelling is the one
+    the matcher chose with exact keypoints; a member given a wrong element is put back."""
+    est, obs, track, _ = _sat_track(gear, 0)
+    res = est.solve(obs)
+    (obj,) = res.objects
+    assert est.relabeling_at_pose(obs, track.members, obj.T_world_obj) == {
+        v: track.relabeling.get(v, 0) for v in track.members}
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_a_wrongly_relabelled_member_is_fixed_at_the_pose(gear, seed):
+    """The two non-seed members relabelled a tooth and two teeth off (three labellings in
+    four views; one wrong member alone the robust solver rejects): without the re-choice
+    at the pose the estimate lands between elements, (2mm,3°) missed; with it, exact."""
+    crit = next(c for c in DEFAULT_CRITERIA if c.name == "rt_2_3")
+    eval_obj = EvalObject.from_object_model(gear)
+    est, obs, track, scene = _sat_track(gear, seed)
+    others = [w for w in track.members if w not in track.seed_views]
+    for w, teeth in zip(others, (1, 2)):
+        track.relabeling[w] = (track.relabeling.get(w, 0) + teeth) % 14
+    errs = {}
+    for rounds in (0, 1):
+        est.config = PipelineConfig(relabel_at_pose=rounds, relabel_min_score=0.0)
+        (obj,) = est.solve(obs).objects
+        errs[rounds] = float(criterion_errors(obj.T_world_obj[None, None],
+                                              scene.T_world_obj[None], eval_obj, crit).min())
+    assert errs[0] > 1.0 and errs[1] < 1.0, errs

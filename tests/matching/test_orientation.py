@@ -208,3 +208,32 @@ def test_adaptive_gate_widens_with_orientation_noise_and_drops_a_useless_cue(gea
     used = match_instances(kps, vis, scene.K, scene.T_cam_world, MatchingConfig(), perm, good,
                            G[:, :3, :3])
     assert used.orientation_used and 30.0 <= used.orientation_gate_deg <= 90.0
+
+
+def test_candidate_rows_keep_the_elements_the_cue_lets_through():
+    """Only the agreeing elements get the re-triangulated cost; where more agree than
+    ``candidate_elements`` and the cheap plain cost is undefined for all (the track's
+    points do not see the candidate's keypoints), the agreeing ones still come first
+    (they used to be cut for the first elements by index)."""
+    from types import SimpleNamespace
+
+    from dkpmv.matching.multiview import _candidate_rows
+
+    P, M, N = 3, 12, 32
+    rows_all = np.arange(P)[:, None] * M + np.arange(M)
+    S = SimpleNamespace(N=N, kpR=[np.zeros((P * M, N, 2))], visR=[np.ones((P * M, N), bool)],
+                        K=[np.array([[500.0, 0, 320], [0, 500.0, 240], [0, 0, 1]])],
+                        T_cw=[np.eye(4)])
+    Q = np.zeros((1, N, 4, 4))
+    n_seen = np.zeros((1, N), int)  # no triangulated point: every plain cost undefined
+    t_idx = np.zeros(P, int)
+    cfg = MatchingConfig(candidate_elements=4)
+    one = np.zeros((P, M), bool)
+    one[np.arange(P), [9, 10, 11]] = True  # the cue's nearest element, past the first 4
+    got = _candidate_rows(S, Q, n_seen, t_idx, rows_all, one, 0, cfg)
+    assert got.shape == (P, 1) and (got[:, 0] % M).tolist() == [9, 10, 11]
+    many = np.zeros((P, M), bool)
+    many[:, 5:] = True  # 7 agree: more than candidate_elements, ranked by plain cost
+    got = _candidate_rows(S, Q, n_seen, t_idx, rows_all, many, 0, cfg)
+    assert got.shape == (P, 4) and np.all(got % M >= 5)
+    assert _candidate_rows(S, Q, n_seen, t_idx, rows_all, None, 0, cfg).shape == (P, 4)
