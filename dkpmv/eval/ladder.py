@@ -64,10 +64,11 @@ __all__ = [
 #: Columns of the ladder (keys of the evaluation tables) and their headers.
 METRICS = {
     "add": "ADD", "rt_5_10": "(5mm,10°)", "rt_2_3": "(2mm,3°)", "match_p": "match P",
-    "match_r": "match R", "est_per_gt": "est/GT", "s_net": "s det+kp", "s_match": "s match",
+    "match_r": "match R", "est_per_gt": "est/GT", "dup_per_gt": "dup/GT",
+    "s_net": "s det+kp", "s_match": "s match",
     "s_solver": "s solver",
 }
-_DECIMALS = {"est_per_gt": 2, "s_net": 2, "s_match": 3, "s_solver": 2}
+_DECIMALS = {"est_per_gt": 2, "dup_per_gt": 2, "s_net": 2, "s_match": 3, "s_solver": 2}
 #: Architecture fields that tell the shipped model configs apart.
 _ARCH_KEYS = ("crop_size", "stem_width", "widths", "blocks", "decoder_widths", "node_dim")
 
@@ -331,7 +332,8 @@ def summarize_entries(entries: Sequence[LadderEntry]) -> list[LadderEntry]:
         note = ("; ".join(notes) if not done else
                 (f"{len(done)} of {len(es)} objects" if len(done) < len(es) else ""))
         out.append(LadderEntry(rung, es[0].label, sensor, views, ALL_ROW, solver,
-                               {k: _nanmean([e.metrics[k] for e in done]) for k in METRICS},
+                               {k: _nanmean([e.metrics.get(k, math.nan) for e in done])
+                                for k in METRICS},
                                note))
     return out
 
@@ -381,7 +383,8 @@ def write_ladder(entries: Sequence[LadderEntry], out_dir: str | Path, meta: dict
     w.writerow(["rung", "label", "sensor", "views", "object", "solver", *cols, "note"])
     for e in entries:
         w.writerow([e.rung, e.label, e.sensor, e.views, e.object, e.solver,
-                    *["" if math.isnan(e.metrics[c]) else f"{e.metrics[c]:.4f}" for c in cols],
+                    *["" if math.isnan(x) else f"{x:.4f}"
+                      for x in (e.metrics.get(c, math.nan) for c in cols)],
                     e.note])
     payload = {"title": meta.get("title"), "columns": cols, "labels": dict(METRICS),
                "rows": [{**asdict(e), "metrics": nan_to_none(e.metrics)} for e in entries],
@@ -451,7 +454,9 @@ def run_ladder(cfg: Any, progress: bool = True) -> LadderResult:
             "objects": objects, "cells": [asdict(x) for x in cells],
             "rung_specs": specs, "seconds": time.perf_counter() - t0,
             "notes": ["est/GT: estimates per valid ground-truth object (sum over the object's "
-                      "scenes); seconds are per scene; ALL = mean over objects."],
+                      "scenes; objects below the validity bar that are estimated count "
+                      "too); dup/GT: second estimates of one object per valid ground truth; "
+                      "seconds are per scene; ALL = mean over objects."],
         }
         files = write_ladder(summary, out_dir, meta)
     bar.close()

@@ -290,6 +290,9 @@ class SceneResult:
         correct: criterion name -> number of valid ground truths matched.
         matches: criterion name -> :class:`GreedyMatch`.
         valid: (G,) validity mask used.
+        n_duplicates: estimates that the first criterion (ADD) matched to no ground truth
+            although they are correct for one that a better-scored estimate took: a second
+            estimate of one physical object (valid or not).
     """
 
     n_gt: int
@@ -298,6 +301,7 @@ class SceneResult:
     correct: dict[str, int]
     matches: dict[str, GreedyMatch]
     valid: np.ndarray
+    n_duplicates: int = 0
 
 
 def evaluate_scene(
@@ -323,14 +327,19 @@ def evaluate_scene(
         raise ValueError(f"valid: expected shape ({T_gt.shape[0]},), got {valid.shape}")
     correct: dict[str, int] = {}
     matches: dict[str, GreedyMatch] = {}
-    for crit in criteria:
+    n_duplicates = 0
+    for k, crit in enumerate(criteria):
         if len(T_est) and len(T_gt):
             errs = criterion_errors(T_est[:, None], T_gt[None], obj, crit)
         else:
             errs = np.zeros((len(T_est), len(T_gt)))
-        m = greedy_match(scores, errs.reshape(len(T_est), len(T_gt)))
+        errs = errs.reshape(len(T_est), len(T_gt))
+        m = greedy_match(scores, errs)
         matches[crit.name] = m
         correct[crit.name] = int(np.sum(valid & (m.estimate_of_gt >= 0)))
+        if k == 0 and len(T_gt):
+            n_duplicates = int(np.sum((m.gt_of_estimate < 0)
+                                      & np.any(np.nan_to_num(errs, nan=np.inf) < 1.0, axis=1)))
     return SceneResult(
         n_gt=len(T_gt),
         n_valid=int(valid.sum()),
@@ -338,6 +347,7 @@ def evaluate_scene(
         correct=correct,
         matches=matches,
         valid=valid,
+        n_duplicates=n_duplicates,
     )
 
 

@@ -73,6 +73,7 @@ class SceneRecord:
                     "n_gt": r.n_gt,
                     "n_valid": r.n_valid,
                     "n_estimates": r.n_estimates,
+                    "n_duplicates": r.n_duplicates,
                     "correct": r.correct,
                     "T_world_obj": self.poses[s].tolist(),
                     "scores": self.scores[s].tolist(),
@@ -131,7 +132,7 @@ def _pooled_median(arrays) -> float:
 
 
 #: Digits of the non-percent columns of the evaluation tables.
-TABLE_DECIMALS = {"est_per_gt": 2, "kp_err": 2, "ms_det_view": 1, "s_net": 2, "s_match": 3,
+TABLE_DECIMALS = {"est_per_gt": 2, "dup_per_gt": 2, "kp_err": 2, "ms_det_view": 1, "s_net": 2, "s_match": 3,
                   "s_solver": 2}
 
 
@@ -141,7 +142,9 @@ def build_tables(records: Sequence[SceneRecord], solvers: Sequence[str], objects
 
     Columns: the recalls (%), matching precision / recall (%, mean over scenes), ``est/GT``
     (estimates per valid ground truth: sum of estimates / sum of valid GTs over the
-    object's scenes; 1 = one estimate per object) and seconds per scene by stage.
+    object's scenes; above 1 also where objects below the validity bar are estimated),
+    ``dup/GT`` (second estimates of one object per valid GT; 0 = one estimate per object)
+    and seconds per scene by stage.
     """
     tables: dict[str, ResultTable] = {}
     comparison_rows: dict[str, dict[str, float]] = {}
@@ -158,6 +161,8 @@ def build_tables(records: Sequence[SceneRecord], solvers: Sequence[str], objects
                 "match_r": 100.0 * _mean(r.matching["recall"] for r in rs if r.matching),
                 "est_per_gt": (sum(r.results[s].n_estimates for r in rs) / n_valid
                                if n_valid else float("nan")),
+                "dup_per_gt": (sum(r.results[s].n_duplicates for r in rs) / n_valid
+                               if n_valid else float("nan")),
                 "kp_err": _pooled_median(r.keypoint_errors for r in rs),
                 **_detection_columns(rs),
                 "s_net": _mean((r.timings_ms["detection"] + r.timings_ms["keypoints"]) / 1e3
@@ -168,7 +173,7 @@ def build_tables(records: Sequence[SceneRecord], solvers: Sequence[str], objects
         table = table_from_accumulator(
             acc, title=f"{meta['title']} — solver {s}", objects=objects, extra=extra,
             extra_labels={"match_p": "match P", "match_r": "match R", "est_per_gt": "est/GT",
-                          "kp_err": "kp err px",
+                          "dup_per_gt": "dup/GT", "kp_err": "kp err px",
                           "det_ap50": "det AP50", "det_recall": "det R",
                           "ms_det_view": "ms/view det",
                           "s_net": "s/scene det+kp", "s_match": "s/scene match",

@@ -96,6 +96,21 @@ def test_evaluate_scene_counts_only_valid_and_invalid_gt_does_not_steal():
     assert r.matches["rt_5_10"].gt_of_estimate.tolist() == [1, 0, -1]
     empty = evaluate_scene(np.zeros((0, 4, 4)), np.zeros(0), T_gt, valid, obj)
     assert all(v == 0 for v in empty.correct.values())
+    # neither the estimate of the invalid GT nor the far one is a duplicate
+    assert r.n_duplicates == 0 and empty.n_duplicates == 0
+
+
+def test_evaluate_scene_counts_second_estimates_of_one_object():
+    """A second estimate of an object (valid or not) is a duplicate; a wrong one is not."""
+    obj = _obj(False)
+    T_gt = make_transform(np.repeat(np.eye(3)[None], 2, 0),
+                          np.array([[0, 0, 500], [100, 0, 500.0]]))
+    near = make_transform(np.eye(3), np.array([1.0, 0.0, 0.0]))
+    far = make_transform(np.eye(3), np.array([30.0, 0.0, 0.0]))
+    T_est = np.stack([T_gt[0], T_gt[0] @ near, T_gt[1], T_gt[1] @ near, T_gt[1] @ far])
+    r = evaluate_scene(T_est, np.array([0.9, 0.8, 0.7, 0.6, 0.5]), T_gt,
+                       np.array([True, False]), obj)
+    assert r.n_estimates == 5 and r.n_duplicates == 2 and r.correct["add"] == 1
 
 
 def test_symmetric_object_recall_uses_symmetries():

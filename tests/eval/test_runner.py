@@ -265,6 +265,7 @@ def test_oracle_keypoints_evaluate_every_object_without_a_checkpoint(robi_fixtur
     assert report.records[0].to_json()["detection"]["num_fp"] == 0
     # 7 instances estimated (one of them not a valid GT) over 6 valid ones
     assert row["est_per_gt"] == pytest.approx(7 / 6)
+    assert row["dup_per_gt"] == 0.0  # ... and each estimated once
     assert "| est/GT |" in table.to_markdown() and "| 1.17 |" in table.to_markdown()
     estimator = _built(cfg).estimator
     assert estimator.symmetries is not None  # gear is symmetric, the oracle labels with SAT
