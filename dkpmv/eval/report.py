@@ -132,8 +132,8 @@ def _pooled_median(arrays) -> float:
 
 
 #: Digits of the non-percent columns of the evaluation tables.
-TABLE_DECIMALS = {"est_per_gt": 2, "dup_per_gt": 2, "kp_err": 2, "ms_det_view": 1, "s_net": 2, "s_match": 3,
-                  "s_solver": 2}
+TABLE_DECIMALS = {"est_per_gt": 2, "dup_per_gt": 2, "kp_err": 2, "ms_det_view": 1,
+                  "s_net": 2, "s_match": 3, "s_solver": 2}
 
 
 def build_tables(records: Sequence[SceneRecord], solvers: Sequence[str], objects: Sequence[str],
