@@ -211,21 +211,27 @@ def instance_extents(kp: np.ndarray, vis: np.ndarray) -> tuple[np.ndarray, np.nd
 
 
 def epipolar_candidates(tracks, ids, seed_views, w, free_w, centres, radii, K, T_cw,
-                         margin_px: float) -> np.ndarray:
-    """(T, F) bool: the free instances of view w that may belong to each track seeded by
-    ``seed_views``: the epipolar (Sampson) distance between the instance's keypoint centre
-    and each seed member's is below the two parts' image radii plus ``margin_px``.
+                         margin_px: float, member_views=None) -> np.ndarray:
+    """(T, F) bool: the free instances of view w that may belong to each track ``ids``:
+    the epipolar (Sampson) distance between the instance's keypoint centre and the centre
+    of the track's member in each of ``seed_views`` (the views (u, v) every track has; or
+    ``member_views``, per track a sequence of its member views) is below the two parts'
+    image radii plus ``margin_px``.
 
     Label-free (a relabelling permutes keypoints, not their centre) and loose on purpose
     (occlusion moves a visible centre by up to a radius); it only spares the
     re-triangulated cost of instances that cannot be the object."""
     ok = np.ones((len(ids), free_w.size), dtype=bool)
+    if len(ids) == 0:
+        return ok
+    per_track = member_views if member_views is not None else [seed_views] * len(ids)
     c_w, r_w = centres[w][free_w], radii[w][free_w]
-    for s in seed_views:
-        inst = np.array([tracks[t].members[s] for t in ids])
+    for s in sorted({int(s) for views in per_track for s in views}):
+        rows = np.array([k for k, views in enumerate(per_track) if s in views])
+        inst = np.array([tracks[ids[k]].members[s] for k in rows])
         F_ws = fundamental_from_cameras(K[s], T_cw[s], K[w], T_cw[w])
         d = pairwise_sampson_distance(F_ws, centres[s][inst, None], c_w[:, None])[..., 0]
-        ok &= ~(d > radii[s][inst, None] + r_w[None] + margin_px)  # NaN centres pass
+        ok[rows] &= ~(d > radii[s][inst, None] + r_w[None] + margin_px)  # NaN centres pass
     return ok
 
 

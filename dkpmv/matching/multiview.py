@@ -236,7 +236,7 @@ def match_instances(
                 points = S.triangulate([tracks[t] for t in new])
     if cfg.repair and not plain and tracks:
         tracks = repair_tracks(tracks, assignment, S.M, S.kpR, S.visR, S.normals, K, T_cw, S.N,
-                               join_thr, cfg, cue=S.cue)
+                               join_thr, cfg, cue=S.cue, centres=S.centres, radii=S.radii)
     if tracks:  # final points from every member of every track, one batched DLT
         pts = triangulate_full(tracks, kps_all, viss_all, perm, K, T_cw)
         for k, track in enumerate(tracks):

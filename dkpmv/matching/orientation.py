@@ -24,7 +24,7 @@ import numpy as np
 from dkpmv.geometry.transforms import rotation_from_axis_angle
 
 __all__ = ["OrientationCue", "detection_orientations", "orientation_agreement",
-           "reference_orientation"]
+           "reference_orientation", "refine_pnp"]
 
 
 def detection_orientations(
@@ -33,6 +33,9 @@ def detection_orientations(
     min_points: int = 6,
 ) -> np.ndarray:
     """World-frame orientation of each detection of one view from its own keypoints.
+
+    OpenCV's AP3P RANSAC per detection, then Gauss-Newton on its inliers for all the
+    view's detections at once (:func:`refine_pnp`).
 
     Args:
         keypoints: (I, N, 2) pixels; visible: (I, N) bool.
@@ -50,25 +53,82 @@ def detection_orientations(
     kp = np.asarray(keypoints, dtype=np.float64)
     vis = np.asarray(visible, dtype=bool) & np.all(np.isfinite(kp), axis=-1)
     P = np.asarray(model_points, dtype=np.float64)
-    out = np.full((len(kp), 3, 3), np.nan)
+    I, N = vis.shape
+    out = np.full((I, 3, 3), np.nan)
     R_world_cam = np.asarray(T_cam_world, dtype=np.float64)[:3, :3].T
     Kf = np.asarray(K, dtype=np.float64)
-    for i in range(len(kp)):  # one OpenCV call per detection: no batched PnP RANSAC exists
-        m = vis[i]
-        if m.sum() < min_points:
+    rvecs, tvecs = np.zeros((I, 3)), np.zeros((I, 3))
+    inlier = np.zeros((I, N), dtype=bool)
+    for i in range(I):  # one OpenCV call per detection: no batched PnP RANSAC exists
+        idx = np.flatnonzero(vis[i])
+        if idx.size < min_points:
             continue
-        obj_pts, img_pts = P[m], kp[i, m]
-        ok, rvec, tvec, inliers = cv2.solvePnPRansac(
-            obj_pts, img_pts, Kf, None, iterationsCount=iterations,
+        ok, rvec, tvec, inl = cv2.solvePnPRansac(
+            P[idx], kp[i, idx], Kf, None, iterationsCount=iterations,
             reprojectionError=float(threshold_px), confidence=0.999, flags=cv2.SOLVEPNP_AP3P)
-        if not ok or inliers is None or len(inliers) < min_points:
+        if not ok or inl is None or len(inl) < min_points:
             continue
-        inl = inliers.reshape(-1)
-        # RANSAC's own polish is EPnP on the inliers; Levenberg-Marquardt on them is the
+        rvecs[i], tvecs[i] = rvec.reshape(3), tvec.reshape(3)
+        inlier[i, idx[inl.reshape(-1)]] = True
+    done = np.flatnonzero(inlier.any(axis=1))
+    if done.size:
+        # RANSAC's own polish is EPnP on the inliers; least squares on them is the
         # maximum-likelihood orientation (halves the median error on noisy keypoints).
-        rvec, tvec = cv2.solvePnPRefineLM(obj_pts[inl], img_pts[inl], Kf, None, rvec, tvec)
-        out[i] = R_world_cam @ rotation_from_axis_angle(rvec.reshape(3))
+        R_cam_obj, _ = refine_pnp(rotation_from_axis_angle(rvecs[done]), tvecs[done],
+                                  P, kp[done], inlier[done], Kf)
+        out[done] = R_world_cam @ R_cam_obj
     return out
+
+
+def refine_pnp(R_cam_obj: np.ndarray, t_cam_obj: np.ndarray, model_points: np.ndarray,
+               keypoints: np.ndarray, mask: np.ndarray, K: np.ndarray, iterations: int = 4,
+               damping: float = 1e-6) -> tuple[np.ndarray, np.ndarray]:
+    """Least-squares single-view poses of B detections at once (damped Gauss-Newton).
+
+    Minimises the squared reprojection error of each detection's ``mask``-ed keypoints,
+    what ``cv2.solvePnPRefineLM`` does per call, for the whole batch in a few array ops
+    (the OpenCV call costs ~0.5 ms each however few points it gets).
+
+    Args:
+        R_cam_obj: (B, 3, 3) and t_cam_obj: (B, 3) mm, the starting poses.
+        model_points: (N, 3) object frame, mm.
+        keypoints: (B, N, 2) px; mask: (B, N) bool, the points to fit.
+        K: (3, 3) intrinsics.
+        iterations: Gauss-Newton steps.
+        damping: Levenberg-Marquardt term, relative to the mean of diag(JᵀJ).
+
+    Returns:
+        (R_cam_obj (B, 3, 3), t_cam_obj (B, 3)) refined.
+    """
+    R = np.array(R_cam_obj, dtype=np.float64)
+    t = np.array(t_cam_obj, dtype=np.float64)
+    P = np.asarray(model_points, dtype=np.float64)
+    uv_obs = np.asarray(keypoints, dtype=np.float64)
+    w = np.asarray(mask, dtype=bool).astype(np.float64)
+    uv_obs = np.where(w[..., None] > 0, uv_obs, 0.0)
+    fx, fy, cx, cy, sk = K[0, 0], K[1, 1], K[0, 2], K[1, 2], K[0, 1]
+    for _ in range(iterations):
+        Rp = np.einsum("bij,nj->bni", R, P)  # (B, N, 3)
+        X = Rp + t[:, None]
+        z = np.where(X[..., 2] > 1e-9, X[..., 2], 1e-9)
+        x, y = X[..., 0] / z, X[..., 1] / z
+        r = np.stack([fx * x + sk * y + cx, fy * y + cy], axis=-1) - uv_obs  # (B, N, 2)
+        # d(uv)/dX (B, N, 2, 3); for X' = exp(w) Rp + t, d(uv)/dw = d(uv)/dX (-[Rp]x),
+        # whose rows are Rp x (rows of d(uv)/dX), and d(uv)/dt = d(uv)/dX.
+        dudX = np.zeros(X.shape[:2] + (2, 3))
+        dudX[..., 0, 0], dudX[..., 0, 1] = fx / z, sk / z
+        dudX[..., 0, 2] = -(fx * x + sk * y) / z
+        dudX[..., 1, 1], dudX[..., 1, 2] = fy / z, -fy * y / z
+        J = np.concatenate([np.cross(Rp[:, :, None], dudX), dudX], axis=-1)
+        J = J.reshape(len(R), -1, 6)  # (B, 2N, 6)
+        Jw = J * np.repeat(w, 2, axis=1)[..., None]
+        H = np.matmul(Jw.transpose(0, 2, 1), J)
+        g = np.matmul(Jw.transpose(0, 2, 1), r.reshape(len(R), -1, 1))[..., 0]
+        lam = damping * np.trace(H, axis1=1, axis2=2)[:, None] / 6.0 + 1e-12
+        step = -np.linalg.solve(H + lam[..., None] * np.eye(6), g[..., None])[..., 0]
+        R = rotation_from_axis_angle(step[:, :3]) @ R
+        t = t + step[:, 3:]
+    return R, t
 
 
 def _traces(R_ref: np.ndarray, R_cand: np.ndarray, G: np.ndarray, paired: bool

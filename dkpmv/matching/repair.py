@@ -11,6 +11,7 @@ from dkpmv.geometry.triangulation import solve3x3
 from dkpmv.matching.config import Track
 from dkpmv.matching.costs import (
     assign_pairs,
+    epipolar_candidates,
     paired_reprojection,
     reduce_errors,
     retriangulated_errors,
@@ -55,8 +56,8 @@ def relabel_members(tracks, M, kpR, visR, normals, K, T_cw, N, cfg, cue=None) ->
             tracks[int(k)].relabeling[w] = int(e)
 
 
-def repair_tracks(tracks, assignment, M, kpR, visR, normals, K, T_cw, N, join_thr, cfg,
-                  cue=None) -> list[Track]:
+def repair_tracks(tracks, assignment, M, kpR, visR, normals, K, T_cw, N, join_thr, cfg, *,
+                  centres, radii, cue=None) -> list[Track]:
     """Fix what the greedy, seed-pair-first construction gets wrong (in place on
     ``assignment``; returns the new track list):
 
@@ -66,8 +67,10 @@ def repair_tracks(tracks, assignment, M, kpR, visR, normals, K, T_cw, N, join_th
        neighbour on the same epipolar line of the closest view pair);
     2. tracks left with two members are dissolved, and every detection in no track is
        offered to every track that lacks its view (re-triangulated cost over all
-       relabellings, one-to-one per view under ``join_thr``), so a fragment of an object
-       joins the object's main track;
+       relabellings, one-to-one per view under ``join_thr``; only pairs that pass the
+       epipolar test of :func:`~dkpmv.matching.costs.epipolar_candidates` on two of the
+       track's members, with the instances' keypoint ``centres`` and ``radii``), so a
+       fragment of an object joins the object's main track;
     3. a dissolved pair whose two detections found no track is restored.
 
     Before 1, with symmetries, every member's relabelling in a track of 4+ members is
@@ -112,11 +115,16 @@ def repair_tracks(tracks, assignment, M, kpR, visR, normals, K, T_cw, N, join_th
             continue
         member_rows = [track_rows(tracks[k], M) for k in open_t]
         Q, n_seen = track_normals(member_rows, normals, visR, N)
-        rows_w = free_w[:, None] * M + np.arange(M)  # (F, M)
-        err, ok = retriangulated_errors(Q[:, None, None], n_seen[:, None, None],
-                                         kpR[w][rows_w][None], visR[w][rows_w][None],
-                                         normals(w, rows_w)[None], K[w], T_cw[w])
-        CM = reduce_errors(err, ok, cfg.reduction, cfg.min_common_keypoints)  # (T, F, M)
+        # the re-triangulated cost only where the cheap epipolar test on two of the
+        # track's members lets the detection through
+        t_idx, f_idx = np.nonzero(epipolar_candidates(
+            tracks, open_t, None, w, free_w, centres, radii, K, T_cw, join_thr,
+            member_views=[sorted(tracks[k].members)[:2] for k in open_t]))
+        rows_w = free_w[f_idx, None] * M + np.arange(M)  # (P, M)
+        err, ok = retriangulated_errors(Q[t_idx, None], n_seen[t_idx, None], kpR[w][rows_w],
+                                         visR[w][rows_w], normals(w, rows_w), K[w], T_cw[w])
+        CM = np.full((len(open_t), free_w.size, M), np.inf)  # (T, F, M)
+        CM[t_idx, f_idx] = reduce_errors(err, ok, cfg.reduction, cfg.min_common_keypoints)
         if cue is not None:  # without the re-offer veto: the agreeing element, else any
             CM[~cue.agree(cue.tracks([tracks[k] for k in open_t]), w, free_w,
                           veto=cue.veto and cfg.orientation_reoffer_veto)] = np.inf

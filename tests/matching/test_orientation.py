@@ -237,3 +237,33 @@ def test_candidate_rows_keep_the_elements_the_cue_lets_through():
     got = _candidate_rows(S, Q, n_seen, t_idx, rows_all, many, 0, cfg)
     assert got.shape == (P, 4) and np.all(got % M >= 5)
     assert _candidate_rows(S, Q, n_seen, t_idx, rows_all, None, 0, cfg).shape == (P, 4)
+
+
+def test_refine_pnp_reaches_opencvs_least_squares_optimum():
+    """The batched Gauss-Newton refinement lands where cv2.solvePnPRefineLM does, from a
+    start a few degrees and millimetres off, for every detection of the batch at once."""
+    import cv2
+
+    from dkpmv.geometry.transforms import rotation_angle_deg
+    from dkpmv.matching.orientation import refine_pnp
+
+    rng = np.random.default_rng(4)
+    B, N = 5, 60
+    P = rng.normal(size=(N, 3)) * 25.0
+    K = np.array([[900.0, 0.0, 330.0], [0, 880.0, 250.0], [0, 0, 1]])  # OpenCV: no skew
+    R = Rotation.random(B, random_state=rng).as_matrix()
+    t = np.column_stack([rng.uniform(-50, 50, (B, 2)), rng.uniform(500, 800, B)])
+    uv = np.einsum("bij,nj->bni", R, P) + t[:, None]
+    uv = np.einsum("ij,bnj->bni", K, uv)
+    uv = uv[..., :2] / uv[..., 2:] + rng.normal(scale=2.0, size=(B, N, 2))
+    mask = rng.random((B, N)) > 0.3
+    R0 = Rotation.from_rotvec(rng.normal(scale=0.05, size=(B, 3))).as_matrix() @ R
+    t0 = t + rng.normal(scale=3.0, size=(B, 3))
+    R_gn, t_gn = refine_pnp(R0, t0, P, uv, mask, K)
+    for b in range(B):
+        m = mask[b]
+        rv, tv = cv2.solvePnPRefineLM(P[m], uv[b, m], K, None,
+                                      cv2.Rodrigues(R0[b])[0], t0[b].reshape(3, 1).copy())
+        assert rotation_angle_deg(R_gn[b], cv2.Rodrigues(rv)[0]) < 0.01
+        np.testing.assert_allclose(t_gn[b], tv.reshape(3), atol=0.05)
+        assert rotation_angle_deg(R_gn[b], R[b]) < 5.0  # near the truth (2 px noise, 0.6 m)
