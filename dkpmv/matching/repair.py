@@ -18,7 +18,7 @@ from dkpmv.matching.costs import (
 )
 from dkpmv.matching.tracks import track_normals, track_rows
 
-__all__ = ["relabel_members", "repair_tracks"]
+__all__ = ["merge_fragments", "relabel_members", "repair_tracks"]
 
 
 def relabel_members(tracks, M, kpR, visR, normals, K, T_cw, N, cfg, cue=None) -> None:
@@ -38,13 +38,19 @@ def relabel_members(tracks, M, kpR, visR, normals, K, T_cw, N, cfg, cue=None) ->
         X = solve3x3(Qo[..., :3, :3], -Qo[..., :3, 3])
         X[no < 2] = np.nan
         inst = own // M
-        cand = inst[:, None] * M + np.arange(M)  # (P, M) every relabelling of the member
-        cost = paired_reprojection(X, kpR[w][cand], visR[w][cand], K[w], T_cw[w], cfg,
-                                    msac_px=cfg.reprojection_threshold_px)
+        allowed = np.ones((len(a), M), dtype=bool)  # (P, M) relabellings worth a cost
         if cue is not None:  # each member against its track's other members' orientation
             R_ref = cue.tracks([tracks[int(k)] for k in a], skip=w)
-            agree = cue.agree(R_ref, w, inst, paired=True)  # (P, M)
-            cost = np.where(agree | (np.arange(M) == (own % M)[:, None]), cost, np.inf)
+            allowed = cue.agree(R_ref, w, inst, paired=True) | (np.arange(M) == (own % M)[:, None])
+        # cost only the allowed relabellings (with the cue's nearest element: two of 28)
+        k = int(allowed.sum(axis=1).max())
+        elems = np.argsort(~allowed, axis=1, kind="stable")[:, :k]  # (P, k), allowed first
+        cand = inst[:, None] * M + elems
+        c = paired_reprojection(X, kpR[w][cand], visR[w][cand], K[w], T_cw[w], cfg,
+                                msac_px=cfg.reprojection_threshold_px)
+        cost = np.full((len(a), M), np.inf)
+        np.put_along_axis(cost, elems, np.where(np.take_along_axis(allowed, elems, 1), c,
+                                                np.inf), axis=1)
         best = np.argmin(cost, axis=1)
         rows_ = np.arange(len(a))
         current = cost[rows_, own % M]
@@ -54,6 +60,42 @@ def relabel_members(tracks, M, kpR, visR, normals, K, T_cw, N, cfg, cue=None) ->
         best[keep] = (own % M)[keep]
         for k, e in zip(a, best):
             tracks[int(k)].relabeling[w] = int(e)
+
+
+def merge_fragments(pairs, M, kpR, visR, normals, K, T_cw, N, join_thr, cfg, cue=None
+                    ) -> list[Track]:
+    """Two-member tracks that are one object seen by two disjoint view pairs (a split the
+    seed-pair-first construction leaves when neither pair's detections joined the other's
+    track, and the re-offer only offers detections to tracks of 3+ members): track b
+    merges into a when each of b's members, under its best relabelling (the one the
+    orientation ``cue`` agrees with, where one is given), re-triangulates with a's members
+    under ``join_thr``. Returns the surviving tracks (merged in place)."""
+    alive = list(pairs)
+    out: list[Track] = []
+    while alive:
+        a = alive.pop(0)
+        for b in list(alive):
+            if set(a.members) & set(b.members):
+                continue
+            Q, n = track_normals([track_rows(a, M)], normals, visR, N)
+            joins = {}
+            for w, i in b.members.items():
+                rows = i * M + np.arange(M)
+                err, ok = retriangulated_errors(Q, n, kpR[w][rows], visR[w][rows],
+                                                normals(w, rows), K[w], T_cw[w])
+                cost = reduce_errors(err, ok, cfg.reduction, cfg.min_common_keypoints)  # (M,)
+                if cue is not None:
+                    cost[~cue.agree(cue.track(a)[None], w, np.array([i]))[0, 0]] = np.inf
+                m = int(np.argmin(cost))
+                if not cost[m] <= join_thr:
+                    break
+                joins[w] = (i, m, float(cost[m]))
+            else:
+                for w, (i, m, c) in joins.items():
+                    a.members[w], a.relabeling[w], a.costs_px[w] = i, m, c
+                alive.remove(b)
+        out.append(a)
+    return out
 
 
 def repair_tracks(tracks, assignment, M, kpR, visR, normals, K, T_cw, N, join_thr, cfg, *,
@@ -71,7 +113,8 @@ def repair_tracks(tracks, assignment, M, kpR, visR, normals, K, T_cw, N, join_th
        epipolar test of :func:`~dkpmv.matching.costs.epipolar_candidates` on two of the
        track's members, with the instances' keypoint ``centres`` and ``radii``), so a
        fragment of an object joins the object's main track;
-    3. a dissolved pair whose two detections found no track is restored.
+    3. a dissolved pair whose two detections found no track is restored, and restored
+       pairs that are fragments of one object merge (:func:`merge_fragments`).
 
     Before 1, with symmetries, every member's relabelling in a track of 4+ members is
     re-chosen against the rest of its track (``relabel_rounds`` times, :func:`relabel_members`).
@@ -137,9 +180,8 @@ def repair_tracks(tracks, assignment, M, kpR, visR, normals, K, T_cw, N, join_th
             t.relabeling[w] = int(elem[a, c])
             t.costs_px[w] = float(C[a, c])
             assignment[w][inst] = open_t[int(a)]
-    for t in pairs:
-        if all(assignment[w][i] < 0 for w, i in t.members.items()):
-            tracks.append(t)
+    restored = [t for t in pairs if all(assignment[w][i] < 0 for w, i in t.members.items())]
+    tracks += merge_fragments(restored, M, kpR, visR, normals, K, T_cw, N, join_thr, cfg, cue)
     # Renumber: the assignment is the tracks' membership.
     for a in assignment:
         a[:] = -1

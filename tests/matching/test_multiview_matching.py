@@ -284,3 +284,30 @@ def test_masked_reductions_match_numpy():
             np.testing.assert_allclose(got[mask.any(-1)], ref[mask.any(-1)])
     few = reduce_errors(err, mask, "median", 13)
     assert np.all(np.isinf(few[mask.sum(-1) < 13]))
+
+
+def test_fragments_of_one_object_merge_and_other_objects_do_not():
+    """Two-member tracks of one object in disjoint view pairs merge into one track (with
+    both members' costs under the join gate); a pair of another object stays apart."""
+    from dkpmv.matching.config import Track
+    from dkpmv.matching.multiview import _Views
+    from dkpmv.matching.repair import merge_fragments
+
+    rng = np.random.default_rng(5)
+    kps, vis, K, T, gts = simulate_scene(rng, n_views=4, n_instances=3, n_false=(0, 0),
+                                         miss_rate=0.0, shuffle=False, dropout=0.1)
+    S = _Views.build(kps, vis, K, T, np.arange(kps[0].shape[1])[None], 64)
+    cfg = MatchingConfig()
+
+    def pair(g, views):
+        return Track({v: int(np.flatnonzero(gts[v] == g)[0]) for v in views}, tuple(views),
+                     relabeling={v: 0 for v in views})
+
+    frags = [pair(0, (0, 1)), pair(1, (2, 3)), pair(0, (2, 3))]
+    out = merge_fragments(frags, 1, S.kpR, S.visR, S.normals, K, T, S.N,
+                          cfg.reprojection_threshold_px, cfg)
+    assert len(out) == 2
+    merged = next(t for t in out if len(t) == 4)
+    assert {int(gts[v][i]) for v, i in merged.members.items()} == {0}
+    assert all(c <= cfg.reprojection_threshold_px for c in merged.costs_px.values())
+    assert next(t for t in out if len(t) == 2).members == frags[1].members
