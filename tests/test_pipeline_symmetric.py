@@ -55,6 +55,22 @@ def test_sat_views_one_track_and_pose_per_object(gear, relabel):
     assert n_ok == n_gt
 
 
+def _sat_track(gear, scene, P, noise_px=0.5, seed=0):
+    """One Gear's SAT keypoints (model points P) in ``scene`` through observe():
+    (estimator, observations, its one track, the oracle)."""
+    oracle = SatOracle(gear, P, gear.mesh.vertices, {1: scene}, noise_px=noise_px, seed=seed)
+    est = MultiViewPoseEstimator(
+        detector=GtDetector(GtDetectorConfig(source="projection")), keypoints=oracle,
+        matcher=MultiViewMatcher(), model_points=P, solver=make_solver("dkpmv"),
+        class_id=gear.obj_id - 1, symmetries=gear.symmetry_transforms())
+    ctx = DetectionContext(class_id=gear.obj_id - 1, T_world_obj=scene.T_world_obj,
+                           instance_ids=scene.instance_ids, visibility=scene.visibility,
+                           model_vertices=np.asarray(gear.mesh.vertices))
+    obs = est.observe(scene.images(), scene.K, scene.T_cam_world, ctx)
+    (track,) = obs.matches.tracks
+    return est, obs, track, oracle
+
+
 def test_relabelled_track_keypoints_are_one_labelling(gear):
     """Relabelling by the matcher's elements turns per-view SAT labels into the labels of
     one pose: re-projecting the first view's pose explains every view."""
@@ -65,16 +81,7 @@ def test_relabelled_track_keypoints_are_one_labelling(gear):
         S = np.linalg.inv(T) @ SatOracle(gear, P, gear.mesh.vertices, {}).canonical(T)
         if not np.allclose(S, S[0], atol=1e-6):
             break
-    oracle = SatOracle(gear, P, gear.mesh.vertices, {1: scene}, noise_px=0.0)
-    est = MultiViewPoseEstimator(
-        detector=GtDetector(GtDetectorConfig(source="projection")), keypoints=oracle,
-        matcher=MultiViewMatcher(), model_points=P, solver=make_solver("dkpmv"),
-        class_id=gear.obj_id - 1, symmetries=gear.symmetry_transforms())
-    ctx = DetectionContext(class_id=gear.obj_id - 1, T_world_obj=scene.T_world_obj,
-                           instance_ids=scene.instance_ids, visibility=scene.visibility,
-                           model_vertices=np.asarray(gear.mesh.vertices))
-    obs = est.observe(scene.images(), scene.K, scene.T_cam_world, ctx)
-    (track,) = obs.matches.tracks
+    est, obs, track, oracle = _sat_track(gear, scene, P, noise_px=0.0)
     raw = est.track_keypoints(obs, track.members)
     rel = est.track_keypoints(obs, track.members, track.relabeling)
     from dkpmv.pose.symmetry import model_point_errors
@@ -88,27 +95,11 @@ def test_relabelled_track_keypoints_are_one_labelling(gear):
     assert np.nanmax(np.where(np.isfinite(e_raw), e_raw, np.nan)) > 1.0
 
 
-def _sat_track(gear, seed, noise_px=0.5):
-    """One Gear in 4 views with SAT labels through observe(): (estimator, obs, track)."""
-    P = gear.keypoints(64)
-    scene = make_scene(1, 4, np.random.default_rng(seed))
-    oracle = SatOracle(gear, P, gear.mesh.vertices, {1: scene}, noise_px=noise_px, seed=seed)
-    est = MultiViewPoseEstimator(
-        detector=GtDetector(GtDetectorConfig(source="projection")), keypoints=oracle,
-        matcher=MultiViewMatcher(), model_points=P, solver=make_solver("dkpmv"),
-        class_id=gear.obj_id - 1, symmetries=gear.symmetry_transforms())
-    ctx = DetectionContext(class_id=gear.obj_id - 1, T_world_obj=scene.T_world_obj,
-                           instance_ids=scene.instance_ids, visibility=scene.visibility,
-                           model_vertices=np.asarray(gear.mesh.vertices))
-    obs = est.observe(scene.images(), scene.K, scene.T_cam_world, ctx)
-    (track,) = obs.matches.tracks
-    return est, obs, track, scene
-
-
 def test_relabeling_at_pose_recovers_the_matchers_elements(gear):
     """At the track's pose (or the ground truth) every view's relabelling is the one
     the matcher chose with exact keypoints; a member given a wrong element is put back."""
-    est, obs, track, _ = _sat_track(gear, 0)
+    scene = make_scene(1, 4, np.random.default_rng(0))
+    est, obs, track, _ = _sat_track(gear, scene, gear.keypoints(64))
     res = est.solve(obs)
     (obj,) = res.objects
     assert est.relabeling_at_pose(obs, track.members, obj.T_world_obj) == {
@@ -122,7 +113,8 @@ def test_a_wrongly_relabelled_member_is_fixed_at_the_pose(gear, seed):
     at the pose the estimate lands between elements, (2mm,3°) missed; with it, exact."""
     crit = next(c for c in DEFAULT_CRITERIA if c.name == "rt_2_3")
     eval_obj = EvalObject.from_object_model(gear)
-    est, obs, track, scene = _sat_track(gear, seed)
+    scene = make_scene(1, 4, np.random.default_rng(seed))
+    est, obs, track, _ = _sat_track(gear, scene, gear.keypoints(64), seed=seed)
     others = [w for w in track.members if w not in track.seed_views]
     for w, teeth in zip(others, (1, 2)):
         track.relabeling[w] = (track.relabeling.get(w, 0) + teeth) % 14
