@@ -22,6 +22,7 @@ machines. The tables, ``scenes.json`` and the TensorBoard summary are written by
 from __future__ import annotations
 
 import functools
+import hashlib
 import logging
 import multiprocessing as mp
 import os
@@ -216,6 +217,22 @@ def _needs_depth(keypoints_node) -> bool:
 
 
 
+def _source_fingerprint() -> str:
+    """12 hex digits of SHA-1 over the ``dkpmv`` package's Python sources on disk."""
+    root = Path(__file__).resolve().parents[1]
+    h = hashlib.sha1()
+    for path in sorted(root.rglob("*.py")):
+        h.update(str(path.relative_to(root)).encode())
+        h.update(path.read_bytes())
+    return h.hexdigest()[:12]
+
+
+#: The package's sources as this process imported them: spawned workers import ``dkpmv``
+#: from disk again, so a package edited during a long evaluation (a ladder) would silently
+#: mix code versions across its cells; every chunk checks against the parent's.
+SOURCE_FINGERPRINT = _source_fingerprint()
+
+
 def _worker_init(threads: int) -> None:
     import torch
 
@@ -239,7 +256,14 @@ def _chunks(jobs: Sequence[EvalJob], workers: int) -> list[list[EvalJob]]:
     return chunks
 
 
-def _run_chunk(chunk: Sequence[EvalJob], keypoint_source=None, bar=None) -> list[SceneRecord]:
+def _run_chunk(chunk: Sequence[EvalJob], keypoint_source=None, bar=None,
+               expected_source: str | None = None) -> list[SceneRecord]:
+    if expected_source is not None and SOURCE_FINGERPRINT != expected_source:
+        raise RuntimeError(
+            f"the dkpmv sources changed since this evaluation's process imported them "
+            f"(fingerprint {expected_source}, a worker now reads {SOURCE_FINGERPRINT} from "
+            f"{Path(__file__).resolve().parents[1]}): its results would mix two code "
+            "versions; rerun, or run long evaluations from a separate checkout")
     built = build_pipeline(chunk[0].build, keypoint_source)
     records = []
     for job in chunk:
@@ -282,7 +306,8 @@ def run_jobs(jobs: Sequence[EvalJob], workers: int, progress: bool = True,
     else:
         ctx = mp.get_context("spawn")
         chunks = _chunks(jobs, workers)
-        run = functools.partial(_run_chunk, keypoint_source=keypoint_source)
+        run = functools.partial(_run_chunk, keypoint_source=keypoint_source,
+                                expected_source=SOURCE_FINGERPRINT)
         with ctx.Pool(workers, initializer=_worker_init, initargs=(threads,)) as pool:
             for chunk, recs in zip(chunks, pool.imap(run, chunks)):
                 records.extend(recs)
@@ -457,6 +482,7 @@ def evaluate(cfg, out_dir: str | os.PathLike, keypoint_source=None) -> EvalRepor
         "seconds": time.perf_counter() - t0,
         "protocol": to_container(cfg.protocol),
         "symmetric_fusion": fusion_label(plan.jobs[0].build["symmetric_fusion"]),
+        "source_fingerprint": SOURCE_FINGERPRINT,
     }
     # objects without weights or scenes keep their row ("—"), so a table has every object
     # asked for; the ALL row averages the evaluated ones

@@ -254,6 +254,7 @@ def test_oracle_keypoints_evaluate_every_object_without_a_checkpoint(robi_fixtur
     assert "no ensenso test scenes" in table.meta["skipped"]["zigzag"]
     assert "keypoints=oracle σ0.2px" in table.title and table.meta["keypoints"] == "oracle σ0.2px"
     assert table.meta["checkpoints"] == {"gear": None}
+    assert table.meta["source_fingerprint"] == ev.SOURCE_FINGERPRINT  # provenance
     row = table.rows["gear"]
     assert row["add"] == 100.0 and row["rt_5_10"] == 100.0 and row["match_r"] == 100.0
     # the symmetry-aware keypoint error of σ 0.2 px keypoints (median of a 2D Rayleigh)
@@ -351,3 +352,11 @@ def test_retired_models_root_key_names_the_new_one(robi_fixture):
     root, _, ckpt = robi_fixture
     with pytest.raises(ValueError, match="paths.models_root"):
         ev.plan_jobs(compose_eval(_base(root, ckpt) + ["data.models_root=/x"]))
+
+
+def test_workers_refuse_sources_changed_since_the_evaluation_started():
+    """A spawned worker that reads other dkpmv sources than its parent imported stops the
+    evaluation with an error naming both fingerprints, instead of mixing code versions."""
+    assert len(ev.SOURCE_FINGERPRINT) == 12
+    with pytest.raises(RuntimeError, match="sources changed.*0123456789ab"):
+        ev._run_chunk([], expected_source="0123456789ab")
