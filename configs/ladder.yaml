@@ -4,6 +4,9 @@
 #   python scripts/ladder.py                                   # everything (resumable)
 #   python scripts/ladder.py objects=[gear] rungs=[oracle_clean] views=[4] extra_rows=[]
 #   python scripts/ladder.py "extra_eval=['data.robi_root=/data/ROBI']"
+# Its evaluation workers are spawned per cell and import dkpmv from disk: edit the package
+# while it runs and the next cell stops with an error (run long ladders from a separate
+# checkout, e.g. `git worktree add`, with PYTHONPATH pointing at it).
 # Writes <out_dir>/ladder.{md,json,csv} after every cell; each evaluation's own tables are in
 # <out_dir>/runs/<rung>/<sensor>_<V>views/<object>/ (finished ones are skipped on a rerun).
 # Trained rungs use the newest <checkpoints_dir>/<object>/**/best.pt of that model config,
