@@ -27,12 +27,12 @@ from scipy.spatial.distance import pdist
 
 from dkpmv.configs import mutable_schema
 from dkpmv.detection.base import Detection, DetectionContext, Detector, detections_to_arrays
-from dkpmv.geometry.camera import check_intrinsics, project_world_points
+from dkpmv.geometry.camera import check_intrinsics
 from dkpmv.geometry.transforms import check_transforms, transform_points
 from dkpmv.matching import MatchResult, MultiViewMatcher, keypoint_relabelings
 from dkpmv.matching.orientation import detection_orientations
 from dkpmv.pose import MultiViewKeypoints, PoseEstimate, Solver
-from dkpmv.pose.symmetry import symmetric_model_points
+from dkpmv.pose.symmetry import resolve_view_symmetries, symmetric_model_points
 
 __all__ = [
     "PipelineSchema",
@@ -302,6 +302,11 @@ class MultiViewPoseEstimator:
         self._dedup_points = P[sub]  # enough keypoints to tell two poses apart
         G = self.symmetries if self.symmetries is not None else np.eye(4)[None]
         self._dedup_sym_points = symmetric_model_points(self._dedup_points, G)
+        self._sym_points = symmetric_model_points(P, G)  # (M, N, 3)
+        # relabelling row of each element's inverse: a view whose labels are the
+        # projections of T S_e p needs row e⁻¹ to be relabelled onto T's labelling
+        self._inverse_element = np.argmin(np.linalg.norm(
+            G[:, None] @ G[None] - np.eye(4), axis=(-2, -1)), axis=0)
         self.diameter = float(np.max(pdist(P))) if len(P) > 1 else 0.0
 
     # -- the expensive, solver-independent part ------------------------------------------
@@ -495,37 +500,29 @@ class MultiViewPoseEstimator:
                              n_duplicates=n_before - len(objects))
 
     def relabeling_at_pose(self, obs: SceneObservations, members: Mapping[int, int],
-                           T_world_obj: np.ndarray) -> dict[int, int]:
-        """Each member view's relabelling (row of ``self.relabelings``) whose relabelled
-        keypoints best fit the projection of the model keypoints at ``T_world_obj``
-        (4, 4): the median pixel error over the keypoints visible after relabelling.
-        Views where no relabelling sees a keypoint keep row 0."""
-        views = sorted(members)
-        perm = self.relabelings  # (M, N), -1 = no partner
-        idx = np.maximum(perm, 0)
-        uv, _ = project_world_points(transform_points(T_world_obj, self.model_points),
-                                     obs.K[views], obs.T_cam_world[views])  # (W, N, 2)
-        kp = np.stack([obs.keypoints[v].keypoints[members[v]] for v in views])  # (W, N, 2)
-        vis = np.stack([obs.keypoints[v].visible[members[v]] for v in views])  # (W, N)
-        err = np.linalg.norm(kp[:, idx] - uv[:, None], axis=-1)  # (W, M, N)
-        ok = vis[:, idx] & (perm >= 0) & np.isfinite(err)
-        with np.errstate(invalid="ignore"):
-            cost = np.nanmedian(np.where(ok, err, np.nan), axis=-1)  # (W, M)
-        best = np.argmin(np.nan_to_num(cost, nan=np.inf), axis=1)
-        return {v: int(m) for v, m in zip(views, best)}
+                           T_world_obj: np.ndarray, current: Mapping[int, int]
+                           ) -> dict[int, int]:
+        """Each member view's relabelling (row of ``self.relabelings``) at the pose
+        ``T_world_obj`` (4, 4): the view's element there
+        (:func:`~dkpmv.pose.symmetry.resolve_view_symmetries` on its own labels, MSAC at
+        ``score_gate_px``), inverted; a view no element explains keeps ``current``."""
+        raw = self.track_keypoints(obs, members)
+        index, _ = resolve_view_symmetries(raw, self._sym_points, T_world_obj,
+                                           self.config.score_gate_px or 8.0)
+        return {v: int(self._inverse_element[index[v]]) if index[v] >= 0
+                else int(current.get(v, 0)) for v in sorted(members)}
 
     def _relabel_at_pose(self, obs: SceneObservations, members: Mapping[int, int],
-                         est: PoseEstimate, score: float, used: dict[int, int] | None,
+                         est: PoseEstimate, score: float, used: Mapping[int, int],
                          solver: Solver) -> tuple[PoseEstimate, float]:
         """``relabel_at_pose`` rounds: re-choose the views' elements at the estimate and
-        re-solve while one changes (``used``: the relabelling ``est`` was solved with, None
-        = per-view labels and the group); the re-solved estimate is kept when it scores at
-        least as well (:class:`PipelineConfig`)."""
+        re-solve while one changes (``used``: the relabelling ``est`` was solved with); the
+        re-solved estimate is kept when it scores at least as well (:class:`PipelineConfig`)."""
         if not est.success:
             return est, score
         for _ in range(self.config.relabel_at_pose):
-            relabeling = self.relabeling_at_pose(obs, members, est.T_world_obj)
-            if used is not None and relabeling == {v: used.get(v, 0) for v in relabeling}:
+            relabeling = self.relabeling_at_pose(obs, members, est.T_world_obj, used)
+            if relabeling == {v: used.get(v, 0) for v in relabeling}:
                 break
             track_obs = self.track_keypoints(obs, members, relabeling)
             alt = solver.estimate(track_obs, self.model_points, symmetries=None)

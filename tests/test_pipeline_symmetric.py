@@ -102,7 +102,7 @@ def test_relabeling_at_pose_recovers_the_matchers_elements(gear):
     est, obs, track, _ = _sat_track(gear, scene, gear.keypoints(64))
     res = est.solve(obs)
     (obj,) = res.objects
-    assert est.relabeling_at_pose(obs, track.members, obj.T_world_obj) == {
+    assert est.relabeling_at_pose(obs, track.members, obj.T_world_obj, track.relabeling) == {
         v: track.relabeling.get(v, 0) for v in track.members}
 
 

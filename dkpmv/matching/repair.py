@@ -74,10 +74,10 @@ def merge_fragments(pairs, M, kpR, visR, normals, K, T_cw, N, join_thr, cfg, cue
     out: list[Track] = []
     while alive:
         a = alive.pop(0)
+        Q, n = track_normals([track_rows(a, M)], normals, visR, N)
         for b in list(alive):
             if set(a.members) & set(b.members):
                 continue
-            Q, n = track_normals([track_rows(a, M)], normals, visR, N)
             joins = {}
             for w, i in b.members.items():
                 rows = i * M + np.arange(M)
@@ -94,6 +94,7 @@ def merge_fragments(pairs, M, kpR, visR, normals, K, T_cw, N, join_thr, cfg, cue
                 for w, (i, m, c) in joins.items():
                     a.members[w], a.relabeling[w], a.costs_px[w] = i, m, c
                 alive.remove(b)
+                Q, n = track_normals([track_rows(a, M)], normals, visR, N)
         out.append(a)
     return out
 
