@@ -158,8 +158,10 @@ def build_keypoint_source(keypoints_node, obj, checkpoint: str | Path | None,
                          "checkpoint (or use keypoints=oracle)")
     from dkpmv.models import KeypointPredictor
 
+    decoding = _get(keypoints_node, "decoding", None)
     predictor = KeypointPredictor.from_checkpoint(
-        checkpoint, device=None if device == "auto" else device)
+        checkpoint, device=None if device == "auto" else device,
+        decoding=None if decoding is None else str(decoding))
     return predictor, None
 
 

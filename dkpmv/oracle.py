@@ -201,9 +201,14 @@ OracleKeypointsNode = _node_schema()
 @dataclass
 class NetworkKeypointsNode:
     """Schema of ``configs/keypoints/network.yaml``: the trained KeypointNet-SAT checkpoint
-    (``checkpoint`` / ``checkpoints_dir`` of the evaluation pick it)."""
+    (``checkpoint`` / ``checkpoints_dir`` of the evaluation pick it).
+
+    ``decoding``: ``expectation`` / ``hard`` overrides how the network's bits become
+    locations (:class:`dkpmv.models.KeypointNetConfig` ``decoding``); null keeps the
+    checkpoint's."""
 
     name: str = "network"
+    decoding: str | None = None
 
 
 def register_configs() -> None:

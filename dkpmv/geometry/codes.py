@@ -9,13 +9,21 @@ CheckerPose's half-cell bias, DESIGN.md §7): ``u = (index + 0.5) * cell - 0.5``
 
 Shapes: locations (..., 2) crop pixels (u, v); codes (..., 2, L) in {0, 1}, axis -2 is
 (x, y), axis -1 the bit level, MSB first.
+
+:func:`expected_locations` decodes bit *probabilities* instead: the expected cell centre
+when each bit is 1 with its probability. A location is linear in its bits, so the
+expectation is the decoding with every bit replaced by its probability. Near a cell border
+of a coarse level the binary code flips every finer bit (index 15 = 01111, 16 = 10000): a
+network unsure there gives probabilities near 1/2 on all of them, whose expectation lands
+near the border, where thresholding each bit lands anywhere in the two cells.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["encode_locations", "decode_codes", "cell_indices", "bits_to_indices"]
+__all__ = ["encode_locations", "decode_codes", "cell_indices", "bits_to_indices",
+           "expected_locations"]
 
 
 def _check_levels(levels: int, crop_size: int) -> None:
@@ -65,3 +73,21 @@ def decode_codes(codes: np.ndarray, crop_size: int) -> np.ndarray:
     _check_levels(levels, crop_size)
     cell = crop_size / 2**levels
     return (bits_to_indices(codes) + 0.5) * cell - 0.5
+
+
+def expected_locations(probabilities: np.ndarray, crop_size: int) -> np.ndarray:
+    """Expected crop-pixel cell centres (..., 2) from bit probabilities (..., 2, l) in [0, 1].
+
+    Equals :func:`decode_codes` for probabilities in {0, 1}; the bits are treated as
+    independent (the expectation of a sum needs no more).
+    """
+    prob = np.asarray(probabilities, dtype=np.float64)
+    if prob.ndim < 2 or prob.shape[-2] != 2:
+        raise ValueError(f"probabilities: expected shape (..., 2, levels), got {prob.shape}")
+    levels = prob.shape[-1]
+    _check_levels(levels, crop_size)
+    if np.any((prob < 0) | (prob > 1)):
+        raise ValueError("probabilities: expected values in [0, 1]")
+    cell = crop_size / 2**levels
+    weights = cell * 2.0 ** np.arange(levels - 1, -1, -1)
+    return prob @ weights + 0.5 * cell - 0.5

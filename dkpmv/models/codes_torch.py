@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import torch
 
-__all__ = ["bits_to_indices", "cell_centres", "decode_codes"]
+__all__ = ["bits_to_indices", "cell_centres", "decode_codes", "expected_locations"]
 
 
 def bits_to_indices(bits: torch.Tensor) -> torch.Tensor:
@@ -31,3 +31,16 @@ def decode_codes(bits: torch.Tensor, crop_size: int) -> torch.Tensor:
         raise ValueError(f"bits: expected shape (..., 2, levels), got {tuple(bits.shape)}")
     return cell_centres(bits_to_indices(bits), bits.shape[-1], crop_size)
 
+
+
+def expected_locations(bit_logits: torch.Tensor, crop_size: int) -> torch.Tensor:
+    """Expected crop-pixel cell centres (..., 2) float32 from bit logits (..., 2, l): each
+    bit is 1 with probability sigmoid(logit) (:func:`dkpmv.geometry.codes.expected_locations`)."""
+    if bit_logits.ndim < 2 or bit_logits.shape[-2] != 2:
+        raise ValueError(f"bit_logits: expected shape (..., 2, levels), got "
+                         f"{tuple(bit_logits.shape)}")
+    levels = bit_logits.shape[-1]
+    cell = crop_size / 2**levels
+    weights = cell * 2.0 ** torch.arange(levels - 1, -1, -1, device=bit_logits.device,
+                                         dtype=torch.float32)
+    return torch.sigmoid(bit_logits.float()) @ weights + (0.5 * cell - 0.5)

@@ -11,11 +11,14 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-__all__ = ["GNN_TYPES", "KeypointNetConfig", "LossConfig", "load_model_config",
+__all__ = ["DECODINGS", "GNN_TYPES", "KeypointNetConfig", "LossConfig", "load_model_config",
            "register_model_schema"]
 
 #: Node-update types: the original max-aggregation EdgeConv and attentional aggregation.
 GNN_TYPES = ("edgeconv", "attention")
+#: How the L predicted bits become a location: the cell of the thresholded bits
+#: (CheckerPose), or the expectation under the bit probabilities.
+DECODINGS = ("hard", "expectation")
 
 
 @dataclass
@@ -49,6 +52,16 @@ class KeypointNetConfig:
         teacher_forcing: in training mode, refinement stages sample features at the cell
             given by the ground-truth bits (``teacher_codes``) instead of the network's
             own thresholded bits (CheckerPose uses its own bits; DESIGN.md §7).
+        decoding: how ``keypoints_crop`` is read off the bits: ``"hard"`` (the centre of
+            the cell of the thresholded bits, CheckerPose) or ``"expectation"`` (the
+            expected cell centre under the bit probabilities,
+            :func:`dkpmv.models.codes_torch.expected_locations`). An inference choice: the
+            refinement stages sample at the hard cells either way and training does not
+            depend on it, so a checkpoint can be read either way. The expectation has
+            lower keypoint errors (shipped Zigzag network, test views: 4.98 vs 6.12 px
+            median) but pulls unsure keypoints toward the crop centre, where the matcher
+            and the solvers no longer reject them as outliers: end to end it is level or
+            worse (docs/benchmarks.md, "Decoding the codes"), hence hard by default.
     """
 
     crop_size: int = 256
@@ -70,6 +83,7 @@ class KeypointNetConfig:
     mask_head: bool = True
     embed_stride: int = 32
     teacher_forcing: bool = False
+    decoding: str = "hard"
 
     def __post_init__(self) -> None:
         self.widths = [int(w) for w in self.widths]
@@ -77,6 +91,8 @@ class KeypointNetConfig:
         self.decoder_widths = [int(w) for w in self.decoder_widths]
         if self.gnn not in GNN_TYPES:
             raise ValueError(f"gnn: expected one of {GNN_TYPES}, got {self.gnn!r}")
+        if self.decoding not in DECODINGS:
+            raise ValueError(f"decoding: expected one of {DECODINGS}, got {self.decoding!r}")
         if self.crop_size <= 0 or self.crop_size % 32:
             raise ValueError(f"crop_size: expected a positive multiple of 32, got {self.crop_size}")
         if not 1 <= self.initial_bits <= self.levels <= 16:

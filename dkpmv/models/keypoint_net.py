@@ -12,7 +12,9 @@ Pipeline for a batch of crops (B, 3, S, S):
    centre of each keypoint's current cell on the 2^l grid, from the decoder map whose
    stride matches the next cell size; fuse with the node features; GNN layers; predict
    one more x bit and one more y bit.
-4. Decode the L hard bits to the cell centre in crop pixels.
+4. Decode the L bits to a crop-pixel location: the centre of the thresholded bits' cell
+   (``config.decoding="hard"``) or the expected cell centre under the bit probabilities
+   (``"expectation"``).
 
 The current cell comes from the network's own thresholded bits, or (training mode with
 ``config.teacher_forcing``) from the ground-truth codes passed as ``teacher_codes``.
@@ -28,7 +30,12 @@ import torch.nn.functional as F
 from torch import nn
 
 from dkpmv.models.backbone import ResNetBackbone, SkipDecoder
-from dkpmv.models.codes_torch import bits_to_indices, cell_centres, decode_codes
+from dkpmv.models.codes_torch import (
+    bits_to_indices,
+    cell_centres,
+    decode_codes,
+    expected_locations,
+)
 from dkpmv.models.config import KeypointNetConfig
 from dkpmv.models.gnn import knn_graph, make_gnn_layer, normalise_keypoints
 
@@ -42,8 +49,9 @@ class KeypointNetOutput:
     Attributes:
         roi_logits: (B, N) logit that the keypoint projects inside the crop.
         bit_logits: (B, N, 2, L) logits of the x/y cell-index bits, MSB first.
-        keypoints_crop: (B, N, 2) float32 crop-pixel cell centres of the network's own
-            hard bits (no gradient).
+        keypoints_crop: (B, N, 2) float32 crop-pixel locations decoded as
+            ``config.decoding`` says (the centre of the network's own hard bits' cell, or
+            the expected cell centre; no gradient).
         confidence: (B, N) in [0, 1]: ROI probability times the geometric mean over the
             2L bits of max(p, 1 - p) (no gradient).
         mask_logits: (B, 2, S/4, S/4) visible/full object mask logits, or None.
@@ -249,7 +257,8 @@ class KeypointNetSAT(nn.Module):
 
         bit_logits = torch.cat(logits, dim=-1)
         with torch.no_grad():
-            keypoints = decode_codes(own_bits, s)
+            keypoints = (expected_locations(bit_logits, s) if cfg.decoding == "expectation"
+                         else decode_codes(own_bits, s))
             confidence = bit_confidence(roi_logits.float(), bit_logits.float())
         mask_logits = self.mask_head(dec[4]) if self.mask_head is not None else None
         return KeypointNetOutput(

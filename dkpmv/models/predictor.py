@@ -7,6 +7,7 @@ Crops are made exactly as in training (``crop_window_from_box``, ``extract_crop`
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -65,10 +66,13 @@ class KeypointPredictor:
         enlarge: box enlargement used to make crops (the training CropConfig.enlarge).
         device: torch device; default ``cuda`` when available, else ``cpu``.
         batch_size: crops per forward pass.
+        decoding: ``"expectation"`` or ``"hard"`` overrides the model config's
+            ``decoding`` (how bits become locations); None keeps it.
     """
 
     def __init__(self, model: torch.nn.Module, crop_size: int, enlarge: float = 1.5,
-                 device: str | torch.device | None = None, batch_size: int = 64):
+                 device: str | torch.device | None = None, batch_size: int = 64,
+                 decoding: str | None = None):
         net = unwrap_model(model)
         if int(crop_size) != net.config.crop_size:
             raise ValueError(
@@ -76,6 +80,8 @@ class KeypointPredictor:
             )
         if batch_size < 1:
             raise ValueError(f"batch_size: expected >= 1, got {batch_size}")
+        if decoding is not None:  # validated by the config
+            net.config = dataclasses.replace(net.config, decoding=str(decoding))
         self.device = torch.device(device) if device is not None else default_device()
         self.model: KeypointNetSAT = net.to(self.device).eval()
         self.crop_size = int(crop_size)
@@ -86,13 +92,15 @@ class KeypointPredictor:
 
     @classmethod
     def from_checkpoint(cls, path: str | Path, device: str | torch.device | None = None,
-                        batch_size: int = 64) -> KeypointPredictor:
-        """Predictor for a training checkpoint (contract 5 keys)."""
+                        batch_size: int = 64, decoding: str | None = None
+                        ) -> KeypointPredictor:
+        """Predictor for a training checkpoint (contract 5 keys); ``decoding`` as in
+        the constructor."""
         ckpt = load_checkpoint(path, map_location="cpu")
         model = build_model_from_checkpoint(ckpt)
         enlarge = float(dict(ckpt["crop_config"]).get("enlarge", 1.5))
         pred = cls(model, model.config.crop_size, enlarge=enlarge, device=device,
-                   batch_size=batch_size)
+                   batch_size=batch_size, decoding=decoding)
         pred.object_name = ckpt["object"]
         if ckpt.get("confidence_calibration") is not None:
             pred.calibration = ConfidenceCalibration.from_dict(ckpt["confidence_calibration"])
@@ -100,13 +108,14 @@ class KeypointPredictor:
 
     @classmethod
     def from_pretrained(cls, object_name: str, device: str | torch.device | None = None,
-                        batch_size: int = 64) -> KeypointPredictor:
+                        batch_size: int = 64, decoding: str | None = None
+                        ) -> KeypointPredictor:
         """Predictor for the shipped weights of ``object_name`` (``weights/<object>.pt``,
         checked against ``weights/manifest.json``; see :mod:`dkpmv.models.zoo`)."""
         from dkpmv.models.zoo import pretrained_checkpoint
 
         return cls.from_checkpoint(pretrained_checkpoint(object_name), device=device,
-                                   batch_size=batch_size)
+                                   batch_size=batch_size, decoding=decoding)
 
     @property
     def keypoints_3d(self) -> np.ndarray:

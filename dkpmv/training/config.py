@@ -72,6 +72,11 @@ class TrainerConfig:
         device: "auto" (cuda when present, else cpu), "cpu", "cuda" or "cuda:<i>".
         num_panels: validation samples drawn to TensorBoard.
         deterministic: ask torch for deterministic kernels (slower on GPU).
+        compile: run the training forward through ``torch.compile`` (validation and the
+            checkpoints use the plain module, which shares its parameters). On the 2-core
+            CPU a ``model=tiny`` step of 16 crops takes 256 instead of 444 ms after ~90 s
+            of compilation (docs/benchmarks.md, "Training throughput on CPU"); off by
+            default because the compilation costs more than a short run gains.
     """
 
     max_steps: int = 20000
@@ -95,6 +100,7 @@ class TrainerConfig:
     device: str = "auto"
     num_panels: int = 8
     deterministic: bool = False
+    compile: bool = False
 
     def __post_init__(self) -> None:
         for name in ("max_steps", "batch_size"):

@@ -93,7 +93,7 @@ class DetectorTrainer(Trainer):
 
     def losses(self, batch: dict[str, torch.Tensor]) -> Any:
         with self.autocast():
-            out = self.net(batch["image"])
+            out = self.train_net(batch["image"])
         return centernet_loss(out, {k: batch[k] for k in _TARGETS}, self.model_config)
 
     def step_scalars(self, losses: Any, batch: dict[str, torch.Tensor]) -> dict[str, float]:

@@ -130,6 +130,17 @@ class KeypointTrainer(Trainer):
     def model_config_dict(self) -> dict:
         return dataclasses.asdict(self.model_config)
 
+    def stored_model_config(self, ckpt: dict) -> dict:
+        """The checkpoint's model config with the fields it predates at their defaults
+        (``decoding``: checkpoints before it were read with hard bits, the default)."""
+        from dkpmv.models import KeypointNetConfig
+
+        stored = ckpt.get("model_config")
+        if not isinstance(stored, dict):
+            return stored
+        return dataclasses.asdict(typed_config(KeypointNetConfig, stored,
+                                               "checkpoint model_config"))
+
     def amp_dtype(self) -> torch.dtype | None:
         """``trainer.amp_dtype`` on CUDA (bfloat16 falls back to float16 without bf16)."""
         if not (self.tcfg.amp and self.device.type == "cuda"):
@@ -142,7 +153,7 @@ class KeypointTrainer(Trainer):
         from dkpmv.models import keypoint_loss
 
         with self.autocast():
-            out = self.net(batch["image"], batch["codes"])
+            out = self.train_net(batch["image"], batch["codes"])
             perm = None if self.relabelings is None else self.relabelings.to(out.roi_logits.device)
             return keypoint_loss(out, batch, self.loss_config, perm)
 

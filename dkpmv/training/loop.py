@@ -160,6 +160,12 @@ class Trainer:
         """The network config as the checkpoint stores it (resume must match it)."""
         raise NotImplementedError
 
+    def stored_model_config(self, ckpt: dict) -> Any:
+        """A checkpoint's network config in the form of :meth:`model_config_dict` (what a
+        resume compares); the stored dict as it is unless a subclass fills in fields
+        added since the checkpoint was written."""
+        return ckpt.get("model_config")
+
     def losses(self, batch: dict[str, torch.Tensor]) -> Any:
         """Forward + loss of a batch on the device (``.total``, ``.as_dict(prefix)``);
         run the forward inside :meth:`autocast`."""
@@ -243,6 +249,8 @@ class Trainer:
             self._restore(ckpt, resume_from)
         self.start_step = self.step
         self.net = wrap_ddp(self.model, d, self.device)
+        # What the training forward calls; the plain ``net`` validates and checkpoints.
+        self.train_net = torch.compile(self.net) if tcfg.compile else self.net
 
         sampler = ResumableBatchSampler(len(self.train_set), tcfg.batch_size, tcfg.seed,
                                         d.rank, d.world_size, start_batch=self.step,
@@ -265,7 +273,7 @@ class Trainer:
                      d.world_size, self.run_path)
 
     def _restore(self, ckpt: dict, path: Path | None) -> None:
-        if ckpt.get("model_config") != self.model_config_dict():
+        if self.stored_model_config(ckpt) != self.model_config_dict():
             raise ValueError(
                 f"resume={path}: the checkpoint's model_config {ckpt.get('model_config')} "
                 f"differs from this run's {self.model_config_dict()}")

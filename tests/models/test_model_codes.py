@@ -48,3 +48,12 @@ def test_prefix_decodes_to_coarse_cell_centre():
 def test_decode_rejects_bad_shape():
     with pytest.raises(ValueError, match="bits"):
         ct.decode_codes(torch.zeros(4, 3, 2), 64)
+
+
+def test_expected_locations_match_numpy():
+    logits = torch.randn(3, 7, 2, 5, generator=torch.Generator().manual_seed(0)) * 3
+    np.testing.assert_allclose(ct.expected_locations(logits, 64).numpy(),
+                               bc.expected_locations(torch.sigmoid(logits).double().numpy(), 64),
+                               atol=1e-4)
+    with pytest.raises(ValueError, match="bit_logits"):
+        ct.expected_locations(torch.zeros(4, 3, 2), 64)

@@ -6,7 +6,12 @@ import torch
 from model_helpers import random_keypoints, small_config
 
 from dkpmv.models import KeypointNetConfig, KeypointNetSAT, keypoint_loss
-from dkpmv.models.codes_torch import bits_to_indices, cell_centres, decode_codes
+from dkpmv.models.codes_torch import (
+    bits_to_indices,
+    cell_centres,
+    decode_codes,
+    expected_locations,
+)
 from dkpmv.models.keypoint_net import bit_confidence
 
 
@@ -46,6 +51,25 @@ def test_output_shapes_all_stages(gnn, levels, initial_bits, crop):
         )
     assert torch.all((out.confidence >= 0) & (out.confidence <= 1))
     torch.testing.assert_close(out.confidence, bit_confidence(out.roi_logits, out.bit_logits))
+
+
+def test_expectation_decoding_reads_the_same_bits():
+    """``decoding`` changes only how the bits become locations: the logits, the hard bits
+    and the refinement samples are those of the hard decoding."""
+    cfg = small_config(levels=5, initial_bits=2, crop_size=64)
+    assert cfg.decoding == "hard"  # the default
+    x = torch.randn(3, 3, 64, 64, generator=torch.Generator().manual_seed(1))
+    with torch.no_grad():
+        hard = _model(cfg).eval()(x)
+        soft = _model(small_config(levels=5, initial_bits=2, crop_size=64,
+                                   decoding="expectation")).eval()(x)
+    torch.testing.assert_close(soft.bit_logits, hard.bit_logits)
+    torch.testing.assert_close(soft.bits, hard.bits)
+    for a, b in zip(soft.sample_points, hard.sample_points):
+        torch.testing.assert_close(a, b)
+    torch.testing.assert_close(soft.keypoints_crop, expected_locations(soft.bit_logits, 64))
+    torch.testing.assert_close(hard.keypoints_crop, decode_codes(hard.bits, 64))
+    assert not torch.allclose(soft.keypoints_crop, hard.keypoints_crop)
 
 
 def test_confidence_formula():
@@ -152,6 +176,7 @@ def test_bad_inputs_raise():
         ({"crop_size": 64, "levels": 7}, "levels"),
         ({"node_dim": 30, "num_heads": 4}, "num_heads"),
         ({"widths": [8, 16, 32]}, "widths"),
+        ({"decoding": "soft"}, "decoding"),
     ],
 )
 def test_config_validation(overrides, field):

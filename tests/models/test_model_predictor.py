@@ -125,3 +125,37 @@ def test_checkpoint_round_trip(tmp_path):
     torch.save(ckpt, tmp_path / "bad.pt")
     with pytest.raises(ValueError, match="keypoints_3d"):
         KeypointPredictor.from_checkpoint(tmp_path / "bad.pt")
+
+
+def test_decoding_override_and_checkpoints_without_the_field(tmp_path):
+    """``decoding=`` overrides the checkpoint's; a checkpoint written before the field
+    existed reads with the default (hard), as it was made."""
+    model = _model(seed=4).eval()
+    ckpt = model_checkpoint_entries(model, "gear", _Crop())
+    del ckpt["model_config"]["decoding"]
+    path = tmp_path / "old.pt"
+    torch.save(ckpt, path)
+    image = np.random.default_rng(2).integers(0, 255, (120, 160), dtype=np.uint8)
+    boxes = np.array([[20.0, 30, 70, 90]])
+    default = KeypointPredictor.from_checkpoint(path, device="cpu")
+    soft = KeypointPredictor.from_checkpoint(path, device="cpu", decoding="expectation")
+    assert default.model.config.decoding == "hard"
+    assert soft.model.config.decoding == "expectation"
+    a, b = default.predict(image, boxes), soft.predict(image, boxes)
+    np.testing.assert_allclose(a.confidence, b.confidence, rtol=1e-6)
+    assert not np.allclose(a.keypoints, b.keypoints)
+    with pytest.raises(ValueError, match="decoding"):
+        KeypointPredictor.from_checkpoint(path, device="cpu", decoding="soft")
+
+
+def test_keypoints_node_decoding_reaches_the_predictor(tmp_path):
+    from dkpmv.build import build_keypoint_source
+
+    path = tmp_path / "net.pt"
+    torch.save(model_checkpoint_entries(_model(seed=5).eval(), "gear", _Crop()), path)
+    source, _ = build_keypoint_source({"name": "network", "decoding": "expectation"}, None,
+                                      path, device="cpu")
+    assert source.model.config.decoding == "expectation"
+    source, _ = build_keypoint_source({"name": "network", "decoding": None}, None, path,
+                                      device="cpu")
+    assert source.model.config.decoding == "hard"

@@ -113,6 +113,10 @@ def test_resume_is_exact(full_run, synth_root, tmp_path):
     overrides = _run_overrides(synth_root, tmp_path)
     first = train(_compose(overrides + ["trainer.stop_at_step=10", "trainer.num_workers=1"]))
     assert first.step == 10 and first.stopped_early
+    # written before KeypointNetConfig.decoding existed: it still resumes (at its default)
+    ckpt = torch.load(first.last_checkpoint, map_location="cpu", weights_only=False)
+    del ckpt["model_config"]["decoding"]
+    torch.save(ckpt, first.last_checkpoint)
     second = train(_compose(overrides + ["resume=true"]))
     assert second.start_step == 10 and second.step == 20
     a = torch.load(full_run.last_checkpoint, map_location="cpu", weights_only=True)
@@ -134,6 +138,21 @@ def test_time_budget_stops_validates_and_checkpoints(synth_root, tmp_path):
     assert r.last_lr == pytest.approx(1e-3 * 0.01)
     assert r.final_metrics is not None and r.best_checkpoint is not None
     assert torch.load(r.last_checkpoint, weights_only=True)["step"] == 1
+
+
+@pytest.mark.slow
+def test_compiled_training_checkpoints_the_plain_module(full_run, synth_root, tmp_path):
+    """``trainer.compile=true`` trains through torch.compile; the checkpoint holds the
+    plain module's keys and reads back into a predictor, and the run reaches a loss like
+    the eager one's (the compiled kernels differ only in rounding)."""
+    from dkpmv.models import KeypointPredictor
+
+    r = train(_compose(_run_overrides(synth_root, tmp_path, "trainer.compile=true")))
+    assert r.step == full_run.step
+    ckpt = torch.load(r.last_checkpoint, map_location="cpu", weights_only=True)
+    assert not any("_orig_mod" in k for k in ckpt["model"])
+    assert KeypointPredictor.from_checkpoint(r.last_checkpoint, device="cpu").model
+    assert r.last_loss == pytest.approx(full_run.last_loss, rel=0.05)
 
 
 def _ddp_worker(rank: int, port: int, overrides: list[str], out: str) -> None:
