@@ -99,9 +99,12 @@ class KeypointTrainer(Trainer):
         crop_values.update(dict(data.crop_overrides))
         self.crop_config = typed_config(CropConfig, crop_values, "data (crop config)")
         val_config = dataclasses.replace(self.crop_config, augment=False, jitter=0.0)
+        cache = float(data.frame_cache_mb)
+        n_val = len(val_frames) / max(len(train_frames) + len(val_frames), 1)
         self.train_set = KeypointCropDataset(train_frames, obj, self.crop_config,
-                                             self.keypoints_3d)
-        self.val_set = (KeypointCropDataset(val_frames, obj, val_config, self.keypoints_3d)
+                                             self.keypoints_3d, frame_cache_mb=cache * (1 - n_val))
+        self.val_set = (KeypointCropDataset(val_frames, obj, val_config, self.keypoints_3d,
+                                            frame_cache_mb=cache * n_val)
                         if val_frames else [])
         if len(self.train_set) == 0 or len(self.val_set) == 0:
             raise ValueError(

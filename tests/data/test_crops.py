@@ -174,6 +174,23 @@ def test_augmentation_deterministic_under_seed(rendered_gear, gear):
     assert torch.equal(d[0]["image"], e[0]["image"])
 
 
+def test_frame_cache_gives_the_same_items_within_its_budget(rendered_gear, gear):
+    """Cached frames give bit-identical items (read-only arrays: nothing writes into
+    them), and the cache stops growing at its budget."""
+    obj_dir, _ = rendered_gear
+    plain = KeypointCropDataset(obj_dir, gear, _cfg(seed=3))
+    cached = KeypointCropDataset(obj_dir, gear, _cfg(seed=3), frame_cache_mb=1e4)
+    small = KeypointCropDataset(obj_dir, gear, _cfg(seed=3), frame_cache_mb=1.0)
+    for _ in range(2):  # filling, then from the cache
+        for i in range(len(plain)):
+            x, y, z = plain[i], cached[i], small[i]
+            assert all(torch.equal(x[k], y[k]) and torch.equal(x[k], z[k]) for k in x)
+    assert len(cached._frame_cache) == len(cached.frames)
+    assert plain._cached_bytes == 0 and small._cached_bytes <= 2**20
+    with pytest.raises(ValueError, match="frame_cache_mb"):
+        KeypointCropDataset(obj_dir, gear, _cfg(), frame_cache_mb=-1)
+
+
 def test_augment_crop_changes_pixels_and_keeps_range():
     rng = np.random.default_rng(0)
     crop = np.full((32, 32), 128, np.uint8)
