@@ -3,6 +3,8 @@ shipped model configs, CPU and (when available) GPU (:mod:`dkpmv.bench.model`).
 
     python scripts/bench_model.py                       # tiny + full, batch 1 and 32
     python scripts/bench_model.py models=[tiny] batch_sizes=[1,8] gnn=edgeconv threads=1
+    python scripts/bench_model.py models=[tiny] batch_sizes=[16] threads=1 \
+      'train_modes=[eager,channels_last,bf16_autocast,compile]'   # + training steps
 """
 
 import hydra

@@ -34,6 +34,7 @@ import numpy as np
 import torch
 
 from dkpmv.data.boxes import box_from_binary_mask, boxes_from_projection
+from dkpmv.data.frame_cache import FrameCache
 from dkpmv.data.image_ops import extract_crop, to_network_input
 from dkpmv.data.robi import (
     SyntheticFrame,
@@ -393,15 +394,9 @@ class KeypointCropDataset(torch.utils.data.Dataset):
 
     def __init__(self, source, obj, config: CropConfig, keypoints_3d: np.ndarray | None = None,
                  frame_cache_mb: float = 0.0):
-        if not frame_cache_mb >= 0:
-            raise ValueError(f"frame_cache_mb: expected >= 0 MB, got {frame_cache_mb}")
         self.config = config
-        # Decoded (image, instance-id mask) per frame, kept until frame_cache_mb is
-        # filled: reading the two PNGs is ~60 % of an item's cost, and a frame serves
-        # every instance in it, every epoch. Per process (each loader worker has its own).
-        self.frame_cache_bytes = int(frame_cache_mb * 2**20)
-        self._frame_cache: dict[int, tuple[np.ndarray, np.ndarray]] = {}
-        self._cached_bytes = 0
+        # decoded (image, instance-id mask) per frame: a frame serves all its instances
+        self.frame_cache = FrameCache(frame_cache_mb)
         self.object_name = obj.name
         if keypoints_3d is None:
             keypoints_3d = obj.keypoints(config.num_keypoints)
@@ -443,22 +438,17 @@ class KeypointCropDataset(torch.utils.data.Dataset):
         return self._obj.canonical_pose(T_cam_obj, self.config.n_continuous).T_canon
 
     def _frame_arrays(self, f: int) -> tuple[np.ndarray, np.ndarray]:
-        """(image, instance-id mask) of frame ``f``, from the cache when it holds them."""
-        cached = self._frame_cache.get(f)
-        if cached is not None:
-            return cached
-        _, frame = self.frames[f]
-        image, ids = frame.load_image(), frame.load_mask()
-        if ids.shape != image.shape[:2]:
-            raise RobiFormatError(f"{frame.mask_path}: mask shape {ids.shape} differs from "
-                                  f"image shape {image.shape[:2]} of {frame.image_path}")
-        size = image.nbytes + ids.nbytes
-        if self._cached_bytes + size <= self.frame_cache_bytes:
-            image.setflags(write=False)
-            ids.setflags(write=False)
-            self._frame_cache[f] = (image, ids)
-            self._cached_bytes += size
-        return image, ids
+        """(image, instance-id mask) of frame ``f`` (from :attr:`frame_cache` when there)."""
+        def load() -> tuple[np.ndarray, np.ndarray]:
+            _, frame = self.frames[f]
+            image, ids = frame.load_image(), frame.load_mask()
+            if ids.shape != image.shape[:2]:
+                raise RobiFormatError(f"{frame.mask_path}: mask shape {ids.shape} differs "
+                                      f"from image shape {image.shape[:2]} of "
+                                      f"{frame.image_path}")
+            return image, ids
+
+        return self.frame_cache.get(f, load)
 
     def item_rng(self, index: int) -> np.random.Generator:
         """The generator of item ``index`` in the current epoch."""

@@ -164,6 +164,12 @@ class TrainingSetConfig:
         render_engine: further ``dkpmv.data.synthetic.config.EngineConfig`` fields for that
             small set (nested, e.g. ``{scene: {max_instances: 8}}``; not ``sensor``: the
             set is rendered with the run's ``cfg.sensor``, overrides applied).
+        frame_cache_mb: decoded training and validation frames kept in memory, per
+            process, up to this many MB (:class:`dkpmv.data.frame_cache.FrameCache`; 0 =
+            read every item's PNGs from disk). A 640x512 frame takes 1.6 MB (RGB image,
+            16-bit ids), so the default holds a 200-pile, 4-view set (800 frames);
+            decoding the PNGs was ~60 % of a keypoint crop's cost (19 -> 6.7 ms per crop
+            on the reference CPU).
     """
 
     root: str = "data/synthetic"
@@ -175,10 +181,13 @@ class TrainingSetConfig:
     render_scale: float = 0.5
     render_workers: int = 2
     render_engine: dict[str, Any] = field(default_factory=dict)
+    frame_cache_mb: float = 1536.0
 
     def __post_init__(self) -> None:
         if not 0.0 < self.val_fraction < 1.0:
             raise ValueError(f"data.val_fraction: expected in (0, 1), got {self.val_fraction}")
+        if not self.frame_cache_mb >= 0:
+            raise ValueError(f"data.frame_cache_mb: expected >= 0, got {self.frame_cache_mb}")
 
 
 @dataclass
@@ -197,11 +206,6 @@ class DataConfig(TrainingSetConfig):
             symmetry-aware validation error's steps.
         crop_overrides: further ``dkpmv.data.crops.CropConfig`` fields (e.g.
             ``jitter_scale``, ``augmentation``), passed through verbatim.
-        frame_cache_mb: decoded training and validation frames kept in memory, per
-            process, up to this many MB (0 = read every crop's image and mask from disk).
-            A 640x512 frame takes 1.6 MB (RGB image, 16-bit ids), so the default holds a
-            200-pile, 4-view set (800 frames); reading the PNGs was ~60 % of a crop's cost
-            (19 -> 6.7 ms per crop on the reference CPU).
     """
 
     num_keypoints: int | None = None
@@ -213,12 +217,9 @@ class DataConfig(TrainingSetConfig):
     min_visibility: float = CropConfig.min_visibility
     n_continuous: int = CropConfig.n_continuous
     crop_overrides: dict[str, Any] = field(default_factory=dict)
-    frame_cache_mb: float = 1536.0
 
     def __post_init__(self) -> None:
         super().__post_init__()
-        if not self.frame_cache_mb >= 0:
-            raise ValueError(f"data.frame_cache_mb: expected >= 0, got {self.frame_cache_mb}")
         if self.num_keypoints is not None and int(self.num_keypoints) < 1:
             raise ValueError(f"data.num_keypoints: expected >= 1 or null, got {self.num_keypoints}")
 

@@ -83,7 +83,8 @@ class DetectorTrainer(Trainer):
                                            size_divisor=self.model_config.size_divisor,
                                            train_width=width)
         self.train_set = DetectionFrameDataset(train_frames, data, self.model_config,
-                                               self.preprocess, tcfg.seed)
+                                               self.preprocess, tcfg.seed,
+                                               frame_cache_mb=float(data.frame_cache_mb))
 
     def make_model(self) -> nn.Module:
         return CenterNet(self.model_config)

@@ -25,6 +25,7 @@ import numpy as np
 import torch
 
 from dkpmv.data.boxes import boxes_from_mask
+from dkpmv.data.frame_cache import FrameCache
 from dkpmv.detection.centernet import (
     CenterNetConfig,
     PreprocessConfig,
@@ -140,8 +141,11 @@ class DetectionFrameDataset(torch.utils.data.Dataset):
     MAX_BOXES = 32
 
     def __init__(self, frames: Sequence[tuple[Path, Any]], data: DetectorDataConfig,
-                 model: CenterNetConfig, preprocess: PreprocessConfig, seed: int = 0) -> None:
+                 model: CenterNetConfig, preprocess: PreprocessConfig, seed: int = 0,
+                 frame_cache_mb: float = 0.0) -> None:
         self.frames = list(frames)
+        # decoded image, mask and per-instance boxes of each frame (dkpmv.data.frame_cache)
+        self.frame_cache = FrameCache(frame_cache_mb)
         self.data = data
         self.model = model
         self.preprocess = preprocess
@@ -157,16 +161,21 @@ class DetectionFrameDataset(torch.utils.data.Dataset):
     def item_rng(self, index: int) -> np.random.Generator:
         return np.random.default_rng([self.seed, self.epoch, int(index)])
 
-    def sample(self, index: int) -> CanvasSample:
-        """The augmented canvas of item ``index`` in the current epoch, with its boxes."""
-        rng = self.item_rng(index)
+    def _load_frame(self, index: int) -> tuple[np.ndarray, ...]:
+        """(image, mask, boxes, visibility, ids, pixel counts) of frame ``index``."""
         _, frame = self.frames[index]
         image = frame.load_image(grayscale=self.preprocess.grayscale)
         mask = frame.load_mask()
         if mask.shape != image.shape[:2]:
             raise ValueError(f"{frame.mask_path}: mask shape {mask.shape} differs from image "
                              f"shape {image.shape[:2]} of {frame.image_path}")
-        boxes, vis, ids, counts = frame_ground_truth(mask, frame.instances)
+        return (image, mask, *frame_ground_truth(mask, frame.instances))
+
+    def sample(self, index: int) -> CanvasSample:
+        """The augmented canvas of item ``index`` in the current epoch, with its boxes."""
+        rng = self.item_rng(index)
+        image, mask, boxes, vis, ids, counts = self.frame_cache.get(
+            index, lambda: self._load_frame(index))
         present = np.all(np.isfinite(boxes), axis=1)
         focus = None
         if present.any():

@@ -185,8 +185,8 @@ def test_frame_cache_gives_the_same_items_within_its_budget(rendered_gear, gear)
         for i in range(len(plain)):
             x, y, z = plain[i], cached[i], small[i]
             assert all(torch.equal(x[k], y[k]) and torch.equal(x[k], z[k]) for k in x)
-    assert len(cached._frame_cache) == len(cached.frames)
-    assert plain._cached_bytes == 0 and small._cached_bytes <= 2**20
+    assert len(cached.frame_cache) == len(cached.frames)
+    assert plain.frame_cache.nbytes == 0 and 0 < small.frame_cache.nbytes <= 2**20
     with pytest.raises(ValueError, match="frame_cache_mb"):
         KeypointCropDataset(obj_dir, gear, _cfg(), frame_cache_mb=-1)
 

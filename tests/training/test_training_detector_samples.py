@@ -47,6 +47,20 @@ def test_dataset_items_are_deterministic_and_boxes_lie_on_the_canvas(synth_root)
     assert n_pos > 0
 
 
+def test_cached_frames_give_the_same_items(synth_root):
+    frames = load_frames(synth_root / "Gear_synthetic")
+    data = DetectorDataConfig(train_size=(64, 96))
+    plain = DetectionFrameDataset(frames, data, CenterNetConfig(), PreprocessConfig(), seed=2)
+    cached = DetectionFrameDataset(frames, data, CenterNetConfig(), PreprocessConfig(), seed=2,
+                                   frame_cache_mb=1e4)
+    for _ in range(2):  # filling the cache, then read from it
+        for i in range(len(plain)):
+            a, b = plain[i], cached[i]
+            assert all(torch.equal(a[k], b[k]) or (a[k].isnan() == b[k].isnan()).all()
+                       for k in a)
+    assert len(cached.frame_cache) == len(frames) and plain.frame_cache.nbytes == 0
+
+
 def test_canvas_boxes_follow_the_warp(synth_root):
     """Without rotation, flips or photometric changes and at scale 1, the positives are the
     visible-enough instances' mask boxes moved by the canvas translation (+-1 px: the mask
