@@ -16,13 +16,14 @@ help:
 	@echo "make bench     solver, model and renderer benchmarks"
 	@echo "make lint      ruff"
 
-# Debian packages: Mesa's EGL/OpenGL (llvmpipe) for offscreen rendering.
+# Debian packages: Mesa's EGL/OpenGL (llvmpipe) for offscreen rendering; g++ for
+# torch.compile's CPU kernels (trainer.compile=true, the shipped training recipe).
 system-deps:
 	@if [ "$$(id -u)" = "0" ] && command -v apt-get >/dev/null; then \
-	  if ! dpkg -s libegl1 libgl1 libegl-mesa0 libgl1-mesa-dri libgles2 >/dev/null 2>&1; then \
+	  if ! dpkg -s libegl1 libgl1 libegl-mesa0 libgl1-mesa-dri libgles2 g++ >/dev/null 2>&1; then \
 	    (apt-get update -qq || true) && \
 	    DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends \
-	      libegl1 libgl1 libegl-mesa0 libgl1-mesa-dri libgles2 libglu1-mesa >/dev/null; \
+	      libegl1 libgl1 libegl-mesa0 libgl1-mesa-dri libgles2 libglu1-mesa g++ >/dev/null; \
 	  fi; \
 	else echo "system-deps: not root or no apt-get; make sure Mesa EGL (libegl1, libgl1-mesa-dri) is installed"; fi
 

@@ -61,7 +61,7 @@ from dkpmv.training.state import (
     write_metrics_json,
 )
 
-__all__ = ["TrainResult", "Trainer"]
+__all__ = ["TrainResult", "Trainer", "check_compiler"]
 
 log = logging.getLogger(__name__)
 
@@ -106,6 +106,21 @@ class TrainResult:
     items_per_second: float
     wall_time_s: float
     last_lr: float = float("nan")
+
+
+def check_compiler(device: torch.device) -> None:
+    """Raise a clear error when ``trainer.compile`` cannot work: on the CPU torch.compile's
+    inductor builds C++ kernels, which needs a compiler (``$CXX`` or ``g++``)."""
+    import shutil
+
+    if device.type != "cpu":
+        return
+    cxx = os.environ.get("CXX") or "g++"
+    if shutil.which(cxx) is None:
+        raise RuntimeError(
+            f"trainer.compile=true: torch.compile on the CPU needs a C++ compiler and "
+            f"{cxx!r} is not on PATH; install it (Debian: apt-get install g++; `make venv` "
+            f"does as root) or set trainer.compile=false")
 
 
 class Trainer:
@@ -250,6 +265,8 @@ class Trainer:
         self.start_step = self.step
         self.net = wrap_ddp(self.model, d, self.device)
         # What the training forward calls; the plain ``net`` validates and checkpoints.
+        if tcfg.compile:
+            check_compiler(self.device)
         self.train_net = torch.compile(self.net) if tcfg.compile else self.net
 
         sampler = ResumableBatchSampler(len(self.train_set), tcfg.batch_size, tcfg.seed,

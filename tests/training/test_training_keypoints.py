@@ -273,3 +273,17 @@ def test_export_run_ships_half_weights_with_provenance(full_run, tmp_path, monke
     with pytest.raises(FileNotFoundError, match="no Hydra folder"):
         (hydra_dir / ".hydra" / "overrides.yaml").write_text("- object=gear\n")
         export_run(ExportConfig(object="gear", run=str(run), weights_dir=str(out)))
+
+
+def test_compile_without_a_cpp_compiler_is_a_clear_error(monkeypatch):
+    from dkpmv.training.loop import check_compiler
+
+    monkeypatch.setenv("CXX", "no-such-compiler-dkpmv")
+    with pytest.raises(RuntimeError, match="trainer.compile=true.*no-such-compiler-dkpmv"):
+        check_compiler(torch.device("cpu"))
+    check_compiler(torch.device("cuda"))  # nothing to check off the CPU
+    monkeypatch.delenv("CXX")
+    import shutil
+
+    if shutil.which("g++"):
+        check_compiler(torch.device("cpu"))
