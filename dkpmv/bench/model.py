@@ -326,13 +326,13 @@ def main(cfg: Any) -> dict:
         devices.append("cuda")
     if not devices:
         raise ValueError("cpu=false and no CUDA device available: nothing to time")
-    modes = [str(m) for m in cfg.get("train_modes", [])]
+    modes = [str(m) for m in cfg.train_modes]
     for m in modes:
         if m not in TRAIN_MODES:
             raise ValueError(f"train_modes: expected entries of {TRAIN_MODES}, got {m!r}")
     report = run(list(cfg.models), [int(b) for b in cfg.batch_sizes], str(cfg.gnn),
                  int(cfg.threads), float(cfg.min_seconds), devices, modes,
-                 int(cfg.get("train_batch_size", 16)))
+                 int(cfg.train_batch_size))
     print(format_table(report))
     if modes:
         print(format_train_table(report))

@@ -32,7 +32,6 @@ def decode_codes(bits: torch.Tensor, crop_size: int) -> torch.Tensor:
     return cell_centres(bits_to_indices(bits), bits.shape[-1], crop_size)
 
 
-
 def expected_locations(bit_logits: torch.Tensor, crop_size: int) -> torch.Tensor:
     """Expected crop-pixel cell centres (..., 2) float32 from bit logits (..., 2, l): each
     bit is 1 with probability sigmoid(logit) (:func:`dkpmv.geometry.codes.expected_locations`)."""

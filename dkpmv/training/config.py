@@ -74,8 +74,8 @@ class TrainerConfig:
         deterministic: ask torch for deterministic kernels (slower on GPU).
         compile: run the training forward through ``torch.compile`` (validation and the
             checkpoints use the plain module, which shares its parameters). On the 2-core
-            CPU a ``model=tiny`` step of 16 crops takes 256 instead of 444 ms after ~90 s
-            of compilation (docs/benchmarks.md, "Training throughput on CPU"); off by
+            CPU a ``model=tiny`` step of 16 crops takes 239 instead of 454 ms after ~90 s
+            of compilation (docs/benchmarks.md, "A faster CPU step"); off by
             default because the compilation costs more than a short run gains.
     """
 

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import logging
 import os
+import shutil
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -111,8 +112,6 @@ class TrainResult:
 def check_compiler(device: torch.device) -> None:
     """Raise a clear error when ``trainer.compile`` cannot work: on the CPU torch.compile's
     inductor builds C++ kernels, which needs a compiler (``$CXX`` or ``g++``)."""
-    import shutil
-
     if device.type != "cpu":
         return
     cxx = os.environ.get("CXX") or "g++"
@@ -264,9 +263,9 @@ class Trainer:
             self._restore(ckpt, resume_from)
         self.start_step = self.step
         self.net = wrap_ddp(self.model, d, self.device)
-        # What the training forward calls; the plain ``net`` validates and checkpoints.
         if tcfg.compile:
             check_compiler(self.device)
+        # What the training forward calls; the plain ``net`` validates and checkpoints.
         self.train_net = torch.compile(self.net) if tcfg.compile else self.net
 
         sampler = ResumableBatchSampler(len(self.train_set), tcfg.batch_size, tcfg.seed,
