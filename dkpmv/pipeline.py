@@ -30,6 +30,8 @@ from dkpmv.detection.base import Detection, DetectionContext, Detector, detectio
 from dkpmv.geometry.camera import check_intrinsics
 from dkpmv.geometry.transforms import check_transforms, transform_points
 from dkpmv.matching import MatchResult, MultiViewMatcher, keypoint_relabelings
+from dkpmv.matching.completion import propose_completions, verify_completions
+from dkpmv.matching.config import MatchingConfig
 from dkpmv.matching.orientation import detection_orientations
 from dkpmv.pose import MultiViewKeypoints, PoseEstimate, Solver
 from dkpmv.pose.symmetry import resolve_view_symmetries, symmetric_model_points
@@ -130,6 +132,15 @@ class PipelineConfig:
             two elements (degraded-oracle Chrome screw, 8 views: 6 of 115 objects 22-29°
             off about the axis, 1 mm in translation), at which every view's right element
             is plain. 0 = off.
+        complete_views: after matching, look for each track's object in the views where
+            it has no member (:mod:`dkpmv.matching.completion`): a box at its projection
+            where no detection covers it, keypoints predicted there, and the box joins the
+            track when the track's 3D points explain those keypoints (the matcher's join
+            gate). It recovers the views a learned detector misses; such boxes are
+            ``Detection.origin == "completion"`` and detection metrics leave them out.
+            Sources that read the scene (the oracle) are not completed.
+        completion_max_iou: no box is proposed where a detection of that view overlaps the
+            projection by this IoU or more (the matcher already weighed it).
     """
 
     min_track_views: int = 2
@@ -144,6 +155,8 @@ class PipelineConfig:
     relabel_tracks: bool = True
     relabel_min_score: float = 0.9
     relabel_at_pose: int = 1
+    complete_views: bool = False
+    completion_max_iou: float = 0.5
 
     def __post_init__(self) -> None:
         if self.min_track_views < 2:
@@ -166,6 +179,9 @@ class PipelineConfig:
             raise ValueError(f"dedup: expected one of {DEDUP_MODES}, got {self.dedup!r}")
         if not 0.0 < self.dedup_fraction < 1.0:
             raise ValueError(f"dedup_fraction: expected in (0, 1), got {self.dedup_fraction}")
+        if not 0.0 < self.completion_max_iou <= 1.0:
+            raise ValueError(f"completion_max_iou: expected in (0, 1], got "
+                             f"{self.completion_max_iou}")
 
 
 PipelineSchema = mutable_schema(PipelineConfig, "PipelineSchema")
@@ -356,17 +372,7 @@ class MultiViewPoseEstimator:
                 pred = self.keypoint_source.predict_view(image, dets, v, context)
             else:
                 pred = self.keypoint_source.predict(image, boxes)
-            kp = np.asarray(pred.keypoints, dtype=np.float64)
-            if kp.shape != (len(boxes), N, 2):
-                raise ValueError(
-                    f"keypoint source returned keypoints of shape {kp.shape}, expected "
-                    f"({len(boxes)}, {N}, 2): its keypoints must be the model_points'"
-                )
-            conf = np.asarray(pred.confidence, dtype=np.float64)
-            visible = np.asarray(pred.visible, dtype=bool) & (conf >= self.config.min_confidence)
-            weights = getattr(pred, "weights", None)
-            weights = None if weights is None else np.asarray(weights, dtype=np.float64)
-            per_view.append(ViewKeypoints(kp, visible, conf, weights))
+            per_view.append(self._view_keypoints(pred, len(boxes)))
         t2 = time.perf_counter()
         extra = {} if self.relabelings is None else {"relabelings": self.relabelings}
         extra.update(self._orientations(per_view, K, T_cam_world))
@@ -375,6 +381,9 @@ class MultiViewPoseEstimator:
             **extra,
         )
         t3 = time.perf_counter()
+        if self.config.complete_views and not scene_aware:
+            self._complete_views(images, K, T_cam_world, detections, per_view, matches)
+        t4 = time.perf_counter()
         return SceneObservations(
             K=K,
             T_cam_world=T_cam_world,
@@ -385,8 +394,72 @@ class MultiViewPoseEstimator:
                 "detection": 1e3 * (t1 - t0),
                 "keypoints": 1e3 * (t2 - t1),
                 "matching": 1e3 * (t3 - t2),
+                "completion": 1e3 * (t4 - t3),
             },
         )
+
+    def _view_keypoints(self, pred, n_boxes: int) -> ViewKeypoints:
+        """A keypoint source's prediction for ``n_boxes`` boxes as :class:`ViewKeypoints`
+        (shape checked, ``min_confidence`` applied)."""
+        N = self.model_points.shape[0]
+        kp = np.asarray(pred.keypoints, dtype=np.float64)
+        if kp.shape != (n_boxes, N, 2):
+            raise ValueError(
+                f"keypoint source returned keypoints of shape {kp.shape}, expected "
+                f"({n_boxes}, {N}, 2): its keypoints must be the model_points'"
+            )
+        conf = np.asarray(pred.confidence, dtype=np.float64)
+        visible = np.asarray(pred.visible, dtype=bool) & (conf >= self.config.min_confidence)
+        weights = getattr(pred, "weights", None)
+        weights = None if weights is None else np.asarray(weights, dtype=np.float64)
+        return ViewKeypoints(kp, visible, conf, weights)
+
+    def _complete_views(self, images: Sequence[np.ndarray], K: np.ndarray,
+                        T_cam_world: np.ndarray, detections: list[list[Detection]],
+                        per_view: list[ViewKeypoints], matches: MatchResult) -> None:
+        """``complete_views`` (:class:`PipelineConfig`): add verified boxes to the tracks,
+        in place (appended to ``detections``, ``per_view``, the tracks' members and
+        relabellings and ``matches.assignment``)."""
+        mcfg = getattr(self.matcher, "config", None) or MatchingConfig()
+        gate = (matches.thresholds_px[1] if matches.thresholds_px is not None
+                else mcfg.reprojection_threshold_px)
+        sizes = np.array([[im.shape[1], im.shape[0]] for im in images], dtype=np.float64)
+        proposals = propose_completions(
+            matches.tracks, self.model_points, K, T_cam_world, sizes,
+            [detections_to_arrays(d)[0] for d in detections], self.config.completion_max_iou)
+        for v in sorted({p.view for p in proposals}):
+            mine = [p for p in proposals if p.view == v]
+            boxes = np.stack([p.box_xyxy for p in mine])
+            vk = self._view_keypoints(self.keypoint_source.predict(images[v], boxes), len(mine))
+            points = np.stack([matches.tracks[p.track].points_3d for p in mine])
+            cost, row = verify_completions(points, vk.keypoints, vk.visible, K[v],
+                                           T_cam_world[v], self.relabelings, mcfg.reduction,
+                                           mcfg.min_common_keypoints)
+            keep = np.flatnonzero(cost <= gate)
+            if not len(keep):
+                continue
+            first = len(detections[v])
+            detections[v] = list(detections[v]) + [
+                Detection(mine[k].box_xyxy, self.class_id, 0.0, origin="completion")
+                for k in keep]
+            old = per_view[v]
+            both = old.weights is not None or not len(old.keypoints)
+            weights = (None if vk.weights is None or not both else
+                       np.concatenate([old.weights if old.weights is not None
+                                       else np.zeros((0,) + vk.weights.shape[1:]),
+                                       vk.weights[keep]]))
+            per_view[v] = ViewKeypoints(np.concatenate([old.keypoints, vk.keypoints[keep]]),
+                                        np.concatenate([old.visible, vk.visible[keep]]),
+                                        np.concatenate([old.confidence, vk.confidence[keep]]),
+                                        weights)
+            for j, k in enumerate(keep):
+                track = matches.tracks[mine[k].track]
+                track.members[v] = first + j
+                if self.relabelings is not None:
+                    track.relabeling[v] = int(row[k])
+            matches.assignment[v] = np.concatenate(
+                [np.asarray(matches.assignment[v], dtype=np.int64),
+                 np.array([mine[k].track for k in keep], dtype=np.int64)])
 
     # -- the solver part ---------------------------------------------------------------
     def _orientations(self, per_view: Sequence[ViewKeypoints], K: np.ndarray,

@@ -59,7 +59,7 @@ def test_recovers_every_instance_with_correct_tracks(gear):
         assert vk.keypoints.shape == (len(dets), N_KP, 2)
         assert vk.visible.shape == vk.confidence.shape == (len(dets), N_KP)
         assert vk.visible.dtype == bool
-    assert set(obs.timings_ms) == {"detection", "keypoints", "matching"}
+    assert set(obs.timings_ms) == {"detection", "keypoints", "matching", "completion"}
     assert all(t >= 0 for t in obs.timings_ms.values())
 
     # tracks: one per object, every member the same GT instance
@@ -75,7 +75,8 @@ def test_recovers_every_instance_with_correct_tracks(gear):
     assert isinstance(res, SceneEstimate)
     assert res.poses.shape == (5, 4, 4) and res.scores.shape == (5,)
     assert np.all((res.scores > 0.5) & (res.scores <= 1.0))
-    assert set(res.timings_ms) == {"detection", "keypoints", "matching", "solver"}
+    assert set(res.timings_ms) == {"detection", "keypoints", "matching", "completion",
+                                   "solver"}
     assert res.failures == []
     g, rot, trans = _nearest_gt_errors(res.poses, scene.T_world_obj)
     assert sorted(g.tolist()) == list(range(5))  # every instance exactly once
@@ -132,6 +133,62 @@ def test_missed_detections_and_false_positives(gear):
     _, rot, trans = _nearest_gt_errors(res.poses, scene.T_world_obj)
     assert len(res.objects) == 4
     assert np.all(rot < 1.5) and np.all(trans < 1.5)
+
+
+def _missing_members(obs, n_views):
+    return sum(n_views - len(t.members) for t in obs.matches.tracks)
+
+
+def test_complete_views_recovers_missed_detections(gear):
+    """complete_views: a track's object is found in the views the detector missed it in;
+    the added boxes are marked, carry the right keypoints and the poses stay exact."""
+    scene = make_scene(5, 4, np.random.default_rng(3))
+    det = GtDetectorConfig(source="projection", miss_rate=0.3, seed=5)
+    oracle = OracleKeypoints(gear.keypoints(N_KP), gear.mesh.vertices, {1: scene}, seed=4)
+    plain = _estimator(gear, oracle, det).observe(scene.images(), scene.K, scene.T_cam_world,
+                                                  _context(scene, gear))
+    missing = _missing_members(plain, 4)
+    assert missing > 0  # the seed misses some views of tracked objects
+    est = _estimator(gear, oracle, det, complete_views=True)
+    obs = est.observe(scene.images(), scene.K, scene.T_cam_world, _context(scene, gear))
+    assert _missing_members(obs, 4) == 0
+    added = [(v, i) for v, dets in enumerate(obs.detections) for i, d in enumerate(dets)
+             if d.origin == "completion"]
+    assert len(added) == missing
+    for v, dets in enumerate(obs.detections):
+        assert obs.keypoints[v].keypoints.shape == (len(dets), N_KP, 2)
+        assert len(obs.matches.assignment[v]) == len(dets)
+    # every completed member is its track's object: the box the oracle assigns to it (IoU
+    # >= 0.5 with its projection) is the object the detector's members see
+    images = scene.images()
+    for track in obs.matches.tracks:
+        ids = {obs.detections[v][i].gt_instance_id for v, i in track.members.items()
+               if obs.detections[v][i].origin == "detector"}
+        assert len(ids) == 1
+        for v, i in track.members.items():
+            if obs.detections[v][i].origin == "completion":
+                g = oracle.predict(images[v], obs.detections[v][i].box_xyxy[None]).gt_index[0]
+                assert g >= 0 and int(scene.instance_ids[g]) in ids
+    res = est.solve(obs)
+    _, rot, trans = _nearest_gt_errors(res.poses, scene.T_world_obj)
+    # (an object detected in fewer than two views has no track to complete)
+    assert len(res.objects) == len(obs.matches.tracks) >= 4
+    assert np.all(rot < 1.0) and np.all(trans < 1.0)
+    assert all(len(o.support) == 4 for o in res.objects)
+
+
+def test_complete_views_rejects_keypoints_the_track_does_not_explain(gear):
+    """A box whose keypoints belong to no part of the track (here: random keypoints, as on
+    a part hidden in that view) does not join it."""
+    scene = make_scene(5, 4, np.random.default_rng(3))
+    det = GtDetectorConfig(source="projection", miss_rate=0.3, seed=5)
+    # IoU 0.99: only the detector's own (projected-mesh) boxes get the true keypoints
+    oracle = OracleKeypoints(gear.keypoints(N_KP), gear.mesh.vertices, {1: scene}, seed=4,
+                             min_iou=0.99)
+    est = _estimator(gear, oracle, det, complete_views=True)
+    obs = est.observe(scene.images(), scene.K, scene.T_cam_world, _context(scene, gear))
+    assert not any(d.origin == "completion" for dets in obs.detections for d in dets)
+    assert _missing_members(obs, 4) > 0
 
 
 def test_confidence_gates_keypoints(gear):
@@ -324,7 +381,8 @@ def test_end_to_end_rendered_scene_tiny_model(tmp_path):
     assert len(obs.matches.assignment) == 4
     res = est.solve(obs)
     assert res.poses.shape == (len(res.objects), 4, 4)
-    assert set(res.timings_ms) == {"detection", "keypoints", "matching", "solver"}
+    assert set(res.timings_ms) == {"detection", "keypoints", "matching", "completion",
+                                   "solver"}
 
 
 def test_calibrated_weights_reach_the_solver(gear):

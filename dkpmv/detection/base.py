@@ -15,7 +15,10 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 
-__all__ = ["Detection", "DetectionContext", "Detector", "detections_to_arrays"]
+__all__ = ["DETECTION_ORIGINS", "Detection", "DetectionContext", "Detector", "detections_to_arrays"]
+
+#: Where a :class:`Detection` comes from.
+DETECTION_ORIGINS = ("detector", "completion")
 
 
 @dataclass(frozen=True)
@@ -29,12 +32,16 @@ class Detection:
         gt_instance_id: ground-truth instance id when known (simulated detectors; lets the
             evaluation score the multi-view matching), None for false positives and for
             real detectors.
+        origin: ``"detector"``, or ``"completion"`` for a box the pipeline placed at a
+            track's projection in a view the detector missed it in
+            (:mod:`dkpmv.matching.completion`; detection metrics leave those out).
     """
 
     box_xyxy: np.ndarray
     class_id: int
     score: float
     gt_instance_id: int | None = None
+    origin: str = "detector"
 
     def __post_init__(self) -> None:
         box = np.asarray(self.box_xyxy, dtype=np.float64).reshape(-1)
@@ -42,6 +49,9 @@ class Detection:
             raise ValueError(f"Detection.box_xyxy: expected 4 finite floats, got {box}")
         if box[2] <= box[0] or box[3] <= box[1]:
             raise ValueError(f"Detection.box_xyxy: expected x2 > x1 and y2 > y1, got {box}")
+        if self.origin not in DETECTION_ORIGINS:
+            raise ValueError(f"Detection.origin: expected one of {DETECTION_ORIGINS}, got "
+                             f"{self.origin!r}")
         object.__setattr__(self, "box_xyxy", box)
 
 

@@ -36,7 +36,8 @@ class SceneRecord:
         timings_ms: {"detection", "keypoints", "matching"} plus "solver/<name>", ms.
         matching: matching precision/recall against the detector's ground-truth ids
             (None when the detector gives none).
-        n_detections: per view.
+        n_detections: per view, the detector's boxes.
+        n_completed: per view, the boxes ``pipeline.complete_views`` added to tracks.
         detection: the scene's :class:`dkpmv.eval.detection_metrics.DetectionAccumulator`
             (None without ground truth).
         keypoint_errors: (E,) symmetry-aware image errors (px) of the keypoints of the
@@ -55,6 +56,7 @@ class SceneRecord:
     n_detections: list[int]
     keypoint_errors: np.ndarray | None = None
     detection: Any = None
+    n_completed: list[int] = field(default_factory=list)
 
     def to_json(self) -> dict:
         return {
@@ -62,6 +64,7 @@ class SceneRecord:
             "scene": self.scene_dir,
             "views": self.view_stems,
             "n_detections": self.n_detections,
+            "n_completed": self.n_completed,
             "timings_ms": self.timings_ms,
             "matching": self.matching,
             "keypoint_error_px": (None if self.keypoint_errors is None
@@ -165,8 +168,8 @@ def build_tables(records: Sequence[SceneRecord], solvers: Sequence[str], objects
                                if n_valid else float("nan")),
                 "kp_err": _pooled_median(r.keypoint_errors for r in rs),
                 **_detection_columns(rs),
-                "s_net": _mean((r.timings_ms["detection"] + r.timings_ms["keypoints"]) / 1e3
-                               for r in rs),
+                "s_net": _mean((r.timings_ms["detection"] + r.timings_ms["keypoints"]
+                                + r.timings_ms.get("completion", 0.0)) / 1e3 for r in rs),
                 "s_match": _mean(r.timings_ms["matching"] / 1e3 for r in rs),
                 "s_solver": _mean(r.timings_ms[f"solver/{s}"] / 1e3 for r in rs),
             }

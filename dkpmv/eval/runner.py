@@ -156,13 +156,19 @@ def evaluate_scene_job(job: EvalJob, built=None, keypoint_source=None) -> SceneR
         results[name] = evaluate_scene(est.poses, est.scores, scene.T_world_obj, valid,
                                        eval_obj, DEFAULT_CRITERIA)
     gt_ids = _gt_ids_of_detections(obs.detections)
-    if gt_ids is None and gt_boxes is not None:
-        # a real detector knows no instances: name them by IoU with the ground truth, so
-        # matching and keypoints are scored as with simulated boxes
+    completed = any(d.origin == "completion" for dets in obs.detections for d in dets)
+    if gt_boxes is not None and (gt_ids is None or completed):
+        # a real detector (and a completion) knows no instances: name them by IoU with the
+        # ground truth, so matching and keypoints are scored as with simulated boxes; a
+        # simulated detector's own ids are kept
         from dkpmv.detection.learned import assign_gt_instance_ids
 
-        gt_ids = _gt_ids_of_detections(assign_gt_instance_ids(
-            obs.detections, context, images, ground_truth=gt_boxes))
+        named = assign_gt_instance_ids(obs.detections, context, images,
+                                       ground_truth=gt_boxes)
+        if gt_ids is not None:
+            named = [[d if d.origin == "detector" else n for d, n in zip(dets, ns)]
+                     for dets, ns in zip(obs.detections, named)]
+        gt_ids = _gt_ids_of_detections(named)
     matching = kp_errors = None
     if gt_ids is not None:
         m = matching_precision_recall(obs.matches, gt_ids)
@@ -177,7 +183,8 @@ def evaluate_scene_job(job: EvalJob, built=None, keypoint_source=None) -> SceneR
         scores=scores,
         timings_ms=timings,
         matching=matching,
-        n_detections=[len(d) for d in obs.detections],
+        n_detections=[sum(d.origin == "detector" for d in dets) for dets in obs.detections],
+        n_completed=[sum(d.origin == "completion" for d in dets) for dets in obs.detections],
         keypoint_errors=kp_errors,
         detection=detection,
     )
@@ -193,7 +200,8 @@ def _score_detections(obs, context, images, protocol: dict, gt_boxes):
     if gt_boxes is None:
         return None
     acc = DetectionAccumulator(visibility_threshold=float(protocol["visibility_threshold"]))
-    accumulate_detections(acc, obs.detections, context, images, ground_truth=gt_boxes)
+    detected = [[d for d in dets if d.origin == "detector"] for dets in obs.detections]
+    accumulate_detections(acc, detected, context, images, ground_truth=gt_boxes)
     return acc
 
 

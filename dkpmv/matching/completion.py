@@ -1,0 +1,168 @@
+"""Completing tracks in the views where the detector missed their object.
+
+A track seen in two or more views fixes where its object is in 3D, so in a view with no
+detection of it the object's projection is known. :func:`propose_completions` places a
+box there (the model keypoints at a rough pose fitted to the track's triangulated points,
+:func:`rough_track_pose`) wherever no detection already covers it; the caller predicts
+keypoints in the boxes and :func:`verify_completions` keeps those whose keypoints the
+track's 3D points explain, by the matcher's join rule (the reprojection error of the
+track's points, reduced by the matcher's statistic, under the best symmetry relabelling,
+below the join gate). A missed detection of a visible part is recovered this way; a box
+on a part hidden in that view finds its occluder's keypoints, which the track's points do
+not fit.
+
+Units and frames: world mm, ``T_cam_world`` (V, 4, 4), image px (integer pixel centres).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from dkpmv.data.boxes import box_iou
+from dkpmv.geometry.camera import project_world_points
+from dkpmv.geometry.transforms import transform_points
+from dkpmv.geometry.umeyama import umeyama
+from dkpmv.matching.config import Track
+from dkpmv.matching.costs import reduce_errors
+
+__all__ = ["Completion", "propose_completions", "rough_track_pose", "verify_completions"]
+
+
+@dataclass(frozen=True)
+class Completion:
+    """A box proposed for track ``track`` in view ``view``.
+
+    Fields: track (index into the match result's tracks); view; box_xyxy (4,) image px,
+    clipped to the image.
+    """
+
+    track: int
+    view: int
+    box_xyxy: np.ndarray
+
+
+def rough_track_pose(points_3d: np.ndarray, model_points: np.ndarray, rounds: int = 2,
+                     min_points: int = 4) -> np.ndarray | None:
+    """T_world_obj (4, 4) aligning the model keypoints to a track's triangulated points.
+
+    Args:
+        points_3d: (N, 3) the track's keypoints, world mm, NaN where unknown (in the
+            labelling of the track's first seed view, i.e. the model keypoints under one
+            symmetry element: any element gives the same box).
+        model_points: (N, 3) model keypoints, object frame, mm.
+        rounds: trimmed refits; each keeps the points within 3x the median residual
+            (triangulated outliers of a few bad keypoints).
+        min_points: fewer finite points give None.
+    """
+    P = np.asarray(points_3d, dtype=np.float64)
+    M = np.asarray(model_points, dtype=np.float64)
+    if P.shape != M.shape or P.ndim != 2 or P.shape[1] != 3:
+        raise ValueError(f"points_3d, model_points: expected equal (N, 3) shapes, got "
+                         f"{P.shape} and {M.shape}")
+    ok = np.all(np.isfinite(P), axis=1)
+    if ok.sum() < max(min_points, 3):
+        return None
+    src, dst = M[ok], P[ok]
+    w = np.ones(len(src))
+    T = umeyama(src, dst, w)
+    for _ in range(rounds):
+        r = np.linalg.norm(transform_points(T, src) - dst, axis=1)
+        w = (r <= max(3.0 * float(np.median(r)), 1e-9)).astype(np.float64)
+        if w.sum() < 3:
+            break
+        T = umeyama(src, dst, w)
+    return T
+
+
+def propose_completions(tracks: Sequence[Track], model_points: np.ndarray, K: np.ndarray,
+                        T_cam_world: np.ndarray, image_sizes: np.ndarray,
+                        view_boxes: Sequence[np.ndarray], max_iou: float = 0.5,
+                        min_inside: float = 0.5) -> list[Completion]:
+    """Boxes for the tracks' objects in the views where no member and no detection is.
+
+    Args:
+        tracks: the matcher's tracks (``points_3d`` set; fewer than two members: skipped).
+        model_points: (N, 3) model keypoints, object frame, mm.
+        K: (V, 3, 3); T_cam_world: (V, 4, 4) world -> camera.
+        image_sizes: (V, 2) (W, H) px of the views.
+        view_boxes: per view, its detections' boxes (M_v, 4) xyxy px.
+        max_iou: a proposal overlapping a detection of its view by this IoU or more is
+            dropped (the matcher already weighed that detection).
+        min_inside: the fraction of the projected box that must lie inside the image.
+
+    Returns:
+        one :class:`Completion` per (track, view) proposed, by track then view.
+    """
+    sizes = np.asarray(image_sizes, dtype=np.float64).reshape(-1, 2)
+    V = len(sizes)
+    if len(view_boxes) != V or np.asarray(K).shape[0] != V:
+        raise ValueError(f"image_sizes, view_boxes, K: expected {V} views each, got "
+                         f"{V}, {len(view_boxes)}, {np.asarray(K).shape[0]}")
+    lo, hi = np.full((V, 2), -0.5), sizes - 0.5
+    out: list[Completion] = []
+    for t, track in enumerate(tracks):
+        if len(track.members) < 2 or track.points_3d is None:
+            continue
+        T_world_obj = rough_track_pose(track.points_3d, model_points)
+        if T_world_obj is None:
+            continue
+        uv, z = project_world_points(transform_points(T_world_obj, model_points), K,
+                                     T_cam_world)                          # (V, N, 2), (V, N)
+        in_front = np.all(z > 0, axis=1)
+        box = np.concatenate([uv.min(axis=1), uv.max(axis=1)], axis=1)  # NaN behind
+        clipped = np.concatenate([np.clip(box[:, :2], lo, hi), np.clip(box[:, 2:], lo, hi)],
+                                 axis=1)
+        area = np.prod(box[:, 2:] - box[:, :2], axis=1)
+        inside = np.prod(np.clip(clipped[:, 2:] - clipped[:, :2], 0, None), axis=1)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            ok = in_front & (area > 0) & (inside / area >= min_inside)
+        for v in np.flatnonzero(ok):
+            if v in track.members:
+                continue
+            b = np.asarray(view_boxes[v], dtype=np.float64).reshape(-1, 4)
+            if len(b) and box_iou(clipped[v][None], b).max() >= max_iou:
+                continue
+            out.append(Completion(track=t, view=int(v), box_xyxy=clipped[v].copy()))
+    return out
+
+
+def verify_completions(points_3d: np.ndarray, keypoints: np.ndarray, visible: np.ndarray,
+                       K_w: np.ndarray, T_w: np.ndarray, relabelings: np.ndarray | None,
+                       statistic: str | float = "median", min_common: int = 1
+                       ) -> tuple[np.ndarray, np.ndarray]:
+    """The join cost of F proposed boxes of one view, each against its own track.
+
+    Args:
+        points_3d: (F, N, 3) each proposal's track points, world mm (NaN: unknown).
+        keypoints: (F, N, 2) keypoints predicted in the proposals' boxes, px; visible (F, N).
+        K_w: (3, 3); T_w: (4, 4) world -> camera of the view.
+        relabelings: (M, N) the matcher's symmetry relabellings (row m maps the candidate's
+            keypoints onto the track's labelling: its keypoint n is keypoint
+            ``relabelings[m, n]``, -1 = no partner), or None (identity only).
+        statistic, min_common: the matcher's reduction and its minimum keypoint count.
+
+    Returns:
+        (cost (F,) px, inf where too few keypoints are shared; row (F,) the relabelling
+        that gives it).
+    """
+    X = np.asarray(points_3d, dtype=np.float64)
+    kp = np.asarray(keypoints, dtype=np.float64)
+    vis = np.asarray(visible, dtype=bool)
+    F, N = vis.shape
+    if X.shape != (F, N, 3) or kp.shape != (F, N, 2):
+        raise ValueError(f"points_3d, keypoints, visible: expected ({F}, {N}, 3), "
+                         f"({F}, {N}, 2), ({F}, {N}); got {X.shape}, {kp.shape}, {vis.shape}")
+    rows = np.arange(N)[None] if relabelings is None else np.asarray(relabelings, np.int64)
+    idx = np.maximum(rows, 0)                                              # (M, N)
+    kp_r = kp[:, idx]                                                      # (F, M, N, 2)
+    vis_r = vis[:, idx] & (rows >= 0)[None]                                # (F, M, N)
+    uv, z = project_world_points(X, K_w[None], T_w[None])                  # (F, 1, N, ...)
+    uv, z = uv[:, 0], z[:, 0]
+    known = np.all(np.isfinite(uv), axis=-1) & (z > 0)                     # (F, N)
+    err = np.linalg.norm(uv[:, None] - kp_r, axis=-1)                      # (F, M, N)
+    cost = reduce_errors(err, known[:, None] & vis_r, statistic, min_common)   # (F, M)
+    best = np.argmin(cost, axis=1)
+    return cost[np.arange(F), best], best

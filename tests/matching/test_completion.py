@@ -1,0 +1,147 @@
+"""Track completion (dkpmv.matching.completion): a rough pose from the triangulated points,
+boxes proposed in the views a track misses, and the join-rule verification."""
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from dkpmv.geometry.camera import make_intrinsics, project_world_points
+from dkpmv.geometry.transforms import (
+    make_transform,
+    random_rotation,
+    rotation_angle_deg,
+    transform_points,
+)
+from dkpmv.matching.completion import propose_completions, rough_track_pose, verify_completions
+from dkpmv.matching.config import Track
+
+K = make_intrinsics(1083.1, 1083.1, 640.0, 512.0)
+SIZE = (1280, 1024)
+
+
+def look_at(eye, target=np.zeros(3)):
+    """T_cam_world of an OpenCV camera at ``eye`` looking at ``target`` (world z up)."""
+    z = (target - eye) / np.linalg.norm(target - eye)
+    x = np.cross(z, [0.0, 1.0, 0.0])
+    x /= np.linalg.norm(x)
+    R = np.stack([x, np.cross(z, x), z])  # rows: camera axes in world
+    return make_transform(R, -R @ eye)
+
+
+def rig(V=3, distance=450.0):
+    az = 2 * np.pi * np.arange(V) / V
+    eyes = np.stack([120 * np.cos(az), 120 * np.sin(az), np.full(V, distance)], axis=1)
+    return np.stack([K] * V), np.stack([look_at(e) for e in eyes])
+
+
+def model(rng, N=40):
+    return rng.uniform(-20, 20, (N, 3)) * [1.0, 0.7, 0.4]
+
+
+@settings(max_examples=25, deadline=None)
+@given(seed=st.integers(0, 10_000), outliers=st.sampled_from([0.0, 0.2]))
+def test_rough_pose_recovers_the_transform_despite_outliers(seed, outliers):
+    rng = np.random.default_rng(seed)
+    P = model(rng)
+    T = make_transform(random_rotation(rng), rng.uniform(-50, 50, 3))
+    X = transform_points(T, P)
+    bad = rng.random(len(P)) < outliers
+    X[bad] += rng.normal(scale=30.0, size=(bad.sum(), 3))
+    X[rng.random(len(P)) < 0.2] = np.nan  # seen in fewer than two views
+    T_est = rough_track_pose(X, P)
+    assert rotation_angle_deg(T_est[:3, :3], T[:3, :3]) < 1.0
+    assert np.linalg.norm(T_est[:3, 3] - T[:3, 3]) < 1.0
+
+
+def test_rough_pose_needs_points_and_matching_shapes():
+    P = model(np.random.default_rng(0))
+    X = np.full_like(P, np.nan)
+    X[:3] = P[:3]
+    assert rough_track_pose(X, P) is None
+    with pytest.raises(ValueError, match="points_3d, model_points"):
+        rough_track_pose(P[:5], P)
+
+
+def test_rough_pose_is_invariant_to_a_change_of_world_frame():
+    rng = np.random.default_rng(1)
+    P = model(rng)
+    T = make_transform(random_rotation(rng), rng.uniform(-50, 50, 3))
+    W = make_transform(random_rotation(rng), rng.uniform(-500, 500, 3))  # new world <- old
+    X = transform_points(T, P)
+    np.testing.assert_allclose(rough_track_pose(transform_points(W, X), P),
+                               W @ rough_track_pose(X, P), atol=1e-8)
+
+
+def _track(P, T_world_obj, members=(0, 1)):
+    return Track(members={v: 0 for v in members}, seed_views=tuple(members[:2]),
+                 points_3d=transform_points(T_world_obj, P))
+
+
+def test_proposes_the_projection_where_nothing_covers_it():
+    rng = np.random.default_rng(2)
+    P = model(rng)
+    Ks, T_cw = rig(3)
+    T_wo = make_transform(random_rotation(rng), [5.0, -3.0, 10.0])
+    sizes = np.array([SIZE] * 3)
+    props = propose_completions([_track(P, T_wo)], P, Ks, T_cw, sizes,
+                                [np.zeros((0, 4))] * 3)
+    assert [(p.track, p.view) for p in props] == [(0, 2)]
+    uv, _ = project_world_points(transform_points(T_wo, P), Ks[2:], T_cw[2:])
+    np.testing.assert_allclose(props[0].box_xyxy, np.r_[uv[0].min(0), uv[0].max(0)],
+                               atol=1e-6)
+    # a detection already there: the matcher weighed it, nothing is proposed
+    covered = [np.zeros((0, 4)), np.zeros((0, 4)), props[0].box_xyxy[None] + 2.0]
+    assert propose_completions([_track(P, T_wo)], P, Ks, T_cw, sizes, covered) == []
+    # a one-view track fixes no 3D position
+    assert propose_completions([_track(P, T_wo, members=(0,))], P, Ks, T_cw, sizes,
+                               [np.zeros((0, 4))] * 3) == []
+
+
+def test_no_proposal_outside_the_image_or_behind_the_camera():
+    rng = np.random.default_rng(3)
+    P = model(rng)
+    Ks, T_cw = rig(3)
+    sizes = np.array([SIZE] * 3)
+    empty = [np.zeros((0, 4))] * 3
+    far = make_transform(np.eye(3), [900.0, 0.0, 0.0])      # projects off every image
+    behind = make_transform(np.eye(3), [0.0, 0.0, 800.0])   # above the cameras
+    assert propose_completions([_track(P, far), _track(P, behind)], P, Ks, T_cw, sizes,
+                               empty) == []
+    with pytest.raises(ValueError, match="view_boxes"):
+        propose_completions([_track(P, far)], P, Ks, T_cw, sizes, empty[:2])
+
+
+def test_verification_accepts_the_object_and_rejects_another():
+    rng = np.random.default_rng(4)
+    P = model(rng)
+    Ks, T_cw = rig(3)
+    T_wo = make_transform(random_rotation(rng), [0.0, 0.0, 5.0])
+    other = make_transform(random_rotation(rng), [45.0, 10.0, 5.0])  # the neighbour
+    X = transform_points(T_wo, P)
+    uv = [project_world_points(transform_points(T, P), Ks[2:], T_cw[2:])[0][0]
+          for T in (T_wo, other)]
+    kp = np.stack(uv) + rng.normal(scale=0.5, size=(2, len(P), 2))
+    cost, row = verify_completions(np.stack([X, X]), kp, np.ones((2, len(P)), bool), Ks[2],
+                                   T_cw[2], None)
+    assert cost[0] < 2.0 and cost[1] > 30.0
+    np.testing.assert_array_equal(row, [0, 0])
+
+
+def test_verification_picks_the_symmetry_relabelling():
+    """A candidate labelled under another element matches through its relabelling row."""
+    rng = np.random.default_rng(5)
+    P = model(rng, N=12)
+    Ks, T_cw = rig(3)
+    T_wo = make_transform(random_rotation(rng), [0.0, 0.0, 5.0])
+    perm = rng.permutation(len(P))
+    relabelings = np.stack([np.arange(len(P)), np.argsort(perm)])
+    relabelings[1, 0] = -1  # a keypoint without an exact partner
+    uv = project_world_points(transform_points(T_wo, P), Ks[2:], T_cw[2:])[0][0]
+    kp = uv[perm][None]  # the candidate's keypoint n is the track's keypoint perm[n]
+    cost, row = verify_completions(transform_points(T_wo, P)[None], kp,
+                                   np.ones((1, len(P)), bool), Ks[2], T_cw[2], relabelings)
+    assert row[0] == 1 and cost[0] < 1e-6
+    with pytest.raises(ValueError, match="points_3d, keypoints, visible"):
+        verify_completions(transform_points(T_wo, P)[None], kp[:, :5],
+                           np.ones((1, len(P)), bool), Ks[2], T_cw[2], None)
