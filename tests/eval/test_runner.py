@@ -139,6 +139,33 @@ def test_oracle_pipeline_scores_100_and_wrong_poses_0(robi_fixture, tmp_path):
         assert row["match_p"] == 100.0  # the tracks are right, only the poses are wrong
 
 
+def test_completed_views_join_tracks_but_not_the_detection_metrics(robi_fixture, tmp_path):
+    """pipeline.complete_views on a detector that misses boxes: the records count the
+    completed boxes, the detection metrics are the detector's alone, the completed members
+    get ground-truth ids (matching precision stays 100 %) and no score drops."""
+    root, scenes, ckpt = robi_fixture
+    base = _base(root, ckpt, "[dkpmv]") + ["detector.config.source=projection",
+                                           "detector.config.miss_rate=0.3",
+                                           "detector.config.seed=2"]
+    runs = {}
+    for flag in ("false", "true"):
+        runs[flag] = ev.evaluate(compose_eval(base + [f"pipeline.complete_views={flag}"]),
+                                 tmp_path / flag,
+                                 keypoint_source=_oracle(scenes, noise_px=0.2, seed=0))
+    plain, completed = runs["false"], runs["true"]
+    assert sum(sum(r.n_completed) for r in plain.records) == 0
+    assert sum(sum(r.n_completed) for r in completed.records) > 0
+    for a, b in zip(plain.records, completed.records):
+        assert a.n_detections == b.n_detections
+        assert a.detection.summary().scalars() == b.detection.summary().scalars()
+    row_a, row_b = plain.tables["dkpmv"].rows["gear"], completed.tables["dkpmv"].rows["gear"]
+    assert row_b["match_p"] == 100.0
+    assert row_b["match_r"] >= row_a["match_r"]  # (over detections: completions add none)
+    assert all(row_b[m] >= row_a[m] for m in METRICS)
+    rec = json.loads((tmp_path / "true" / "scenes.json").read_text())
+    assert all(len(r["n_completed"]) == 4 and "completion" in r["timings_ms"] for r in rec)
+
+
 def test_visibility_rule_is_configurable(robi_fixture, tmp_path):
     root, scenes, ckpt = robi_fixture
     cfg = compose_eval(_base(root, ckpt, "[dkpmv]") + ["protocol.visibility_threshold=0.4"])

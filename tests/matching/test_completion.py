@@ -20,9 +20,9 @@ K = make_intrinsics(1083.1, 1083.1, 640.0, 512.0)
 SIZE = (1280, 1024)
 
 
-def look_at(eye, target=np.zeros(3)):
-    """T_cam_world of an OpenCV camera at ``eye`` looking at ``target`` (world z up)."""
-    z = (target - eye) / np.linalg.norm(target - eye)
+def look_at(eye):
+    """T_cam_world of an OpenCV camera at ``eye`` looking at the world origin."""
+    z = -eye / np.linalg.norm(eye)
     x = np.cross(z, [0.0, 1.0, 0.0])
     x /= np.linalg.norm(x)
     R = np.stack([x, np.cross(z, x), z])  # rows: camera axes in world
