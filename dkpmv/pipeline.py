@@ -3,9 +3,11 @@
 :class:`MultiViewPoseEstimator` wires a detector (``dkpmv.detection``), a keypoint source
 (``dkpmv.models.KeypointPredictor``), the multi-view matcher (``dkpmv.matching``) and one
 or more pose solvers (``dkpmv.pose``) for one object type. The expensive part (detection,
-network, matching) runs once per scene in :meth:`~MultiViewPoseEstimator.observe`; every
-solver then runs on the same tracks and keypoints in :meth:`~MultiViewPoseEstimator.solve`,
-so baselines are compared on identical inputs.
+network, matching, and with ``complete_views`` the boxes a track gains in the views its
+detections miss, :mod:`dkpmv.matching.completion`) runs once per scene in
+:meth:`~MultiViewPoseEstimator.observe`; every solver then runs on the same tracks and
+keypoints in :meth:`~MultiViewPoseEstimator.solve`, so baselines are compared on identical
+inputs.
 
 Frames and units: world mm, ``T_cam_world`` (V, 4, 4) world -> camera, ``K`` (V, 3, 3),
 image pixels with integer pixel centres.
@@ -141,6 +143,8 @@ class PipelineConfig:
             Sources that read the scene (the oracle) are not completed.
         completion_max_iou: no box is proposed where a detection of that view overlaps the
             projection by this IoU or more (the matcher already weighed it).
+        completion_gate_scale: a completed box joins when its cost is at most this times
+            the matcher's join gate.
     """
 
     min_track_views: int = 2
@@ -157,6 +161,7 @@ class PipelineConfig:
     relabel_at_pose: int = 1
     complete_views: bool = False
     completion_max_iou: float = 0.5
+    completion_gate_scale: float = 1.0
 
     def __post_init__(self) -> None:
         if self.min_track_views < 2:
@@ -179,6 +184,9 @@ class PipelineConfig:
             raise ValueError(f"dedup: expected one of {DEDUP_MODES}, got {self.dedup!r}")
         if not 0.0 < self.dedup_fraction < 1.0:
             raise ValueError(f"dedup_fraction: expected in (0, 1), got {self.dedup_fraction}")
+        if not self.completion_gate_scale > 0:
+            raise ValueError(f"completion_gate_scale: expected > 0, got "
+                             f"{self.completion_gate_scale}")
         if not 0.0 < self.completion_max_iou <= 1.0:
             raise ValueError(f"completion_max_iou: expected in (0, 1], got "
                              f"{self.completion_max_iou}")
@@ -421,8 +429,9 @@ class MultiViewPoseEstimator:
         in place (appended to ``detections``, ``per_view``, the tracks' members and
         relabellings and ``matches.assignment``)."""
         mcfg = getattr(self.matcher, "config", None) or MatchingConfig()
-        gate = (matches.thresholds_px[1] if matches.thresholds_px is not None
-                else mcfg.reprojection_threshold_px)
+        gate = self.config.completion_gate_scale * (
+            matches.thresholds_px[1] if matches.thresholds_px is not None
+            else mcfg.reprojection_threshold_px)
         sizes = np.array([[im.shape[1], im.shape[0]] for im in images], dtype=np.float64)
         proposals = propose_completions(
             matches.tracks, self.model_points, K, T_cam_world, sizes,
