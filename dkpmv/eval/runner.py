@@ -168,7 +168,7 @@ def evaluate_scene_job(job: EvalJob, built=None, keypoint_source=None) -> SceneR
         if gt_ids is not None:
             named = [[d if d.origin == "detector" else n for d, n in zip(dets, ns)]
                      for dets, ns in zip(obs.detections, named)]
-        gt_ids = _gt_ids_of_detections(named)
+        gt_ids = _gt_ids_of_detections(_name_completions(named, context, images))
     matching = kp_errors = None
     if gt_ids is not None:
         m = matching_precision_recall(obs.matches, gt_ids)
@@ -188,6 +188,41 @@ def evaluate_scene_job(job: EvalJob, built=None, keypoint_source=None) -> SceneR
         keypoint_errors=kp_errors,
         detection=detection,
     )
+
+
+def _name_completions(detections, context, images, iou_threshold: float = 0.5):
+    """The detections with each completion box (``origin == "completion"``) named by its
+    IoU with the ground-truth instances' projected boxes: a completion box covers the
+    whole part at a track's projection, hidden faces included, so the visible-mask boxes
+    that name the detector's boxes would call a correct box on a half-hidden part a false
+    one. Without poses and a mesh in ``context`` the detections are returned as they are.
+    """
+    import dataclasses
+
+    from dkpmv.data.boxes import box_iou, boxes_from_projection
+
+    if (context.T_world_obj is None or context.model_vertices is None
+            or context.instance_ids is None or not len(context.instance_ids)):
+        return detections
+    ids = np.asarray(context.instance_ids, dtype=np.int64).reshape(-1)
+    out = []
+    for v, dets in enumerate(detections):
+        done = [k for k, d in enumerate(dets) if d.origin == "completion"]
+        if not done:
+            out.append(list(dets))
+            continue
+        h, w = np.asarray(images[v]).shape[:2]
+        amodal = boxes_from_projection(context.model_vertices, context.K[v],
+                                       context.T_cam_world[v] @ np.asarray(context.T_world_obj),
+                                       (w, h))
+        iou = box_iou(np.stack([dets[k].box_xyxy for k in done]), np.nan_to_num(amodal))
+        best = iou.argmax(axis=1)
+        named = list(dets)
+        for j, k in enumerate(done):
+            gid = int(ids[best[j]]) if iou[j, best[j]] >= iou_threshold else None
+            named[k] = dataclasses.replace(dets[k], gt_instance_id=gid)
+        out.append(named)
+    return out
 
 
 def _score_detections(obs, context, images, protocol: dict, gt_boxes):
