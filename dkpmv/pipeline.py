@@ -140,7 +140,11 @@ class PipelineConfig:
             track when the track's 3D points explain those keypoints (the matcher's join
             gate). It recovers the views a learned detector misses; such boxes are
             ``Detection.origin == "completion"`` and detection metrics leave them out.
-            Sources that read the scene (the oracle) are not completed.
+            Sources that read the scene (the oracle) are not completed. On the shipped
+            networks' test scenes with the built-in detector it adds 0 to +3 points of
+            ADD or (5mm,10°) per object and view count (Gear 8 views (5mm,10°) 63.4 ->
+            66.3), costs one point on DIN's weakest keypoints, and with ground-truth boxes
+            it is level (docs/benchmarks.md, "Completing tracks").
         completion_max_iou: no box is proposed where a detection of that view overlaps the
             projection by this IoU or more (the matcher already weighed it).
         completion_gate_scale: a completed box joins when its cost is at most this times
@@ -159,7 +163,7 @@ class PipelineConfig:
     relabel_tracks: bool = True
     relabel_min_score: float = 0.9
     relabel_at_pose: int = 1
-    complete_views: bool = False
+    complete_views: bool = True
     completion_max_iou: float = 0.5
     completion_gate_scale: float = 1.0
 

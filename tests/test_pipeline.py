@@ -120,7 +120,7 @@ def test_missed_detections_and_false_positives(gear):
     scene = make_scene(4, 5, np.random.default_rng(3))
     oracle = OracleKeypoints(gear.keypoints(N_KP), gear.mesh.vertices, {1: scene}, seed=4)
     det = GtDetectorConfig(source="projection", miss_rate=0.2, false_positive_rate=1.0, seed=5)
-    est = _estimator(gear, oracle, det)
+    est = _estimator(gear, oracle, det, complete_views=False)  # the matcher's tracks alone
     obs = est.observe(scene.images(), scene.K, scene.T_cam_world, _context(scene, gear))
     n_false = sum(d.gt_instance_id is None for dets in obs.detections for d in dets)
     n_missed = 4 * 5 - sum(d.gt_instance_id is not None for dets in obs.detections for d in dets)
@@ -145,8 +145,8 @@ def test_complete_views_recovers_missed_detections(gear):
     scene = make_scene(5, 4, np.random.default_rng(3))
     det = GtDetectorConfig(source="projection", miss_rate=0.3, seed=5)
     oracle = OracleKeypoints(gear.keypoints(N_KP), gear.mesh.vertices, {1: scene}, seed=4)
-    plain = _estimator(gear, oracle, det).observe(scene.images(), scene.K, scene.T_cam_world,
-                                                  _context(scene, gear))
+    plain = _estimator(gear, oracle, det, complete_views=False).observe(
+        scene.images(), scene.K, scene.T_cam_world, _context(scene, gear))
     missing = _missing_members(plain, 4)
     assert missing > 0  # the seed misses some views of tracked objects
     est = _estimator(gear, oracle, det, complete_views=True)
