@@ -12,9 +12,10 @@ inputs.
 Frames and units: world mm, ``T_cam_world`` (V, 4, 4) world -> camera, ``K`` (V, 3, 3),
 image pixels with integer pixel centres.
 
-Length (~530 lines): one class and its result types; about a third is the documentation
-of :class:`PipelineConfig`'s scoring, deduplication and relabelling rules, which the
-estimator's methods implement. Construction from configs is :mod:`dkpmv.build`.
+Length (~670 lines): one class and its result types; about a third is the documentation
+of :class:`PipelineConfig`'s scoring, deduplication, relabelling and completion rules,
+which the estimator's methods implement (the completion's geometry is
+:mod:`dkpmv.matching.completion`). Construction from configs is :mod:`dkpmv.build`.
 """
 
 from __future__ import annotations
