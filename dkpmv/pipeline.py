@@ -29,6 +29,7 @@ import numpy as np
 from scipy.spatial.distance import pdist
 
 from dkpmv.configs import mutable_schema
+from dkpmv.data.boxes import box_iou
 from dkpmv.detection.base import Detection, DetectionContext, Detector, detections_to_arrays
 from dkpmv.geometry.camera import check_intrinsics
 from dkpmv.geometry.transforms import check_transforms, transform_points
@@ -427,6 +428,13 @@ class MultiViewPoseEstimator:
         weights = None if weights is None else np.asarray(weights, dtype=np.float64)
         return ViewKeypoints(kp, visible, conf, weights)
 
+    def _covered(self, box: np.ndarray, detections: Sequence[Detection]) -> bool:
+        """Whether a detection overlaps ``box`` (4,) by ``completion_max_iou`` or more (the
+        matcher already weighed it)."""
+        boxes = detections_to_arrays(detections)[0]
+        return bool(len(boxes)) and float(box_iou(box[None], boxes).max()) >= (
+            self.config.completion_max_iou)
+
     def _complete_views(self, images: Sequence[np.ndarray], K: np.ndarray,
                         T_cam_world: np.ndarray, detections: list[list[Detection]],
                         per_view: list[ViewKeypoints], matches: MatchResult) -> None:
@@ -438,9 +446,9 @@ class MultiViewPoseEstimator:
             matches.thresholds_px[1] if matches.thresholds_px is not None
             else mcfg.reprojection_threshold_px)
         sizes = np.array([[im.shape[1], im.shape[0]] for im in images], dtype=np.float64)
-        proposals = propose_completions(
-            matches.tracks, self.model_points, K, T_cam_world, sizes,
-            [detections_to_arrays(d)[0] for d in detections], self.config.completion_max_iou)
+        proposals = [p for p in propose_completions(matches.tracks, self.model_points, K,
+                                                    T_cam_world, sizes)
+                     if not self._covered(p.box_xyxy, detections[p.view])]
         for v in sorted({p.view for p in proposals}):
             mine = [p for p in proposals if p.view == v]
             boxes = np.stack([p.box_xyxy for p in mine])

@@ -171,6 +171,11 @@ def test_complete_views_recovers_missed_detections(gear):
                 assert g >= 0 and int(scene.instance_ids[g]) in ids
     res = est.solve(obs)
     _, rot, trans = _nearest_gt_errors(res.poses, scene.T_world_obj)
+    # a view whose detection already covers the projection gets no box: with every box
+    # there, nothing is completed
+    full = _estimator(gear, oracle, complete_views=True).observe(
+        scene.images(), scene.K, scene.T_cam_world, _context(scene, gear))
+    assert not any(d.origin == "completion" for dets in full.detections for d in dets)
     # (an object detected in fewer than two views has no track to complete)
     assert len(res.objects) == len(obs.matches.tracks) >= 4
     assert np.all(rot < 1.0) and np.all(trans < 1.0)

@@ -3,8 +3,8 @@
 A track seen in two or more views fixes where its object is in 3D, so in a view with no
 detection of it the object's projection is known. :func:`propose_completions` places a
 box there (the model keypoints at a rough pose fitted to the track's triangulated points,
-:func:`rough_track_pose`) wherever no detection already covers it; the caller predicts
-keypoints in the boxes and :func:`verify_completions` keeps those whose keypoints the
+:func:`rough_track_pose`); the caller drops the boxes a detection already covers, predicts
+keypoints in the others and :func:`verify_completions` keeps those whose keypoints the
 track's 3D points explain, by the matcher's join rule (the reprojection error of the
 track's points, reduced by the matcher's statistic, under the best symmetry relabelling,
 below the join gate). A missed detection of a visible part is recovered this way; a box
@@ -21,7 +21,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from dkpmv.data.boxes import box_iou
 from dkpmv.geometry.camera import project_world_points
 from dkpmv.geometry.transforms import transform_points
 from dkpmv.geometry.umeyama import umeyama
@@ -79,18 +78,14 @@ def rough_track_pose(points_3d: np.ndarray, model_points: np.ndarray, rounds: in
 
 def propose_completions(tracks: Sequence[Track], model_points: np.ndarray, K: np.ndarray,
                         T_cam_world: np.ndarray, image_sizes: np.ndarray,
-                        view_boxes: Sequence[np.ndarray], max_iou: float = 0.5,
                         min_inside: float = 0.5) -> list[Completion]:
-    """Boxes for the tracks' objects in the views where no member and no detection is.
+    """Boxes for the tracks' objects in the views where a track has no member.
 
     Args:
         tracks: the matcher's tracks (``points_3d`` set; fewer than two members: skipped).
         model_points: (N, 3) model keypoints, object frame, mm.
         K: (V, 3, 3); T_cam_world: (V, 4, 4) world -> camera.
         image_sizes: (V, 2) (W, H) px of the views.
-        view_boxes: per view, its detections' boxes (M_v, 4) xyxy px.
-        max_iou: a proposal overlapping a detection of its view by this IoU or more is
-            dropped (the matcher already weighed that detection).
         min_inside: the fraction of the projected box that must lie inside the image.
 
     Returns:
@@ -98,9 +93,9 @@ def propose_completions(tracks: Sequence[Track], model_points: np.ndarray, K: np
     """
     sizes = np.asarray(image_sizes, dtype=np.float64).reshape(-1, 2)
     V = len(sizes)
-    if len(view_boxes) != V or np.asarray(K).shape[0] != V:
-        raise ValueError(f"image_sizes, view_boxes, K: expected {V} views each, got "
-                         f"{V}, {len(view_boxes)}, {np.asarray(K).shape[0]}")
+    if np.asarray(K).shape[0] != V:
+        raise ValueError(f"image_sizes, K: expected {V} views each, got {V} and "
+                         f"{np.asarray(K).shape[0]}")
     lo, hi = np.full((V, 2), -0.5), sizes - 0.5
     out: list[Completion] = []
     for t, track in enumerate(tracks):
@@ -119,13 +114,8 @@ def propose_completions(tracks: Sequence[Track], model_points: np.ndarray, K: np
         inside = np.prod(np.clip(clipped[:, 2:] - clipped[:, :2], 0, None), axis=1)
         with np.errstate(invalid="ignore", divide="ignore"):
             ok = in_front & (area > 0) & (inside / area >= min_inside)
-        for v in np.flatnonzero(ok):
-            if v in track.members:
-                continue
-            b = np.asarray(view_boxes[v], dtype=np.float64).reshape(-1, 4)
-            if len(b) and box_iou(clipped[v][None], b).max() >= max_iou:
-                continue
-            out.append(Completion(track=t, view=int(v), box_xyxy=clipped[v].copy()))
+        out.extend(Completion(track=t, view=int(v), box_xyxy=clipped[v].copy())
+                   for v in np.flatnonzero(ok) if v not in track.members)
     return out
 
 

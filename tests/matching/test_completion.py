@@ -78,24 +78,19 @@ def _track(P, T_world_obj, members=(0, 1)):
                  points_3d=transform_points(T_world_obj, P))
 
 
-def test_proposes_the_projection_where_nothing_covers_it():
+def test_proposes_the_projection_in_the_views_a_track_misses():
     rng = np.random.default_rng(2)
     P = model(rng)
     Ks, T_cw = rig(3)
     T_wo = make_transform(random_rotation(rng), [5.0, -3.0, 10.0])
     sizes = np.array([SIZE] * 3)
-    props = propose_completions([_track(P, T_wo)], P, Ks, T_cw, sizes,
-                                [np.zeros((0, 4))] * 3)
+    props = propose_completions([_track(P, T_wo)], P, Ks, T_cw, sizes)
     assert [(p.track, p.view) for p in props] == [(0, 2)]
     uv, _ = project_world_points(transform_points(T_wo, P), Ks[2:], T_cw[2:])
     np.testing.assert_allclose(props[0].box_xyxy, np.r_[uv[0].min(0), uv[0].max(0)],
                                atol=1e-6)
-    # a detection already there: the matcher weighed it, nothing is proposed
-    covered = [np.zeros((0, 4)), np.zeros((0, 4)), props[0].box_xyxy[None] + 2.0]
-    assert propose_completions([_track(P, T_wo)], P, Ks, T_cw, sizes, covered) == []
     # a one-view track fixes no 3D position
-    assert propose_completions([_track(P, T_wo, members=(0,))], P, Ks, T_cw, sizes,
-                               [np.zeros((0, 4))] * 3) == []
+    assert propose_completions([_track(P, T_wo, members=(0,))], P, Ks, T_cw, sizes) == []
 
 
 def test_no_proposal_outside_the_image_or_behind_the_camera():
@@ -103,13 +98,11 @@ def test_no_proposal_outside_the_image_or_behind_the_camera():
     P = model(rng)
     Ks, T_cw = rig(3)
     sizes = np.array([SIZE] * 3)
-    empty = [np.zeros((0, 4))] * 3
     far = make_transform(np.eye(3), [900.0, 0.0, 0.0])      # projects off every image
     behind = make_transform(np.eye(3), [0.0, 0.0, 800.0])   # above the cameras
-    assert propose_completions([_track(P, far), _track(P, behind)], P, Ks, T_cw, sizes,
-                               empty) == []
-    with pytest.raises(ValueError, match="view_boxes"):
-        propose_completions([_track(P, far)], P, Ks, T_cw, sizes, empty[:2])
+    assert propose_completions([_track(P, far), _track(P, behind)], P, Ks, T_cw, sizes) == []
+    with pytest.raises(ValueError, match="image_sizes, K"):
+        propose_completions([_track(P, far)], P, Ks, T_cw, sizes[:2])
 
 
 def test_verification_accepts_the_object_and_rejects_another():
