@@ -214,6 +214,20 @@ class ViewKeypoints:
     confidence: np.ndarray
     weights: np.ndarray | None = None
 
+    def appended(self, other: ViewKeypoints, rows: np.ndarray) -> ViewKeypoints:
+        """These detections followed by rows ``rows`` of ``other`` (the same source, e.g.
+        boxes added to the view later); weights are kept where both have them (a view
+        without detections has none to lose)."""
+        mine = self.weights
+        if mine is None and not len(self.keypoints) and other.weights is not None:
+            mine = other.weights[:0]
+        weights = (None if mine is None or other.weights is None
+                   else np.concatenate([mine, other.weights[rows]]))
+        return ViewKeypoints(np.concatenate([self.keypoints, other.keypoints[rows]]),
+                             np.concatenate([self.visible, other.visible[rows]]),
+                             np.concatenate([self.confidence, other.confidence[rows]]),
+                             weights)
+
 
 @dataclass
 class SceneObservations:
@@ -428,10 +442,9 @@ class MultiViewPoseEstimator:
         weights = None if weights is None else np.asarray(weights, dtype=np.float64)
         return ViewKeypoints(kp, visible, conf, weights)
 
-    def _covered(self, box: np.ndarray, detections: Sequence[Detection]) -> bool:
-        """Whether a detection overlaps ``box`` (4,) by ``completion_max_iou`` or more (the
-        matcher already weighed it)."""
-        boxes = detections_to_arrays(detections)[0]
+    def _covered(self, box: np.ndarray, boxes: np.ndarray) -> bool:
+        """Whether one of a view's detection ``boxes`` (M, 4) overlaps ``box`` (4,) by
+        ``completion_max_iou`` or more (the matcher already weighed it)."""
         return bool(len(boxes)) and float(box_iou(box[None], boxes).max()) >= (
             self.config.completion_max_iou)
 
@@ -446,9 +459,10 @@ class MultiViewPoseEstimator:
             matches.thresholds_px[1] if matches.thresholds_px is not None
             else mcfg.reprojection_threshold_px)
         sizes = np.array([[im.shape[1], im.shape[0]] for im in images], dtype=np.float64)
+        view_boxes = [detections_to_arrays(d)[0] for d in detections]
         proposals = [p for p in propose_completions(matches.tracks, self.model_points, K,
                                                     T_cam_world, sizes)
-                     if not self._covered(p.box_xyxy, detections[p.view])]
+                     if not self._covered(p.box_xyxy, view_boxes[p.view])]
         for v in sorted({p.view for p in proposals}):
             mine = [p for p in proposals if p.view == v]
             boxes = np.stack([p.box_xyxy for p in mine])
@@ -464,16 +478,7 @@ class MultiViewPoseEstimator:
             detections[v] = list(detections[v]) + [
                 Detection(mine[k].box_xyxy, self.class_id, 0.0, origin="completion")
                 for k in keep]
-            old = per_view[v]
-            both = old.weights is not None or not len(old.keypoints)
-            weights = (None if vk.weights is None or not both else
-                       np.concatenate([old.weights if old.weights is not None
-                                       else np.zeros((0,) + vk.weights.shape[1:]),
-                                       vk.weights[keep]]))
-            per_view[v] = ViewKeypoints(np.concatenate([old.keypoints, vk.keypoints[keep]]),
-                                        np.concatenate([old.visible, vk.visible[keep]]),
-                                        np.concatenate([old.confidence, vk.confidence[keep]]),
-                                        weights)
+            per_view[v] = per_view[v].appended(vk, keep)
             for j, k in enumerate(keep):
                 track = matches.tracks[mine[k].track]
                 track.members[v] = first + j

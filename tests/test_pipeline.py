@@ -13,7 +13,7 @@ from dkpmv.eval.matching_metrics import matching_precision_recall
 from dkpmv.geometry.transforms import rotation_angle_deg
 from dkpmv.matching import MultiViewMatcher
 from dkpmv.objects import get_object
-from dkpmv.pipeline import MultiViewPoseEstimator, PipelineConfig, SceneEstimate
+from dkpmv.pipeline import MultiViewPoseEstimator, PipelineConfig, SceneEstimate, ViewKeypoints
 from dkpmv.pose import make_solver
 
 N_KP = 32
@@ -506,3 +506,18 @@ def test_orientation_cue_only_for_a_symmetry_group(gear, with_group):
     m = matching_precision_recall(obs.matches, gt_ids)
     assert m.precision == 1.0 and m.recall == 1.0
     assert est.solve(obs).poses.shape == (4, 4, 4)
+
+
+def test_view_keypoints_appended_keeps_weights_where_both_have_them():
+    N = 3
+    a = ViewKeypoints(np.zeros((1, N, 2)), np.ones((1, N), bool), np.ones((1, N)),
+                      np.full((1, N), 0.5))
+    b = ViewKeypoints(np.ones((2, N, 2)), np.zeros((2, N), bool), np.zeros((2, N)),
+                      np.full((2, N), 0.25))
+    ab = a.appended(b, np.array([1]))
+    assert ab.keypoints.shape == (2, N, 2) and ab.visible.tolist() == [[True] * N, [False] * N]
+    np.testing.assert_array_equal(ab.weights, [[0.5] * N, [0.25] * N])
+    empty = ViewKeypoints(np.zeros((0, N, 2)), np.zeros((0, N), bool), np.zeros((0, N)))
+    np.testing.assert_array_equal(empty.appended(b, np.array([0])).weights, [[0.25] * N])
+    unweighted = ViewKeypoints(a.keypoints, a.visible, a.confidence)
+    assert unweighted.appended(b, np.array([0])).weights is None

@@ -33,7 +33,8 @@ class SceneRecord:
         object_name, scene_dir, view_stems: which scene and views.
         results: solver -> :class:`SceneResult` (per-criterion correct counts, matches).
         poses: solver -> (E, 4, 4) estimated T_world_obj; scores: solver -> (E,).
-        timings_ms: {"detection", "keypoints", "matching"} plus "solver/<name>", ms.
+        timings_ms: {"detection", "keypoints", "matching", "completion"} plus
+            "solver/<name>", ms.
         matching: matching precision/recall against the detector's ground-truth ids
             (None when the detector gives none).
         n_detections: per view, the detector's boxes.
@@ -169,7 +170,7 @@ def build_tables(records: Sequence[SceneRecord], solvers: Sequence[str], objects
                 "kp_err": _pooled_median(r.keypoint_errors for r in rs),
                 **_detection_columns(rs),
                 "s_net": _mean((r.timings_ms["detection"] + r.timings_ms["keypoints"]
-                                + r.timings_ms.get("completion", 0.0)) / 1e3 for r in rs),
+                                + r.timings_ms["completion"]) / 1e3 for r in rs),
                 "s_match": _mean(r.timings_ms["matching"] / 1e3 for r in rs),
                 "s_solver": _mean(r.timings_ms[f"solver/{s}"] / 1e3 for r in rs),
             }

@@ -155,20 +155,14 @@ def evaluate_scene_job(job: EvalJob, built=None, keypoint_source=None) -> SceneR
         timings[f"solver/{name}"] = est.timings_ms["solver"]
         results[name] = evaluate_scene(est.poses, est.scores, scene.T_world_obj, valid,
                                        eval_obj, DEFAULT_CRITERIA)
-    gt_ids = _gt_ids_of_detections(obs.detections)
-    completed = any(d.origin == "completion" for dets in obs.detections for d in dets)
-    if gt_boxes is not None and (gt_ids is None or completed):
-        # a real detector (and a completion) knows no instances: name them by IoU with the
-        # ground truth, so matching and keypoints are scored as with simulated boxes; a
-        # simulated detector's own ids are kept
+    named = obs.detections
+    if gt_boxes is not None and _gt_ids_of_detections(named) is None:
+        # a real detector knows no instances: name them by IoU with the ground truth, so
+        # matching and keypoints are scored as with simulated boxes
         from dkpmv.detection.learned import assign_gt_instance_ids
 
-        named = assign_gt_instance_ids(obs.detections, context, images,
-                                       ground_truth=gt_boxes)
-        if gt_ids is not None:
-            named = [[d if d.origin == "detector" else n for d, n in zip(dets, ns)]
-                     for dets, ns in zip(obs.detections, named)]
-        gt_ids = _gt_ids_of_detections(_name_completions(named, context, images))
+        named = assign_gt_instance_ids(named, context, images, ground_truth=gt_boxes)
+    gt_ids = _gt_ids_of_detections(_name_completions(named, context, images))
     matching = kp_errors = None
     if gt_ids is not None:
         m = matching_precision_recall(obs.matches, gt_ids)
