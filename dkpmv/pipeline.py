@@ -32,11 +32,23 @@ from dkpmv.configs import mutable_schema
 from dkpmv.data.boxes import box_iou
 from dkpmv.detection.base import Detection, DetectionContext, Detector, detections_to_arrays
 from dkpmv.geometry.camera import check_intrinsics
+from dkpmv.geometry.epipolar import fundamental_from_cameras
 from dkpmv.geometry.transforms import check_transforms, transform_points
 from dkpmv.matching import MatchResult, MultiViewMatcher, keypoint_relabelings
-from dkpmv.matching.completion import propose_completions, verify_completions
-from dkpmv.matching.config import MatchingConfig
-from dkpmv.matching.orientation import detection_orientations
+from dkpmv.matching.completion import (
+    Completion,
+    propose_boxes,
+    propose_completions,
+    seed_pair_costs,
+    verify_completions,
+)
+from dkpmv.matching.config import MatchingConfig, Track
+from dkpmv.matching.orientation import (
+    detection_orientations,
+    detection_poses,
+    orientation_agreement,
+)
+from dkpmv.matching.tracks import triangulate_full
 from dkpmv.pose import MultiViewKeypoints, PoseEstimate, Solver
 from dkpmv.pose.symmetry import resolve_view_symmetries, symmetric_model_points
 
@@ -150,7 +162,21 @@ class PipelineConfig:
         completion_max_iou: no box is proposed where a detection of that view overlaps the
             projection by this IoU or more (the matcher already weighed it).
         completion_gate_scale: a completed box joins when its cost is at most this times
-            the matcher's join gate.
+            the matcher's join gate (and a single-view seed's pair, below, at most this
+            times its seed gate).
+        seed_single_views: with ``complete_views``, also seed tracks from the detections
+            no track holds (an object the detector found in one view only): the
+            detection's single-view pose (PnP) places a box in the other views, the box
+            whose keypoints pass the matcher's seed rule with the detection's (Sampson
+            distance, best relabelling, and single-view orientations that agree) makes a
+            two-view track with it, and that track is completed in the remaining views
+            like the matcher's. Off by default: on the shipped networks with the built-in
+            detector it recovers a few objects (Gear 4 views (5mm,10°) 55.1 -> 59.2, 8
+            views ADD 94.1 -> 95.0) but most seeded estimates lie on no part (8-19 % more
+            estimates per object; docs/benchmarks.md, "Seeding tracks from one view").
+        seed_min_score: the detector score a detection needs to seed a track alone (one
+            view is weaker evidence than two; most unmatched low-score boxes are false
+            positives).
     """
 
     min_track_views: int = 2
@@ -168,6 +194,8 @@ class PipelineConfig:
     complete_views: bool = True
     completion_max_iou: float = 0.5
     completion_gate_scale: float = 1.0
+    seed_single_views: bool = False
+    seed_min_score: float = 0.4
 
     def __post_init__(self) -> None:
         if self.min_track_views < 2:
@@ -193,6 +221,8 @@ class PipelineConfig:
         if not self.completion_gate_scale > 0:
             raise ValueError(f"completion_gate_scale: expected > 0, got "
                              f"{self.completion_gate_scale}")
+        if not 0.0 <= self.seed_min_score <= 1.0:
+            raise ValueError(f"seed_min_score: expected in [0, 1], got {self.seed_min_score}")
         if not 0.0 < self.completion_max_iou <= 1.0:
             raise ValueError(f"completion_max_iou: expected in (0, 1], got "
                              f"{self.completion_max_iou}")
@@ -451,18 +481,61 @@ class MultiViewPoseEstimator:
     def _complete_views(self, images: Sequence[np.ndarray], K: np.ndarray,
                         T_cam_world: np.ndarray, detections: list[list[Detection]],
                         per_view: list[ViewKeypoints], matches: MatchResult) -> None:
-        """``complete_views`` (:class:`PipelineConfig`): add verified boxes to the tracks,
-        in place (appended to ``detections``, ``per_view``, the tracks' members and
-        relabellings and ``matches.assignment``)."""
+        """``complete_views`` and ``seed_single_views`` (:class:`PipelineConfig`): add
+        verified boxes to the tracks and new tracks seeded by single views, in place
+        (appended to ``detections``, ``per_view``, ``matches.tracks`` and
+        ``matches.assignment``)."""
         mcfg = getattr(self.matcher, "config", None) or MatchingConfig()
-        gate = self.config.completion_gate_scale * (
-            matches.thresholds_px[1] if matches.thresholds_px is not None
-            else mcfg.reprojection_threshold_px)
+        seed_gate, join_gate = (matches.thresholds_px if matches.thresholds_px is not None
+                                else (mcfg.sampson_threshold_px, mcfg.reprojection_threshold_px))
+        scale = self.config.completion_gate_scale
         sizes = np.array([[im.shape[1], im.shape[0]] for im in images], dtype=np.float64)
+        self._complete_tracks(range(len(matches.tracks)), scale * join_gate, mcfg, images, K,
+                              T_cam_world, sizes, detections, per_view, matches)
+        if self.config.seed_single_views:
+            new = self._seed_single_views(scale * seed_gate, mcfg, images, K, T_cam_world,
+                                          sizes, detections, per_view, matches)
+            self._complete_tracks(new, scale * join_gate, mcfg, images, K, T_cam_world, sizes,
+                                  detections, per_view, matches)
+
+    def _uncovered(self, proposals: list[Completion], detections: list[list[Detection]]
+                   ) -> list[Completion]:
+        """The proposals no detection of their view covers (``completion_max_iou``)."""
         view_boxes = [detections_to_arrays(d)[0] for d in detections]
-        proposals = [p for p in propose_completions(matches.tracks, self.model_points, K,
-                                                    T_cam_world, sizes)
-                     if not self._covered(p.box_xyxy, view_boxes[p.view])]
+        return [p for p in proposals if not self._covered(p.box_xyxy, view_boxes[p.view])]
+
+    def _add_members(self, v: int, boxes: np.ndarray, vk: ViewKeypoints, rows: np.ndarray,
+                     track_ids: Sequence[int], relabeling_rows: Sequence[int],
+                     costs_px: Sequence[float], detections: list[list[Detection]],
+                     per_view: list[ViewKeypoints], matches: MatchResult) -> None:
+        """Append boxes ``boxes[rows]`` of view v (keypoints ``vk``) as completion boxes,
+        each joining its track of ``track_ids`` under its relabelling and cost."""
+        first = len(detections[v])
+        detections[v] = list(detections[v]) + [
+            Detection(boxes[k], self.class_id, 0.0, origin="completion") for k in rows]
+        per_view[v] = per_view[v].appended(vk, rows)
+        for j, (t, m, c) in enumerate(zip(track_ids, relabeling_rows, costs_px)):
+            track = matches.tracks[t]
+            track.members[v] = first + j
+            track.costs_px[v] = float(c)
+            track.relabeling[v] = int(m)  # 0 without symmetries, as the matcher's
+        matches.assignment[v] = np.concatenate(
+            [np.asarray(matches.assignment[v], dtype=np.int64),
+             np.asarray(track_ids, dtype=np.int64)])
+
+    def _complete_tracks(self, track_ids, gate: float, mcfg: MatchingConfig,
+                         images: Sequence[np.ndarray], K: np.ndarray, T_cam_world: np.ndarray,
+                         sizes: np.ndarray, detections: list[list[Detection]],
+                         per_view: list[ViewKeypoints], matches: MatchResult) -> None:
+        """Boxes for tracks ``track_ids`` in the views where they have no member, joined
+        when the track's points explain their keypoints (cost <= ``gate`` px)."""
+        ids = list(track_ids)
+        if not ids:
+            return
+        proposals = self._uncovered(
+            [Completion(ids[p.track], p.view, p.box_xyxy) for p in propose_completions(
+                [matches.tracks[t] for t in ids], self.model_points, K, T_cam_world, sizes)],
+            detections)
         for v in sorted({p.view for p in proposals}):
             mine = [p for p in proposals if p.view == v]
             boxes = np.stack([p.box_xyxy for p in mine])
@@ -472,21 +545,88 @@ class MultiViewPoseEstimator:
                                            T_cam_world[v], self.relabelings, mcfg.reduction,
                                            mcfg.min_common_keypoints)
             keep = np.flatnonzero(cost <= gate)
-            if not len(keep):
+            if len(keep):
+                self._add_members(v, boxes, vk, keep, [mine[k].track for k in keep],
+                                  row[keep], cost[keep], detections, per_view, matches)
+
+    def _seed_single_views(self, gate: float, mcfg: MatchingConfig,
+                           images: Sequence[np.ndarray], K: np.ndarray,
+                           T_cam_world: np.ndarray, sizes: np.ndarray,
+                           detections: list[list[Detection]], per_view: list[ViewKeypoints],
+                           matches: MatchResult) -> list[int]:
+        """New two-view tracks from the detections no track holds: each one's single-view
+        pose places a box in the other views, and the box whose keypoints pass the
+        matcher's seed rule with the detection's (Sampson distance <= ``gate`` px, best
+        relabelling) pairs with it. Returns the new tracks' indices."""
+        seeds = [(v, i) for v, i in matches.unmatched if detections[v][i].origin == "detector"
+                 and detections[v][i].score >= self.config.seed_min_score]
+        if not seeds:
+            return []
+        poses = np.full((len(seeds), 4, 4), np.nan)
+        for v in sorted({v for v, _ in seeds}):
+            rows = [k for k, (w, _) in enumerate(seeds) if w == v]
+            inst = [seeds[k][1] for k in rows]
+            poses[rows] = detection_poses(per_view[v].keypoints[inst], per_view[v].visible[inst],
+                                          K[v], T_cam_world[v], self.model_points,
+                                          mcfg.orientation_threshold_px)
+        proposals = self._uncovered(propose_boxes(
+            poses, [{v} for v, _ in seeds], self.model_points, K, T_cam_world, sizes),
+            detections)
+        found = []  # (cost, seed, view, boxes, keypoints, row in them, relabelling)
+        for v in sorted({p.view for p in proposals}):
+            mine = [p for p in proposals if p.view == v]
+            boxes = np.stack([p.box_xyxy for p in mine])
+            vk = self._view_keypoints(self.keypoint_source.predict(images[v], boxes), len(mine))
+            s_view = [seeds[p.track][0] for p in mine]
+            s_inst = [seeds[p.track][1] for p in mine]
+            kp_s = np.stack([per_view[w].keypoints[i] for w, i in zip(s_view, s_inst)])
+            vis_s = np.stack([per_view[w].visible[i] for w, i in zip(s_view, s_inst)])
+            F = fundamental_from_cameras(K[s_view], T_cam_world[s_view], K[v][None],
+                                         T_cam_world[v][None])
+            allowed = None
+            if mcfg.orientation_gate_deg is not None:
+                # a single view is weak evidence, so the seed's orientation must agree
+                # (for every part, not only symmetric ones as in the matcher): with a large
+                # group, some relabelling of almost any keypoints lies near its epipolar
+                # lines, and a box on a neighbour along them passes the Sampson test
+                R_cand = detection_orientations(vk.keypoints, vk.visible, K[v],
+                                                T_cam_world[v], self.model_points,
+                                                mcfg.orientation_threshold_px)
+                G = (self.symmetries if self.symmetries is not None else np.eye(4)[None])
+                gate_deg = (matches.orientation_gate_deg if matches.orientation_used
+                            else mcfg.orientation_gate_deg)
+                allowed = orientation_agreement(
+                    poses[[p.track for p in mine], :3, :3], R_cand, G[:, :3, :3], gate_deg,
+                    mcfg.orientation_nearest, veto=True, paired=True)
+                allowed &= np.all(np.isfinite(R_cand), axis=(1, 2))[:, None]
+            cost, row = seed_pair_costs(kp_s, vis_s, vk.keypoints, vk.visible, F,
+                                        self.relabelings, mcfg.reduction,
+                                        mcfg.min_common_keypoints, allowed)
+            found.extend((float(cost[k]), mine[k].track, v, boxes, vk, k, int(row[k]))
+                         for k in np.flatnonzero(cost <= gate))
+        new: list[int] = []
+        paired: set[int] = set()
+        for cost, s, v, boxes, vk, k, m in sorted(found, key=lambda f: (f[0], f[1], f[2])):
+            # best pair first; a box another seed already took in this pass is that seed's
+            if s in paired or self._covered(boxes[k], detections_to_arrays(detections[v])[0]):
                 continue
-            first = len(detections[v])
-            detections[v] = list(detections[v]) + [
-                Detection(mine[k].box_xyxy, self.class_id, 0.0, origin="completion")
-                for k in keep]
-            per_view[v] = per_view[v].appended(vk, keep)
-            for j, k in enumerate(keep):
-                track = matches.tracks[mine[k].track]
-                track.members[v] = first + j
-                if self.relabelings is not None:
-                    track.relabeling[v] = int(row[k])
-            matches.assignment[v] = np.concatenate(
-                [np.asarray(matches.assignment[v], dtype=np.int64),
-                 np.array([mine[k].track for k in keep], dtype=np.int64)])
+            w, i = seeds[s]
+            t = len(matches.tracks)
+            matches.tracks.append(Track({w: i}, (w, v), {w: cost}, relabeling={w: 0}))
+            matches.assignment[w][i] = t
+            self._add_members(v, boxes, vk, np.array([k]), [t], [m], [cost], detections,
+                              per_view, matches)
+            paired.add(s)
+            new.append(t)
+        if new:
+            perm = self.relabelings if self.relabelings is not None else (
+                np.arange(len(self.model_points))[None])
+            tracks = [matches.tracks[t] for t in new]
+            points = triangulate_full(tracks, [vk.keypoints for vk in per_view],
+                                      [vk.visible for vk in per_view], perm, K, T_cam_world)
+            for track, X in zip(tracks, points):
+                track.points_3d = X
+        return new
 
     # -- the solver part ---------------------------------------------------------------
     def _orientations(self, per_view: Sequence[ViewKeypoints], K: np.ndarray,

@@ -3,6 +3,8 @@ and end to end on a rendered scene with a random-init tiny network (wiring, not 
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 from integration_helpers import OracleKeypoints, SatOracle, make_scene, pose_error_transform
@@ -194,6 +196,93 @@ def test_complete_views_rejects_keypoints_the_track_does_not_explain(gear):
     obs = est.observe(scene.images(), scene.K, scene.T_cam_world, _context(scene, gear))
     assert not any(d.origin == "completion" for dets in obs.detections for d in dets)
     assert _missing_members(obs, 4) > 0
+
+
+class _SeenOnce:
+    """The ground-truth detector, but instance ``instance_id`` is found in ``view`` only
+    (with ``score``): no pair of views holds it, so the matcher cannot track it."""
+
+    def __init__(self, instance_id: int, view: int, score: float = 1.0) -> None:
+        self.inner = GtDetector(GtDetectorConfig(source="projection"))
+        self.instance_id, self.view, self.score = instance_id, view, score
+
+    def detect(self, images, context):
+        out = []
+        for v, dets in enumerate(self.inner.detect(images, context)):
+            mine = [d for d in dets if d.gt_instance_id != self.instance_id]
+            if v == self.view:
+                mine += [dataclasses.replace(d, score=self.score) for d in dets
+                         if d.gt_instance_id == self.instance_id]
+            out.append(mine)
+        return out
+
+
+def _seen_once_estimator(gear, scene, oracle, score=1.0, symmetries=None, **pipeline):
+    est = MultiViewPoseEstimator(
+        detector=_SeenOnce(int(scene.instance_ids[2]), view=1, score=score), keypoints=oracle,
+        matcher=MultiViewMatcher(), model_points=oracle.model_points,
+        solver=make_solver("dkpmv"), class_id=gear.obj_id - 1,
+        config=PipelineConfig(**pipeline), symmetries=symmetries)
+    return est
+
+
+@pytest.mark.parametrize("sat", [False, True])
+def test_seed_single_views_tracks_an_object_detected_in_one_view(gear, sat):
+    """seed_single_views: the object the detector found in one view only gets a track in
+    every view (its single-view pose places the boxes), each member is that object, and
+    its pose is exact; without it the object is lost. With SAT labels (each view its own
+    symmetry element) the pair is relabelled and the orientation cue applies."""
+    scene = make_scene(5, 4, np.random.default_rng(3))
+    if sat:
+        oracle = SatOracle(gear, gear.keypoints(64), gear.mesh.vertices, {1: scene},
+                           noise_px=0.5, seed=4)
+        group = gear.symmetry_transforms()
+    else:
+        oracle = OracleKeypoints(gear.keypoints(N_KP), gear.mesh.vertices, {1: scene}, seed=4)
+        group = None
+    target = int(scene.instance_ids[2])
+    ctx = _context(scene, gear)
+    images = scene.images()
+    plain = _seen_once_estimator(gear, scene, oracle, symmetries=group).observe(
+        images, scene.K, scene.T_cam_world, ctx)
+    assert len(plain.matches.tracks) == 4 and plain.matches.unmatched == [(1, 4)]
+
+    est = _seen_once_estimator(gear, scene, oracle, symmetries=group, seed_single_views=True)
+    obs = est.observe(images, scene.K, scene.T_cam_world, ctx)
+    assert len(obs.matches.tracks) == 5 and obs.matches.unmatched == []
+    seeded = obs.matches.tracks[-1]
+    assert sorted(seeded.members) == [0, 1, 2, 3] and seeded.seed_views[0] == 1
+    assert obs.detections[1][seeded.members[1]].gt_instance_id == target
+    for v, i in seeded.members.items():
+        if v != 1:
+            assert obs.detections[v][i].origin == "completion"
+            g = oracle.predict(images[v], obs.detections[v][i].box_xyxy[None]).gt_index[0]
+            assert int(scene.instance_ids[g]) == target
+        assert len(obs.matches.assignment[v]) == len(obs.detections[v])
+    res = est.solve(obs)
+    g, rot, trans = _nearest_gt_errors(res.poses, scene.T_world_obj)
+    assert sorted(g) == [0, 1, 2, 3, 4] and np.all(trans < 1.0)
+    if not sat:  # (the Gear's symmetries turn it about its axis through the origin)
+        assert np.all(rot < 1.0)
+
+
+def test_seed_single_views_needs_a_confident_seed_and_a_verified_pair(gear):
+    """A detection below seed_min_score seeds nothing; nor does one whose proposed boxes
+    find keypoints the seed's epipolar geometry does not explain (random keypoints)."""
+    scene = make_scene(5, 4, np.random.default_rng(3))
+    oracle = OracleKeypoints(gear.keypoints(N_KP), gear.mesh.vertices, {1: scene}, seed=4)
+    ctx = _context(scene, gear)
+    low = _seen_once_estimator(gear, scene, oracle, score=0.3, seed_single_views=True)
+    obs = low.observe(scene.images(), scene.K, scene.T_cam_world, ctx)
+    assert len(obs.matches.tracks) == 4 and obs.matches.unmatched == [(1, 4)]
+    strict = OracleKeypoints(gear.keypoints(N_KP), gear.mesh.vertices, {1: scene}, seed=4,
+                             min_iou=0.99)  # proposed boxes get random keypoints
+    est = _seen_once_estimator(gear, scene, strict, seed_single_views=True)
+    obs = est.observe(scene.images(), scene.K, scene.T_cam_world, ctx)
+    assert len(obs.matches.tracks) == 4 and obs.matches.unmatched == [(1, 4)]
+    assert not any(d.origin == "completion" for dets in obs.detections for d in dets)
+    with pytest.raises(ValueError, match="seed_min_score"):
+        PipelineConfig(seed_min_score=1.5)
 
 
 def test_confidence_gates_keypoints(gear):

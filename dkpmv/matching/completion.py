@@ -16,18 +16,20 @@ Units and frames: world mm, ``T_cam_world`` (V, 4, 4), image px (integer pixel c
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Collection, Sequence
 from dataclasses import dataclass
 
 import numpy as np
 
 from dkpmv.geometry.camera import project_world_points
+from dkpmv.geometry.epipolar import sampson_distance
 from dkpmv.geometry.transforms import transform_points
 from dkpmv.geometry.umeyama import umeyama
 from dkpmv.matching.config import Track
 from dkpmv.matching.costs import reduce_errors
 
-__all__ = ["Completion", "propose_completions", "rough_track_pose", "verify_completions"]
+__all__ = ["Completion", "propose_boxes", "propose_completions", "rough_track_pose",
+           "seed_pair_costs", "verify_completions"]
 
 
 @dataclass(frozen=True)
@@ -76,6 +78,51 @@ def rough_track_pose(points_3d: np.ndarray, model_points: np.ndarray, rounds: in
     return T
 
 
+def propose_boxes(T_world_obj: np.ndarray, skip: Sequence[Collection[int]],
+                  model_points: np.ndarray, K: np.ndarray, T_cam_world: np.ndarray,
+                  image_sizes: np.ndarray, min_inside: float = 0.5) -> list[Completion]:
+    """Boxes of the model keypoints' projections at P poses, in every view but the skipped.
+
+    Args:
+        T_world_obj: (P, 4, 4) object poses, world mm (rows with NaN: skipped).
+        skip: per pose, the views to leave out (those that already see it).
+        model_points: (N, 3) model keypoints, object frame, mm.
+        K: (V, 3, 3); T_cam_world: (V, 4, 4) world -> camera.
+        image_sizes: (V, 2) (W, H) px of the views.
+        min_inside: the fraction of the projected box that must lie inside the image
+            (and every keypoint in front of the camera).
+
+    Returns:
+        one :class:`Completion` per (pose, view) proposed, by pose then view; its
+        ``track`` is the pose's index.
+    """
+    T = np.asarray(T_world_obj, dtype=np.float64).reshape(-1, 4, 4)
+    if len(skip) != len(T):
+        raise ValueError(f"skip: expected one collection of views per pose ({len(T)}), "
+                         f"got {len(skip)}")
+    sizes = np.asarray(image_sizes, dtype=np.float64).reshape(-1, 2)
+    V = len(sizes)
+    if np.asarray(K).shape[0] != V:
+        raise ValueError(f"image_sizes, K: expected {V} views each, got {V} and "
+                         f"{np.asarray(K).shape[0]}")
+    lo, hi = np.full((V, 2), -0.5), sizes - 0.5
+    out: list[Completion] = []
+    for p in np.flatnonzero(np.all(np.isfinite(T), axis=(1, 2))):
+        uv, z = project_world_points(transform_points(T[p], model_points), K,
+                                     T_cam_world)                          # (V, N, 2), (V, N)
+        in_front = np.all(z > 0, axis=1)
+        box = np.concatenate([uv.min(axis=1), uv.max(axis=1)], axis=1)  # NaN behind
+        clipped = np.concatenate([np.clip(box[:, :2], lo, hi), np.clip(box[:, 2:], lo, hi)],
+                                 axis=1)
+        area = np.prod(box[:, 2:] - box[:, :2], axis=1)
+        inside = np.prod(np.clip(clipped[:, 2:] - clipped[:, :2], 0, None), axis=1)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            ok = in_front & (area > 0) & (inside / area >= min_inside)
+        out.extend(Completion(track=int(p), view=int(v), box_xyxy=clipped[v].copy())
+                   for v in np.flatnonzero(ok) if v not in skip[p])
+    return out
+
+
 def propose_completions(tracks: Sequence[Track], model_points: np.ndarray, K: np.ndarray,
                         T_cam_world: np.ndarray, image_sizes: np.ndarray,
                         min_inside: float = 0.5) -> list[Completion]:
@@ -91,32 +138,66 @@ def propose_completions(tracks: Sequence[Track], model_points: np.ndarray, K: np
     Returns:
         one :class:`Completion` per (track, view) proposed, by track then view.
     """
-    sizes = np.asarray(image_sizes, dtype=np.float64).reshape(-1, 2)
-    V = len(sizes)
-    if np.asarray(K).shape[0] != V:
-        raise ValueError(f"image_sizes, K: expected {V} views each, got {V} and "
-                         f"{np.asarray(K).shape[0]}")
-    lo, hi = np.full((V, 2), -0.5), sizes - 0.5
-    out: list[Completion] = []
+    poses = np.full((len(tracks), 4, 4), np.nan)
     for t, track in enumerate(tracks):
-        if len(track.members) < 2 or track.points_3d is None:
-            continue
-        T_world_obj = rough_track_pose(track.points_3d, model_points)
-        if T_world_obj is None:
-            continue
-        uv, z = project_world_points(transform_points(T_world_obj, model_points), K,
-                                     T_cam_world)                          # (V, N, 2), (V, N)
-        in_front = np.all(z > 0, axis=1)
-        box = np.concatenate([uv.min(axis=1), uv.max(axis=1)], axis=1)  # NaN behind
-        clipped = np.concatenate([np.clip(box[:, :2], lo, hi), np.clip(box[:, 2:], lo, hi)],
-                                 axis=1)
-        area = np.prod(box[:, 2:] - box[:, :2], axis=1)
-        inside = np.prod(np.clip(clipped[:, 2:] - clipped[:, :2], 0, None), axis=1)
-        with np.errstate(invalid="ignore", divide="ignore"):
-            ok = in_front & (area > 0) & (inside / area >= min_inside)
-        out.extend(Completion(track=t, view=int(v), box_xyxy=clipped[v].copy())
-                   for v in np.flatnonzero(ok) if v not in track.members)
-    return out
+        if len(track.members) >= 2 and track.points_3d is not None:
+            T_world_obj = rough_track_pose(track.points_3d, model_points)
+            if T_world_obj is not None:
+                poses[t] = T_world_obj
+    return propose_boxes(poses, [set(t.members) for t in tracks], model_points, K,
+                         T_cam_world, image_sizes, min_inside)
+
+
+def seed_pair_costs(kp_seed: np.ndarray, vis_seed: np.ndarray, kp_cand: np.ndarray,
+                    vis_cand: np.ndarray, F_cand_seed: np.ndarray,
+                    relabelings: np.ndarray | None, statistic: str | float = "median",
+                    min_common: int = 1, allowed: np.ndarray | None = None
+                    ) -> tuple[np.ndarray, np.ndarray]:
+    """The seed cost of F (single-view seed, proposed box) pairs of two views.
+
+    The matcher's seed rule for a pair of detections: the Sampson distance of the
+    candidate's keypoints to the seed's epipolar lines, reduced by the matcher's
+    statistic, under the best symmetry relabelling of the candidate.
+
+    Args:
+        kp_seed, kp_cand: (F, N, 2) px; vis_seed, vis_cand: (F, N).
+        F_cand_seed: (3, 3), or (F, 3, 3) one per pair, fundamental matrices with
+            x_cand^T F x_seed = 0.
+        relabelings: (M, N) the matcher's relabellings (-1 = no partner) or None.
+        statistic, min_common: the matcher's reduction and its minimum keypoint count.
+        allowed: optional (F, M) bool, the relabellings each pair may take (the matcher's
+            orientation cue, :func:`~dkpmv.matching.orientation.orientation_agreement`);
+            the others cost inf.
+
+    Returns:
+        (cost (F,) px, inf where too few keypoints are shared or no relabelling is
+        allowed; row (F,) the relabelling that maps the candidate onto the seed's
+        labelling).
+    """
+    ks, kc = np.asarray(kp_seed, np.float64), np.asarray(kp_cand, np.float64)
+    vs, vc = np.asarray(vis_seed, bool), np.asarray(vis_cand, bool)
+    F, N = vs.shape
+    if ks.shape != (F, N, 2) or kc.shape != (F, N, 2) or vc.shape != (F, N):
+        raise ValueError(f"kp_seed, vis_seed, kp_cand, vis_cand: expected ({F}, {N}, 2), "
+                         f"({F}, {N}), ({F}, {N}, 2), ({F}, {N}); got {ks.shape}, "
+                         f"{vs.shape}, {kc.shape}, {vc.shape}")
+    rows = np.arange(N)[None] if relabelings is None else np.asarray(relabelings, np.int64)
+    idx = np.maximum(rows, 0)                                              # (M, N)
+    kc_r = kc[:, idx]                                                      # (F, M, N, 2)
+    vc_r = vc[:, idx] & (rows >= 0)[None]                                  # (F, M, N)
+    Fm = np.asarray(F_cand_seed, np.float64)
+    if Fm.shape not in ((3, 3), (F, 3, 3)):
+        raise ValueError(f"F_cand_seed: expected (3, 3) or ({F}, 3, 3), got {Fm.shape}")
+    xs = np.broadcast_to(np.where(vs[..., None], ks, 0.0)[:, None], kc_r.shape)
+    xc = np.where(vc_r[..., None], kc_r, 0.0)
+    d = sampson_distance(Fm.reshape(-1, 1, 3, 3), xs, xc)                  # (F, M, N)
+    cost = reduce_errors(d, vs[:, None] & vc_r, statistic, min_common)     # (F, M)
+    if allowed is not None:
+        if np.shape(allowed) != cost.shape:
+            raise ValueError(f"allowed: expected shape {cost.shape}, got {np.shape(allowed)}")
+        cost = np.where(allowed, cost, np.inf)
+    best = np.argmin(cost, axis=1)
+    return cost[np.arange(F), best], best
 
 
 def verify_completions(points_3d: np.ndarray, keypoints: np.ndarray, visible: np.ndarray,

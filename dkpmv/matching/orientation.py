@@ -23,8 +23,8 @@ import numpy as np
 
 from dkpmv.geometry.transforms import rotation_from_axis_angle
 
-__all__ = ["OrientationCue", "detection_orientations", "orientation_agreement",
-           "reference_orientation", "refine_pnp"]
+__all__ = ["OrientationCue", "detection_orientations", "detection_poses",
+           "orientation_agreement", "reference_orientation", "refine_pnp"]
 
 
 def detection_orientations(
@@ -32,10 +32,26 @@ def detection_orientations(
     model_points: np.ndarray, threshold_px: float = 8.0, iterations: int = 100,
     min_points: int = 6,
 ) -> np.ndarray:
-    """World-frame orientation of each detection of one view from its own keypoints.
+    """World-frame orientation of each detection of one view from its own keypoints: the
+    rotation part of :func:`detection_poses` (same arguments).
+
+    Returns:
+        (I, 3, 3) ``R_world_obj`` under each detection's own labelling; NaN where unknown.
+    """
+    return detection_poses(keypoints, visible, K, T_cam_world, model_points, threshold_px,
+                           iterations, min_points)[:, :3, :3]
+
+
+def detection_poses(
+    keypoints: np.ndarray, visible: np.ndarray, K: np.ndarray, T_cam_world: np.ndarray,
+    model_points: np.ndarray, threshold_px: float = 8.0, iterations: int = 100,
+    min_points: int = 6,
+) -> np.ndarray:
+    """World-frame single-view pose of each detection of one view from its own keypoints.
 
     OpenCV's AP3P RANSAC per detection, then Gauss-Newton on its inliers for all the
-    view's detections at once (:func:`refine_pnp`).
+    view's detections at once (:func:`refine_pnp`). The orientation is good to a few
+    degrees; the depth (and so the position along the viewing ray) is the weak part.
 
     Args:
         keypoints: (I, N, 2) pixels; visible: (I, N) bool.
@@ -43,10 +59,11 @@ def detection_orientations(
         model_points: (N, 3) object-frame keypoints, mm.
         threshold_px: PnP RANSAC inlier threshold, px.
         iterations: RANSAC iterations per detection.
-        min_points: fewer visible keypoints (or PnP inliers) leave the orientation unknown.
+        min_points: fewer visible keypoints (or PnP inliers) leave the pose unknown.
 
     Returns:
-        (I, 3, 3) ``R_world_obj`` under each detection's own labelling; NaN where unknown.
+        (I, 4, 4) ``T_world_obj`` (mm) under each detection's own labelling; NaN where
+        unknown.
     """
     import cv2
 
@@ -54,8 +71,8 @@ def detection_orientations(
     vis = np.asarray(visible, dtype=bool) & np.all(np.isfinite(kp), axis=-1)
     P = np.asarray(model_points, dtype=np.float64)
     I, N = vis.shape
-    out = np.full((I, 3, 3), np.nan)
-    R_world_cam = np.asarray(T_cam_world, dtype=np.float64)[:3, :3].T
+    out = np.full((I, 4, 4), np.nan)
+    T_world_cam = np.linalg.inv(np.asarray(T_cam_world, dtype=np.float64))
     Kf = np.asarray(K, dtype=np.float64)
     rvecs, tvecs = np.zeros((I, 3)), np.zeros((I, 3))
     inlier = np.zeros((I, N), dtype=bool)
@@ -74,9 +91,11 @@ def detection_orientations(
     if done.size:
         # RANSAC's own polish is EPnP on the inliers; least squares on them is the
         # maximum-likelihood orientation (halves the median error on noisy keypoints).
-        R_cam_obj, _ = refine_pnp(rotation_from_axis_angle(rvecs[done]), tvecs[done],
-                                  P, kp[done], inlier[done], Kf)
-        out[done] = R_world_cam @ R_cam_obj
+        R_cam_obj, t_cam_obj = refine_pnp(rotation_from_axis_angle(rvecs[done]), tvecs[done],
+                                          P, kp[done], inlier[done], Kf)
+        T_cam_obj = np.zeros((done.size, 4, 4))
+        T_cam_obj[:, :3, :3], T_cam_obj[:, :3, 3], T_cam_obj[:, 3, 3] = R_cam_obj, t_cam_obj, 1
+        out[done] = T_world_cam @ T_cam_obj
     return out
 
 

@@ -1,5 +1,6 @@
 """Track completion (dkpmv.matching.completion): a rough pose from the triangulated points,
-boxes proposed in the views a track misses, and the join-rule verification."""
+boxes proposed in the views a track (or a single-view seed) misses, the join-rule
+verification and the seed rule for a single view's pair."""
 
 import numpy as np
 import pytest
@@ -7,13 +8,20 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from dkpmv.geometry.camera import make_intrinsics, project_world_points
+from dkpmv.geometry.epipolar import fundamental_from_cameras
 from dkpmv.geometry.transforms import (
     make_transform,
     random_rotation,
     rotation_angle_deg,
     transform_points,
 )
-from dkpmv.matching.completion import propose_completions, rough_track_pose, verify_completions
+from dkpmv.matching.completion import (
+    propose_boxes,
+    propose_completions,
+    rough_track_pose,
+    seed_pair_costs,
+    verify_completions,
+)
 from dkpmv.matching.config import Track
 
 K = make_intrinsics(1083.1, 1083.1, 640.0, 512.0)
@@ -138,3 +146,90 @@ def test_verification_picks_the_symmetry_relabelling():
     with pytest.raises(ValueError, match="points_3d, keypoints, visible"):
         verify_completions(transform_points(T_wo, P)[None], kp[:, :5],
                            np.ones((1, len(P)), bool), Ks[2], T_cw[2], None)
+
+
+def test_propose_boxes_skips_the_seed_views_and_unknown_poses():
+    rng = np.random.default_rng(6)
+    P = model(rng)
+    Ks, T_cw = rig(3)
+    sizes = np.array([SIZE] * 3)
+    T = np.stack([make_transform(random_rotation(rng), [5.0, -3.0, 10.0]),
+                  np.full((4, 4), np.nan)])                       # second pose unknown
+    props = propose_boxes(T, [{1}, set()], P, Ks, T_cw, sizes)
+    assert [(p.track, p.view) for p in props] == [(0, 0), (0, 2)]
+    uv, _ = project_world_points(transform_points(T[0], P), Ks, T_cw)
+    for p in props:
+        np.testing.assert_allclose(p.box_xyxy, np.r_[uv[p.view].min(0), uv[p.view].max(0)],
+                                   atol=1e-6)
+    with pytest.raises(ValueError, match="skip"):
+        propose_boxes(T, [{1}], P, Ks, T_cw, sizes)
+
+
+def _pair(rng, P, T_wo, Ks, T_cw, noise=0.0):
+    """The part's keypoints in views 0 (seed) and 1 (candidate), px, and F_10."""
+    uv, _ = project_world_points(transform_points(T_wo, P), Ks[:2], T_cw[:2])
+    uv = uv + rng.normal(scale=noise, size=uv.shape)
+    return uv[0], uv[1], fundamental_from_cameras(Ks[0], T_cw[0], Ks[1], T_cw[1])
+
+
+@settings(max_examples=20, deadline=None)
+@given(seed=st.integers(0, 10_000))
+def test_seed_cost_accepts_the_object_and_rejects_a_neighbour(seed):
+    """The same part's keypoints in two views lie on each other's epipolar lines (cost
+    ~ the noise); a neighbour's in the second view do not."""
+    rng = np.random.default_rng(seed)
+    P = model(rng)
+    Ks, T_cw = rig(3)
+    T_wo = make_transform(random_rotation(rng), rng.uniform(-10, 10, 3))
+    other = make_transform(random_rotation(rng), T_wo[:3, 3] + [45.0, 10.0, 0.0])
+    kp_s, kp_c, F = _pair(rng, P, T_wo, Ks, T_cw, noise=0.5)
+    _, kp_o, _ = _pair(rng, P, other, Ks, T_cw, noise=0.5)
+    vis = np.ones((2, len(P)), bool)
+    cost, row = seed_pair_costs(np.stack([kp_s, kp_s]), vis, np.stack([kp_c, kp_o]), vis, F,
+                                None)
+    assert cost[0] < 1.5 and cost[1] > 5.0
+    np.testing.assert_array_equal(row, [0, 0])
+
+
+def test_seed_cost_is_invariant_to_a_change_of_world_frame():
+    rng = np.random.default_rng(7)
+    P = model(rng)
+    Ks, T_cw = rig(3)
+    T_wo = make_transform(random_rotation(rng), [3.0, 1.0, 2.0])
+    kp_s, kp_c, F = _pair(rng, P, T_wo, Ks, T_cw, noise=1.0)
+    _, kp_o, _ = _pair(rng, P, make_transform(random_rotation(rng), [40.0, 0, 0]), Ks, T_cw)
+    W = make_transform(random_rotation(rng), rng.uniform(-500, 500, 3))  # new world <- old
+    T_cw2 = T_cw @ np.linalg.inv(W)
+    F2 = fundamental_from_cameras(Ks[0], T_cw2[0], Ks[1], T_cw2[1])
+    vis = np.ones((2, len(P)), bool)
+    args = (np.stack([kp_s, kp_s]), vis, np.stack([kp_c, kp_o]), vis)
+    np.testing.assert_allclose(seed_pair_costs(*args, F2, None)[0],
+                               seed_pair_costs(*args, F, None)[0], rtol=1e-6)
+
+
+def test_seed_cost_picks_the_relabelling_and_obeys_the_allowed_mask():
+    rng = np.random.default_rng(8)
+    P = model(rng, N=12)
+    Ks, T_cw = rig(3)
+    T_wo = make_transform(random_rotation(rng), [0.0, 0.0, 5.0])
+    kp_s, kp_c, F = _pair(rng, P, T_wo, Ks, T_cw)
+    perm = rng.permutation(len(P))
+    relabelings = np.stack([np.arange(len(P)), np.argsort(perm)])
+    relabelings[1, 0] = -1
+    vis = np.ones((1, len(P)), bool)
+    cand = kp_c[perm][None]  # the candidate's keypoint n is the seed's keypoint perm[n]
+    # per-pair fundamental matrices, (F, 3, 3), as the pipeline passes them
+    cost, row = seed_pair_costs(kp_s[None], vis, cand, vis, F[None], relabelings)
+    assert row[0] == 1 and cost[0] < 1e-6
+    cost, row = seed_pair_costs(kp_s[None], vis, cand, vis, F, relabelings,
+                                allowed=np.array([[True, False]]))
+    assert row[0] == 0 and cost[0] > 1.0  # the orientation cue ruled the element out
+    cost, _ = seed_pair_costs(kp_s[None], vis, cand, vis, F, relabelings,
+                              allowed=np.zeros((1, 2), bool))
+    assert np.isinf(cost[0])
+    with pytest.raises(ValueError, match="allowed"):
+        seed_pair_costs(kp_s[None], vis, cand, vis, F, relabelings, allowed=np.ones((1, 3)))
+    with pytest.raises(ValueError, match="F_cand_seed"):
+        seed_pair_costs(kp_s[None], vis, cand, vis, np.stack([F, F]), relabelings)
+    with pytest.raises(ValueError, match="kp_seed, vis_seed"):
+        seed_pair_costs(kp_s[None, :5], vis, cand, vis, F, relabelings)

@@ -17,6 +17,7 @@ from dkpmv.matching import MatchingConfig, keypoint_relabelings, match_instances
 from dkpmv.matching.orientation import (
     OrientationCue,
     detection_orientations,
+    detection_poses,
     orientation_agreement,
 )
 from dkpmv.objects import get_object
@@ -79,6 +80,19 @@ def test_detection_orientations_recover_the_pose(gear):
     for k in range(3):
         assert _angle_deg(Rs[k], R[k]) < 3.0
     assert np.isnan(Rs[3]).all()
+    # the full pose, in a world frame the camera is not at the origin of
+    W = np.eye(4)
+    W[:3, :3] = Rotation.random(random_state=rng).as_matrix()
+    W[:3, 3] = [100.0, -50.0, 20.0]                     # T_cam_world
+    T = detection_poses(uv, vis, K, W, P)
+    np.testing.assert_allclose(T[:3, :3, :3], np.linalg.inv(W)[:3, :3] @ Rs[:3], atol=1e-9)
+    for k in range(3):
+        T_cam_obj = W @ T[k]
+        assert _angle_deg(T_cam_obj[:3, :3], R[k]) < 3.0
+        # depth is the weak direction of a single view: ~1 % of the 600 mm
+        assert np.linalg.norm(T_cam_obj[:3, 3] - t) < 10.0
+        np.testing.assert_allclose(T[k, 3], [0, 0, 0, 1])
+    assert np.isnan(T[3]).all()
 
 
 def _degraded_sat_pile(gear, seed):
