@@ -554,15 +554,16 @@ class MultiViewPoseEstimator:
                            T_cam_world: np.ndarray, sizes: np.ndarray,
                            detections: list[list[Detection]], per_view: list[ViewKeypoints],
                            matches: MatchResult) -> list[int]:
-        """New two-view tracks from the detections no track holds: each one's single-view
-        pose places a box in the other views, and the box whose keypoints pass the
-        matcher's seed rule with the detection's (Sampson distance <= ``gate`` px, best
-        relabelling) pairs with it. Returns the new tracks' indices."""
+        """New two-view tracks from the detections no track holds (score at least
+        ``seed_min_score``): each one's single-view pose places a box in the other views,
+        and the box whose keypoints pass the matcher's seed rule with the detection's
+        (Sampson distance <= ``gate`` px under a relabelling whose orientation agrees)
+        pairs with it. Returns the new tracks' indices."""
         seeds = [(v, i) for v, i in matches.unmatched if detections[v][i].origin == "detector"
                  and detections[v][i].score >= self.config.seed_min_score]
         if not seeds:
             return []
-        poses = np.full((len(seeds), 4, 4), np.nan)
+        poses = np.full((len(seeds), 4, 4), np.nan)  # T_world_obj of each seed
         for v in sorted({v for v, _ in seeds}):
             rows = [k for k, (w, _) in enumerate(seeds) if w == v]
             inst = [seeds[k][1] for k in rows]
@@ -577,31 +578,9 @@ class MultiViewPoseEstimator:
             mine = [p for p in proposals if p.view == v]
             boxes = np.stack([p.box_xyxy for p in mine])
             vk = self._view_keypoints(self.keypoint_source.predict(images[v], boxes), len(mine))
-            s_view = [seeds[p.track][0] for p in mine]
-            s_inst = [seeds[p.track][1] for p in mine]
-            kp_s = np.stack([per_view[w].keypoints[i] for w, i in zip(s_view, s_inst)])
-            vis_s = np.stack([per_view[w].visible[i] for w, i in zip(s_view, s_inst)])
-            F = fundamental_from_cameras(K[s_view], T_cam_world[s_view], K[v][None],
-                                         T_cam_world[v][None])
-            allowed = None
-            if mcfg.orientation_gate_deg is not None:
-                # a single view is weak evidence, so the seed's orientation must agree
-                # (for every part, not only symmetric ones as in the matcher): with a large
-                # group, some relabelling of almost any keypoints lies near its epipolar
-                # lines, and a box on a neighbour along them passes the Sampson test
-                R_cand = detection_orientations(vk.keypoints, vk.visible, K[v],
-                                                T_cam_world[v], self.model_points,
-                                                mcfg.orientation_threshold_px)
-                G = (self.symmetries if self.symmetries is not None else np.eye(4)[None])
-                gate_deg = (matches.orientation_gate_deg if matches.orientation_used
-                            else mcfg.orientation_gate_deg)
-                allowed = orientation_agreement(
-                    poses[[p.track for p in mine], :3, :3], R_cand, G[:, :3, :3], gate_deg,
-                    mcfg.orientation_nearest, veto=True, paired=True)
-                allowed &= np.all(np.isfinite(R_cand), axis=(1, 2))[:, None]
-            cost, row = seed_pair_costs(kp_s, vis_s, vk.keypoints, vk.visible, F,
-                                        self.relabelings, mcfg.reduction,
-                                        mcfg.min_common_keypoints, allowed)
+            cost, row = self._seed_costs([seeds[p.track] for p in mine],
+                                         poses[[p.track for p in mine]], v, vk, mcfg, K,
+                                         T_cam_world, per_view, matches)
             found.extend((float(cost[k]), mine[k].track, v, boxes, vk, k, int(row[k]))
                          for k in np.flatnonzero(cost <= gate))
         new: list[int] = []
@@ -627,6 +606,36 @@ class MultiViewPoseEstimator:
             for track, X in zip(tracks, points):
                 track.points_3d = X
         return new
+
+    def _seed_costs(self, seeds: list[tuple[int, int]], seed_poses: np.ndarray, v: int,
+                    vk: ViewKeypoints, mcfg: MatchingConfig, K: np.ndarray,
+                    T_cam_world: np.ndarray, per_view: list[ViewKeypoints],
+                    matches: MatchResult) -> tuple[np.ndarray, np.ndarray]:
+        """Seed cost (F,) px and relabelling (F,) of F boxes of view v (keypoints ``vk``),
+        each against its seed (view, instance) with single-view pose ``seed_poses``
+        (F, 4, 4)."""
+        kp_s = np.stack([per_view[w].keypoints[i] for w, i in seeds])
+        vis_s = np.stack([per_view[w].visible[i] for w, i in seeds])
+        views = [w for w, _ in seeds]
+        F = fundamental_from_cameras(K[views], T_cam_world[views], K[v][None],
+                                     T_cam_world[v][None])
+        allowed = None
+        if mcfg.orientation_gate_deg is not None:
+            # One view is weak evidence, so the orientations must agree for every part, not
+            # only symmetric ones as in the matcher: with a large group some relabelling of
+            # almost any keypoints lies near the seed's epipolar lines, and a box on a
+            # neighbour along them passes the Sampson test.
+            R_cand = detection_orientations(vk.keypoints, vk.visible, K[v], T_cam_world[v],
+                                            self.model_points, mcfg.orientation_threshold_px)
+            G = self.symmetries if self.symmetries is not None else np.eye(4)[None]
+            gate_deg = (matches.orientation_gate_deg if matches.orientation_used
+                        else mcfg.orientation_gate_deg)
+            allowed = orientation_agreement(seed_poses[:, :3, :3], R_cand, G[:, :3, :3],
+                                            gate_deg, mcfg.orientation_nearest, veto=True,
+                                            paired=True)
+            allowed &= np.all(np.isfinite(R_cand), axis=(1, 2))[:, None]
+        return seed_pair_costs(kp_s, vis_s, vk.keypoints, vk.visible, F, self.relabelings,
+                               mcfg.reduction, mcfg.min_common_keypoints, allowed)
 
     # -- the solver part ---------------------------------------------------------------
     def _orientations(self, per_view: Sequence[ViewKeypoints], K: np.ndarray,
