@@ -468,7 +468,8 @@ def stage3_scales(config: SolverConfig, sigma_px: float, first: bool) -> tuple[f
     Fixed values: first round ``refine_tau_px`` (default 2 tau1), later rounds tau1, loss
     scale ``f_scale_px``. With ``noise_adaptive`` and an estimate sigma_px: gate
     ``gate_sigmas`` sigma (first of several rounds: ``first_gate_factor`` times that), loss scale
-    ``f_scale_sigmas`` sigma; with ``adaptive_floor`` neither goes below its fixed value.
+    ``f_scale_sigmas`` sigma (``f_scale_px`` without ``adaptive_loss_scale``); with
+    ``adaptive_floor`` neither goes below its fixed value.
     """
     if first:
         tau = config.refine_tau_px if config.refine_tau_px is not None else 2 * config.tau1_px
@@ -478,7 +479,7 @@ def stage3_scales(config: SolverConfig, sigma_px: float, first: bool) -> tuple[f
     if config.noise_adaptive and np.isfinite(sigma_px):
         factor = config.first_gate_factor if first and config.refine_rounds > 1 else 1.0
         gate = config.gate_sigmas * sigma_px * factor
-        scale = config.f_scale_sigmas * sigma_px
+        scale = config.f_scale_sigmas * sigma_px if config.adaptive_loss_scale else f
         if config.adaptive_floor:
             return max(gate, tau), max(scale, f)
         return gate, scale

@@ -211,6 +211,8 @@ class SolverConfig:
         adaptive_floor: the noise-adaptive gates and loss scale never go below the fixed
             ones (the adaptation only loosens them).
         f_scale_sigmas: stage-3 robust loss scale in units of the estimated sigma.
+        adaptive_loss_scale: with ``noise_adaptive``, whether the loss scale follows the
+            noise (``f_scale_sigmas`` sigma) or stays ``f_scale_px`` while the gates adapt.
         tau2_sigmas: with ``noise_adaptive``, stage 2's gate is max(tau2_mm, tau2_sigmas
             sigma3), sigma3 the robust scale (mm per coordinate) of the best hypothesis'
             3D residuals.
@@ -265,6 +267,7 @@ class SolverConfig:
     tau2_sigmas: float = 3.0
     first_gate_factor: float = 2.0
     adaptive_floor: bool = False
+    adaptive_loss_scale: bool = True
     sampson: str = "distance"
 
     def __post_init__(self) -> None:

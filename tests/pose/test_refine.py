@@ -12,6 +12,7 @@ from dkpmv.pose.refine import (
     run_stage3,
     so3_exp,
     so3_left_jacobian,
+    stage3_scales,
 )
 from dkpmv.pose.simulation import SimulationConfig, simulate_case
 
@@ -202,3 +203,14 @@ def test_stage3_gates_follow_the_noise_scale():
         fixed = run_stage3(case.obs, case.model_points, case.T_world_obj,
                            SolverConfig(noise_adaptive=False))
         assert np.isnan(fixed.sigma_px) and fixed.tau_px == SolverConfig().tau1_px
+
+
+def test_stage3_loss_scale_can_stay_fixed_while_the_gates_adapt():
+    cfg = SolverConfig()
+    gate, scale = stage3_scales(cfg, 2.0, first=False)
+    assert gate == pytest.approx(cfg.gate_sigmas * 2.0)
+    assert scale == pytest.approx(cfg.f_scale_sigmas * 2.0)
+    gate, scale = stage3_scales(SolverConfig(adaptive_loss_scale=False), 2.0, first=False)
+    assert gate == pytest.approx(cfg.gate_sigmas * 2.0) and scale == cfg.f_scale_px
+    # without an estimate both fall back to the fixed values
+    assert stage3_scales(cfg, float("nan"), first=False) == (cfg.tau1_px, cfg.f_scale_px)
