@@ -32,6 +32,7 @@ defaults:
   # +solver@solver_configs.dkpmv_fast=dkpmv_fast 'solvers=[dkpmv,dkpmv_fast]'
   - /solver@solver_configs.dkpmv: dkpmv
   - /solver@solver_configs.dkpmv_no_refine: dkpmv_no_refine
+  - /solver@solver_configs.dkpmv_tight: dkpmv_tight
   - /solver@solver_configs.min3p: min3p
   - /solver@solver_configs.min3p_refine: min3p_refine
   - /solver@solver_configs.pnp_fusion: pnp_fusion
