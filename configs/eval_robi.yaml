@@ -7,7 +7,7 @@
 #   python scripts/eval_robi.py keypoints=oracle object=gear views=4   # GT keypoints, no checkpoint
 # Real ROBI is used when data.robi_root exists, else the embedded synthetic test set
 # (rendered on first use). Schema: dkpmv.eval.config.EvalConfig, which holds the defaults
-# (not restated here): views=4, view_seed=0, solvers=[dkpmv, dkpmv_no_refine, min3p,
+# (not restated here): views=4, view_seed=0, solvers=[dkpmv, dkpmv_tight, dkpmv_no_refine, min3p,
 # min3p_refine, pnp_fusion_refine] (the first fills the main table; all run on the same
 # detections, keypoints and tracks: Table V), checkpoint=null (per object the newest
 # <checkpoints_dir>/<object>/*/best.pt, else the shipped weights; pretrained: the shipped

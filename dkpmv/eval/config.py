@@ -84,7 +84,7 @@ class EvalConfig:
     views: int = 4
     view_seed: int = 0
     solvers: list[str] = field(default_factory=lambda: [
-        "dkpmv", "dkpmv_no_refine", "min3p", "min3p_refine", "pnp_fusion_refine"])
+        "dkpmv", "dkpmv_tight", "dkpmv_no_refine", "min3p", "min3p_refine", "pnp_fusion_refine"])
     solver_configs: dict[str, Any] = field(default_factory=dict)
     checkpoint: str | None = None
     checkpoints_dir: str = "${paths.outputs_root}/train"
