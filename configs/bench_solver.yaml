@@ -11,6 +11,7 @@ defaults:
   - /solver@solvers.dkpmv_fast: dkpmv_fast
   - /solver@solvers.dkpmv_no_refine: dkpmv_no_refine
   - /solver@solvers.dkpmv_fixed: dkpmv_fixed
+  - /solver@solvers.dkpmv_tight: dkpmv_tight
   - /solver@solvers.dkpmv_coord: dkpmv_coord
   - /solver@solvers.dkpmv_scipy: dkpmv_scipy
   - /solver@solvers.dkpmv_paper_score: dkpmv_paper_score

@@ -252,8 +252,12 @@ def simulation(cfg, setting: str, num_views: int, num_points: int, field_name: s
     the setting's raw parameters; an unknown setting raises naming ``field_name``."""
     if setting not in cfg.settings:
         raise ValueError(f"{field_name}: unknown setting {setting!r}, have {list(cfg.settings)}")
-    params = dict(cfg.settings[setting])
-    return SimulationConfig(num_views=num_views, num_points=int(num_points), **params), params
+    from omegaconf import OmegaConf
+
+    node = cfg.settings[setting]
+    params = OmegaConf.to_container(node) if OmegaConf.is_config(node) else dict(node)
+    fields = {k: tuple(v) if isinstance(v, list) else v for k, v in params.items()}
+    return SimulationConfig(num_views=num_views, num_points=int(num_points), **fields), params
 
 
 def run_benchmark(cfg) -> tuple[dict[str, dict[str, dict]], str]:

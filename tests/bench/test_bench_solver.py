@@ -91,3 +91,14 @@ def test_errors_are_the_evaluations_up_to_symmetry():
     e = bench._case_errors([case, case], [T, None])
     assert e["rt_2_3"].tolist() == [True, False] and e["add_01d"].tolist() == [True, False]
     assert e["rot"][0] < 1e-6 and e["success"].tolist() == [True, False]
+
+
+def test_a_list_valued_setting_becomes_a_tuple_and_stays_json():
+    cfg = compose_config("bench_solver", ["+settings.custom.occlusion_offset_px=[5.0,20.0]",
+                                          "+settings.custom.occlusion_prob=0.5"])
+    sim, params = bench.simulation(cfg, "custom", 4, 64, "settings")
+    assert sim.occlusion_offset_px == (5.0, 20.0) and sim.num_points == 64
+    assert json.loads(json.dumps(params)) == {"occlusion_offset_px": [5.0, 20.0],
+                                              "occlusion_prob": 0.5}
+    with pytest.raises(ValueError, match="settings: unknown setting 'nope'"):
+        bench.simulation(cfg, "nope", 4, 64, "settings")
