@@ -585,10 +585,12 @@ class MultiViewPoseEstimator:
                          for k in np.flatnonzero(cost <= gate))
         new: list[int] = []
         paired: set[int] = set()
+        taken: dict[int, list[np.ndarray]] = {}  # per view, the boxes this pass added
         for cost, s, v, boxes, vk, k, m in sorted(found, key=lambda f: (f[0], f[1], f[2])):
             # best pair first; a box another seed already took in this pass is that seed's
-            if s in paired or self._covered(boxes[k], detections_to_arrays(detections[v])[0]):
+            if s in paired or self._covered(boxes[k], np.reshape(taken.get(v, []), (-1, 4))):
                 continue
+            taken.setdefault(v, []).append(boxes[k])
             w, i = seeds[s]
             t = len(matches.tracks)
             matches.tracks.append(Track({w: i}, (w, v), {w: cost}, relabeling={w: 0}))

@@ -27,6 +27,7 @@ from dkpmv.geometry.transforms import transform_points
 from dkpmv.geometry.umeyama import umeyama
 from dkpmv.matching.config import Track
 from dkpmv.matching.costs import reduce_errors
+from dkpmv.matching.relabel import check_relabelings, relabel
 
 __all__ = ["Completion", "propose_boxes", "propose_completions", "rough_track_pose",
            "seed_pair_costs", "verify_completions"]
@@ -45,7 +46,7 @@ class Completion:
     box_xyxy: np.ndarray
 
 
-def rough_track_pose(points_3d: np.ndarray, model_points: np.ndarray, rounds: int = 2,
+def rough_track_pose(points_3d: np.ndarray, model_points: np.ndarray, rounds: int = 10,
                      min_points: int = 4) -> np.ndarray | None:
     """T_world_obj (4, 4) aligning the model keypoints to a track's triangulated points.
 
@@ -54,8 +55,11 @@ def rough_track_pose(points_3d: np.ndarray, model_points: np.ndarray, rounds: in
             labelling of the track's first seed view, i.e. the model keypoints under one
             symmetry element: any element gives the same box).
         model_points: (N, 3) model keypoints, object frame, mm.
-        rounds: trimmed refits; each keeps the points within 3x the median residual
-            (triangulated outliers of a few bad keypoints).
+        rounds: at most this many trimmed refits against triangulated outliers of bad
+            keypoints: the first keeps the better half of the points, the others those
+            within 3x the median residual, until the kept set no longer changes (two
+            3x-median rounds from the all-points fit left ~0.5 % of poses with 20 % gross
+            outliers pulled off; this, 1 in 10^4).
         min_points: fewer finite points give None.
     """
     P = np.asarray(points_3d, dtype=np.float64)
@@ -69,11 +73,13 @@ def rough_track_pose(points_3d: np.ndarray, model_points: np.ndarray, rounds: in
     src, dst = M[ok], P[ok]
     w = np.ones(len(src))
     T = umeyama(src, dst, w)
-    for _ in range(rounds):
+    for k in range(rounds):
         r = np.linalg.norm(transform_points(T, src) - dst, axis=1)
-        w = (r <= max(3.0 * float(np.median(r)), 1e-9)).astype(np.float64)
-        if w.sum() < 3:
+        factor = 1.0 if k == 0 else 3.0
+        kept = (r <= max(factor * float(np.median(r)), 1e-9)).astype(np.float64)
+        if kept.sum() < 3 or np.array_equal(kept, w):
             break
+        w = kept
         T = umeyama(src, dst, w)
     return T
 
@@ -181,10 +187,7 @@ def seed_pair_costs(kp_seed: np.ndarray, vis_seed: np.ndarray, kp_cand: np.ndarr
         raise ValueError(f"kp_seed, vis_seed, kp_cand, vis_cand: expected ({F}, {N}, 2), "
                          f"({F}, {N}), ({F}, {N}, 2), ({F}, {N}); got {ks.shape}, "
                          f"{vs.shape}, {kc.shape}, {vc.shape}")
-    rows = np.arange(N)[None] if relabelings is None else np.asarray(relabelings, np.int64)
-    idx = np.maximum(rows, 0)                                              # (M, N)
-    kc_r = kc[:, idx]                                                      # (F, M, N, 2)
-    vc_r = vc[:, idx] & (rows >= 0)[None]                                  # (F, M, N)
+    kc_r, vc_r = _every_relabelling(kc, vc, relabelings)                   # (F, M, N, ...)
     Fm = np.asarray(F_cand_seed, np.float64)
     if Fm.shape not in ((3, 3), (F, 3, 3)):
         raise ValueError(f"F_cand_seed: expected (3, 3) or ({F}, 3, 3), got {Fm.shape}")
@@ -196,8 +199,7 @@ def seed_pair_costs(kp_seed: np.ndarray, vis_seed: np.ndarray, kp_cand: np.ndarr
         if np.shape(allowed) != cost.shape:
             raise ValueError(f"allowed: expected shape {cost.shape}, got {np.shape(allowed)}")
         cost = np.where(allowed, cost, np.inf)
-    best = np.argmin(cost, axis=1)
-    return cost[np.arange(F), best], best
+    return _best_relabelling(cost)
 
 
 def verify_completions(points_3d: np.ndarray, keypoints: np.ndarray, visible: np.ndarray,
@@ -226,14 +228,26 @@ def verify_completions(points_3d: np.ndarray, keypoints: np.ndarray, visible: np
     if X.shape != (F, N, 3) or kp.shape != (F, N, 2):
         raise ValueError(f"points_3d, keypoints, visible: expected ({F}, {N}, 3), "
                          f"({F}, {N}, 2), ({F}, {N}); got {X.shape}, {kp.shape}, {vis.shape}")
-    rows = np.arange(N)[None] if relabelings is None else np.asarray(relabelings, np.int64)
-    idx = np.maximum(rows, 0)                                              # (M, N)
-    kp_r = kp[:, idx]                                                      # (F, M, N, 2)
-    vis_r = vis[:, idx] & (rows >= 0)[None]                                # (F, M, N)
+    kp_r, vis_r = _every_relabelling(kp, vis, relabelings)                 # (F, M, N, ...)
     uv, z = project_world_points(X, K_w[None], T_w[None])                  # (F, 1, N, ...)
     uv, z = uv[:, 0], z[:, 0]
     known = np.all(np.isfinite(uv), axis=-1) & (z > 0)                     # (F, N)
     err = np.linalg.norm(uv[:, None] - kp_r, axis=-1)                      # (F, M, N)
     cost = reduce_errors(err, known[:, None] & vis_r, statistic, min_common)   # (F, M)
+    return _best_relabelling(cost)
+
+
+def _every_relabelling(kp: np.ndarray, vis: np.ndarray, relabelings: np.ndarray | None
+                       ) -> tuple[np.ndarray, np.ndarray]:
+    """(F, M, N, 2) and (F, M, N): each of F keypoint sets under each relabelling (the
+    matcher's :func:`~dkpmv.matching.relabel.relabel`, unflattened)."""
+    F, N = vis.shape
+    perm = check_relabelings(relabelings, N)
+    kp_r, vis_r = relabel(kp, vis, perm, None)
+    return kp_r.reshape(F, len(perm), N, 2), vis_r.reshape(F, len(perm), N)
+
+
+def _best_relabelling(cost: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(F,) the lowest of each row of ``cost`` (F, M) and (F,) its relabelling."""
     best = np.argmin(cost, axis=1)
-    return cost[np.arange(F), best], best
+    return cost[np.arange(len(cost)), best], best
