@@ -110,7 +110,10 @@ def test_relabeling_at_pose_recovers_the_matchers_elements(gear):
 def test_a_wrongly_relabelled_member_is_fixed_at_the_pose(gear, seed):
     """The two non-seed members relabelled a tooth and two teeth off (three labellings in
     four views; one wrong member alone the robust solver rejects): without the re-choice
-    at the pose the estimate lands between elements, (2mm,3°) missed; with it, exact."""
+    at the pose a solver with one common noise scale lands between elements, (2mm,3°)
+    missed; with it, exact, with the default per-view noise weights too (which recover two
+    of these three poses on their own: a relabelled view does not fit a 2D similarity of
+    the pose's projections, so it weighs less)."""
     crit = next(c for c in DEFAULT_CRITERIA if c.name == "rt_2_3")
     eval_obj = EvalObject.from_object_model(gear)
     scene = make_scene(1, 4, np.random.default_rng(seed))
@@ -119,9 +122,10 @@ def test_a_wrongly_relabelled_member_is_fixed_at_the_pose(gear, seed):
     for w, teeth in zip(others, (1, 2)):
         track.relabeling[w] = (track.relabeling.get(w, 0) + teeth) % 14
     errs = {}
-    for rounds in (0, 1):
+    for rounds, per_view in ((0, False), (1, False), (1, True)):
         est.config = PipelineConfig(relabel_at_pose=rounds, relabel_min_score=0.0)
+        est.solver = make_solver("dkpmv", per_view_noise=per_view)
         (obj,) = est.solve(obs).objects
-        errs[rounds] = float(criterion_errors(obj.T_world_obj[None, None],
-                                              scene.T_world_obj[None], eval_obj, crit).min())
-    assert errs[0] > 1.0 and errs[1] < 1.0, errs
+        errs[rounds, per_view] = float(criterion_errors(
+            obj.T_world_obj[None, None], scene.T_world_obj[None], eval_obj, crit).min())
+    assert errs[0, False] > 1.0 and errs[1, False] < 1.0 and errs[1, True] < 1.0, errs

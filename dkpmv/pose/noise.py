@@ -20,7 +20,8 @@ from functools import lru_cache
 import numpy as np
 from scipy.special import gammainc, gammaincinv
 
-__all__ = ["chi_quantile", "chi_median", "truncated_second_moment", "residual_scale"]
+__all__ = ["chi_quantile", "chi_median", "truncated_second_moment", "residual_scale",
+           "view_residual_scales"]
 
 
 @lru_cache(maxsize=64)
@@ -104,3 +105,69 @@ def residual_scale(
         if done or not sigma > 0:
             break
     return sigma
+
+
+def view_residual_scales(
+    residuals: np.ndarray,
+    sigma: float,
+    dof: int = 2,
+    cut: float = 3.0,
+    prior_count: float = 16.0,
+    min_count: int = 6,
+) -> np.ndarray:
+    """Per-view noise scales sigma_v (V,) of (V, N) residual norms, shrunk to ``sigma``.
+
+    Each row's scale is :func:`residual_scale` of that view's finite residuals, pooled
+    with the common scale as ``prior_count`` pseudo-observations:
+    ``sigma_v² = (n_v s_v² + n0 sigma²) / (n_v + n0)``, n_v the view's finite residual
+    count, so a view with few observations stays near the common scale. A view with fewer
+    than ``min_count`` finite residuals gets ``sigma``; one that has them but none a
+    consistent scale could be estimated from keeps its spread (root mean square).
+
+    Why per view: network keypoints are not independent across a crop. A crop whose
+    keypoints are all a few px off (a wrong track member, a scaled or rotated prediction)
+    is one view-wide error, and at the common scale its residuals pass the gates and pull
+    the pose; with its own scale it is weighted down by (sigma / sigma_v)².
+
+    Args:
+        residuals: (V, N) residual norms (px); non-finite entries are ignored.
+        sigma: the common scale (px per coordinate), finite and > 0.
+        dof, cut: as in :func:`residual_scale`.
+        prior_count: n0, the weight of the common scale (>= 0).
+        min_count: fewer finite residuals in a view give that view ``sigma``.
+
+    Returns:
+        (V,) float64 scales, px per coordinate.
+    """
+    e = np.asarray(residuals, dtype=np.float64)
+    if e.ndim != 2:
+        raise ValueError(f"residuals: expected shape (V, N), got {e.shape}")
+    if not (np.isfinite(sigma) and sigma > 0):
+        raise ValueError(f"sigma: expected a finite common scale > 0, got {sigma}")
+    if prior_count < 0:
+        raise ValueError(f"prior_count: expected >= 0, got {prior_count}")
+    # residual_scale's fixed point, run on all rows at once (sorted rows, prefix sums).
+    V = len(e)
+    es = np.sort(np.where(np.isfinite(e), e, np.inf), axis=1)
+    n = np.isfinite(es).sum(axis=1)
+    e0 = np.where(np.isfinite(es), es, 0.0)
+    cw2 = np.cumsum(e0 * e0, axis=1)
+    rows = np.arange(V)
+    k = np.minimum((0.25 * n).astype(np.int64), np.maximum(n - 1, 0))
+    s = e0[rows, k] / chi_quantile(dof, 0.25)
+    rms = np.sqrt(cw2[rows, np.maximum(n - 1, 0)] / np.maximum(n, 1) / dof)
+    s = np.where(s > 0, s, rms)
+    kappa = truncated_second_moment(dof, cut) * dof
+    failed = np.zeros(V, dtype=bool)
+    for _ in range(30):
+        m = (es < cut * s[:, None]).sum(axis=1)
+        failed = m < min_count
+        new = np.sqrt(cw2[rows, np.maximum(m - 1, 0)] / np.maximum(m, 1) / kappa)
+        new = np.where(failed | ~(new > 0), s, new)
+        done = np.all(np.abs(new - s) <= 1e-3 * s)
+        s = new
+        if done:
+            break
+    s = np.where(failed, rms, s)  # no consistent scale: the view's spread
+    pooled = np.sqrt((n * s * s + prior_count * sigma * sigma) / np.maximum(n + prior_count, 1e-12))
+    return np.where(n >= min_count, pooled, float(sigma))

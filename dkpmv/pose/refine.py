@@ -33,9 +33,10 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.optimize import least_squares
 
+from dkpmv.geometry.camera import project_world_points
 from dkpmv.geometry.transforms import cross_rows
-from dkpmv.pose.noise import residual_scale
-from dkpmv.pose.symmetry import model_point_errors
+from dkpmv.pose.noise import residual_scale, view_residual_scales
+from dkpmv.pose.symmetry import model_point_errors, transform_model_points
 from dkpmv.pose.types import MultiViewKeypoints, SolverConfig, check_model_points
 
 __all__ = [
@@ -49,6 +50,9 @@ __all__ = [
     "robust_cost",
     "noise_scale",
     "stage3_scales",
+    "similarity_residuals",
+    "view_noise_weights",
+    "round_gates",
     "run_stage3",
 ]
 
@@ -131,7 +135,7 @@ class _Problem:
     the residual pass's intermediates (it only needs each observation's rotated point).
     """
 
-    def __init__(self, obs, model_points, observations, R0):
+    def __init__(self, obs, model_points, observations, R0, view_weights=None):
         self.v, self.n = np.nonzero(observations)
         self.R0 = R0
         self.per_view = model_points.ndim == 3
@@ -145,7 +149,10 @@ class _Problem:
         self.fx, self.fy = Kv[:, 0, 0], Kv[:, 1, 1]
         self.s, self.cx, self.cy = Kv[:, 0, 1], Kv[:, 0, 2], Kv[:, 1, 2]
         self.x = obs.keypoints[self.v, self.n]  # (L, 2)
-        self.sw = np.sqrt(obs.weight_array()[self.v, self.n])  # (L,)
+        w = obs.weight_array()[self.v, self.n]
+        if view_weights is not None:
+            w = w * view_weights[self.v]
+        self.sw = np.sqrt(w)  # (L,)
         self.V = Rc.shape[0]
         self._key = None
         self._C0 = self._C1 = self._R2 = None
@@ -385,6 +392,7 @@ def refine_pose(
     observations: np.ndarray | None = None,
     tol: float = 1e-8,
     f_scale_px: float | None = None,
+    view_weights: np.ndarray | None = None,
 ) -> RefineResult:
     """Refine T_init (4, 4) on ``observations`` (V, N) bool (default: gated at T_init).
 
@@ -395,9 +403,10 @@ def refine_pose(
     2 tau1) of the initial pose's reprojection. Needs >= 3 observations (6 residuals);
     otherwise T_init is returned with ``success=False``. ``tol`` is the optimiser's
     tolerance (ftol/xtol/gtol for scipy). ``f_scale_px`` overrides ``config.f_scale_px``
-    (the noise-adaptive scale). The optimiser is ``config.refine_method`` ("lm": IRLS
-    Levenberg-Marquardt, "scipy": ``least_squares`` trf), the loss ``config.loss`` on
-    ``config.loss_on`` ("coordinate" or "norm").
+    (the noise-adaptive scale). ``view_weights`` (V,) >= 0 multiply each view's
+    observation weights (the per-view noise model, :func:`round_gates`). The optimiser is
+    ``config.refine_method`` ("lm": IRLS Levenberg-Marquardt, "scipy": ``least_squares``
+    trf), the loss ``config.loss`` on ``config.loss_on`` ("coordinate" or "norm").
     """
     model_points = check_model_points(model_points, obs.num_points, obs.num_views)
     if observations is None:
@@ -408,7 +417,7 @@ def refine_pose(
         msg = "fewer than 3 observations to refine on"
         return RefineResult(T_init, observations, 0, False, msg)
     f = float(config.f_scale_px if f_scale_px is None else f_scale_px)
-    prob = _Problem(obs, model_points, observations, T_init[:3, :3])
+    prob = _Problem(obs, model_points, observations, T_init[:3, :3], view_weights)
     x0 = np.concatenate([np.zeros(3), T_init[:3, 3]])
     if config.refine_method == "scipy":
         sol = least_squares(
@@ -433,15 +442,17 @@ def gauss_newton_steps(
     config: SolverConfig,
     steps: int,
     f_scale_px: float | None = None,
+    view_weights: np.ndarray | None = None,
 ) -> np.ndarray:
     """A few damped IRLS steps of the stage-3 cost (a coarse round), (4, 4).
 
-    :func:`levenberg_marquardt` capped at ``steps`` + 1 residual evaluations.
+    :func:`levenberg_marquardt` capped at ``steps`` + 1 residual evaluations; arguments
+    as :func:`refine_pose`'s.
     """
     observations = observations & obs.usable()
     if observations.sum() < 3 or steps < 1:
         return T_init
-    prob = _Problem(obs, model_points, observations, T_init[:3, :3])
+    prob = _Problem(obs, model_points, observations, T_init[:3, :3], view_weights)
     f = float(config.f_scale_px if f_scale_px is None else f_scale_px)
     x0 = np.concatenate([np.zeros(3), T_init[:3, 3]])
     x, _, _ = levenberg_marquardt(prob, x0, config.loss, f, config.loss_on, steps + 1, 1e-8)
@@ -486,6 +497,85 @@ def stage3_scales(config: SolverConfig, sigma_px: float, first: bool) -> tuple[f
     return tau, f
 
 
+def similarity_residuals(
+    obs: MultiViewKeypoints, model_points: np.ndarray, T_world_obj: np.ndarray,
+    fit: np.ndarray,
+) -> np.ndarray:
+    """(V, N) residual norms (px) after each view's best 2D similarity of the projections.
+
+    For every view the similarity (scale, rotation, translation in the image) that maps the
+    projected model points at T_world_obj onto the observed keypoints is fitted by least
+    squares on the observations ``fit`` (V, N) bool, and the residuals of all usable
+    observations are taken after it (inf where unusable; NaN in a view with fewer than 3
+    fitted points). What is left is the keypoints' own noise, without the view's rigid
+    misregistration. In complex numbers a 2D similarity is z -> c z + d, so the fit is
+    closed form: c = sum conj(x) y / sum |x|² on the centred points, batched over views.
+    """
+    X = transform_model_points(model_points, T_world_obj)
+    uv = project_world_points(X, obs.K, obs.T_cam_world, per_view=model_points.ndim == 3)[0]
+    use = obs.usable() & np.all(np.isfinite(uv), axis=2)
+    x = np.where(use, uv[..., 0] + 1j * uv[..., 1], 0.0)
+    y = np.where(use, obs.keypoints[..., 0] + 1j * obs.keypoints[..., 1], 0.0)
+    m = fit & use
+    cnt = m.sum(axis=1)
+    n = np.maximum(cnt, 1)
+    mx = np.where(m, x, 0.0).sum(axis=1) / n
+    my = np.where(m, y, 0.0).sum(axis=1) / n
+    xc, yc = x - mx[:, None], y - my[:, None]
+    num = np.where(m, np.conj(xc) * yc, 0.0).sum(axis=1)
+    den = np.where(m, (xc * np.conj(xc)).real, 0.0).sum(axis=1)
+    c = num / np.maximum(den, 1e-12)
+    r = np.abs(yc - c[:, None] * xc)
+    r[~use] = np.inf
+    r[cnt < 3] = np.nan
+    return r
+
+
+def view_noise_weights(
+    obs: MultiViewKeypoints, model_points: np.ndarray, T_world_obj: np.ndarray,
+    fit: np.ndarray, config: SolverConfig,
+) -> np.ndarray | None:
+    """(V,) per-view weights (sigma / sigma_v)² of stage 3's per-view noise model.
+
+    sigma_v is view v's noise scale measured after its best 2D similarity
+    (:func:`similarity_residuals` on the observations ``fit``, then
+    :func:`~dkpmv.pose.noise.view_residual_scales` shrunk to the pooled scale sigma with
+    ``config.view_prior_count`` pseudo-observations). A crop whose keypoints are noisier
+    than the others' weighs less, one predicted more sharply weighs more; a view that is
+    only misregistered as a whole (a per-view pose error, which averages out across views)
+    keeps its weight. sigma_v / sigma is clipped to [1/4, 8]. None when no pooled scale
+    can be estimated.
+    """
+    r = similarity_residuals(obs, model_points, T_world_obj, fit)
+    r = np.where(np.isnan(r), np.inf, r)  # a view without a fit says nothing
+    ref = residual_scale(r, dof=2, cut=config.sigma_cut)
+    if not (np.isfinite(ref) and ref > 0):
+        return None
+    sv = view_residual_scales(r, ref, cut=config.sigma_cut, prior_count=config.view_prior_count)
+    return np.clip(sv / ref, 0.25, 8.0) ** -2
+
+
+def round_gates(
+    errors: np.ndarray, sigma_px: float, config: SolverConfig, first: bool,
+    obs: MultiViewKeypoints | None = None, model_points: np.ndarray | None = None,
+    T_world_obj: np.ndarray | None = None,
+) -> tuple[np.ndarray, np.ndarray | None, float]:
+    """What a stage-3 round refines on: (observations (V, N) bool within the gate, view
+    weights (V,) or None, loss scale px), from the (V, N) reprojection errors (px) at the
+    round's start pose T_world_obj and the common noise scale there
+    (:func:`stage3_scales`). With ``per_view_noise`` (and a finite sigma) the views are
+    weighted by :func:`view_noise_weights`, which needs ``obs`` and ``model_points``.
+    """
+    gate, f = stage3_scales(config, sigma_px, first)
+    observations = errors < gate
+    if not (config.per_view_noise and config.noise_adaptive and np.isfinite(sigma_px)):
+        return observations, None, f
+    if obs is None or model_points is None or T_world_obj is None:
+        raise ValueError("round_gates: per_view_noise needs obs, model_points and T_world_obj")
+    return observations, view_noise_weights(obs, model_points, T_world_obj, observations,
+                                            config), f
+
+
 def run_stage3(
     obs: MultiViewKeypoints, model_points: np.ndarray, T_init: np.ndarray, config: SolverConfig
 ) -> RefineResult:
@@ -507,8 +597,8 @@ def run_stage3(
     model_points = check_model_points(model_points, obs.num_points, obs.num_views)
     e = model_point_errors(obs, model_points, T_init)
     sigma = noise_scale(obs, model_points, T_init, config, e) if config.noise_adaptive else np.nan
-    tau, f = stage3_scales(config, sigma, first=True)
-    gate = e < tau
+    tau = stage3_scales(config, sigma, first=True)[0]
+    gate, vw, f = round_gates(e, sigma, config, True, obs, model_points, T_init)
     coarse = config.refine_coarse_observations
     if config.refine_rounds > 1 and coarse and gate.sum() > coarse:
         # The first round only has to bring the pose close enough for the re-gate:
@@ -520,13 +610,13 @@ def run_stage3(
         gate = sub.reshape(gate.shape)
     if config.refine_rounds > 1 and config.refine_coarse_steps > 0:
         T1 = gauss_newton_steps(obs, model_points, T_init, gate, config,
-                                config.refine_coarse_steps, f_scale_px=f)
+                                config.refine_coarse_steps, f_scale_px=f, view_weights=vw)
         res = RefineResult(T1, gate, config.refine_coarse_steps, True, "coarse IRLS")
     else:
         # A coarse first round (before a re-gate) needs no tight convergence.
         first_tol = 1e-5 if config.refine_rounds > 1 else 1e-8
         res = refine_pose(obs, model_points, T_init, config, observations=gate, tol=first_tol,
-                          f_scale_px=f)
+                          f_scale_px=f, view_weights=vw)
     res.sigma_px, res.tau_px = sigma, tau
     for _ in range(config.refine_rounds - 1):
         if not res.success:
@@ -534,10 +624,10 @@ def run_stage3(
         e = model_point_errors(obs, model_points, res.T_world_obj)
         if config.noise_adaptive:
             sigma = noise_scale(obs, model_points, res.T_world_obj, config, errors=e)
-        tau, f = stage3_scales(config, sigma, first=False)
-        gate = e < tau
+        tau = stage3_scales(config, sigma, first=False)[0]
+        gate, vw, f = round_gates(e, sigma, config, False, obs, model_points, res.T_world_obj)
         nxt = refine_pose(obs, model_points, res.T_world_obj, config, observations=gate,
-                          f_scale_px=f)
+                          f_scale_px=f, view_weights=vw)
         if not nxt.success:
             break
         res = RefineResult(nxt.T_world_obj, nxt.observations, res.nfev + nxt.nfev, True,

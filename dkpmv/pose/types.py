@@ -213,6 +213,13 @@ class SolverConfig:
         f_scale_sigmas: stage-3 robust loss scale in units of the estimated sigma.
         adaptive_loss_scale: with ``noise_adaptive``, whether the loss scale follows the
             noise (``f_scale_sigmas`` sigma) or stays ``f_scale_px`` while the gates adapt.
+        per_view_noise: with ``noise_adaptive``, stage 3 weights each view by
+            (sigma / sigma_v)², sigma_v the view's own noise scale after removing its best
+            2D similarity (:func:`dkpmv.pose.refine.view_noise_weights`): network keypoints
+            are not equally good in every crop, while a view misregistered as a whole (a
+            per-view pose error) keeps its weight. The gates stay common.
+        view_prior_count: pseudo-observations of the pooled scale in each view's estimate
+            (>= 0; 0: each view's own estimate).
         tau2_sigmas: with ``noise_adaptive``, stage 2's gate is max(tau2_mm, tau2_sigmas
             sigma3), sigma3 the robust scale (mm per coordinate) of the best hypothesis'
             3D residuals.
@@ -268,6 +275,8 @@ class SolverConfig:
     first_gate_factor: float = 2.0
     adaptive_floor: bool = False
     adaptive_loss_scale: bool = True
+    per_view_noise: bool = True
+    view_prior_count: float = 16.0
     sampson: str = "distance"
 
     def __post_init__(self) -> None:
@@ -282,6 +291,7 @@ class SolverConfig:
                         "stage1_complete_views", "refine_coarse_steps"),
                  lambda v: int(v) >= 0, ">= 0")
         _require(self, ("refine_tau_px",), lambda v: v is None or float(v) > 0, "> 0 or None")
+        _require(self, ("view_prior_count",), lambda v: float(v) >= 0, ">= 0")
         for name, allowed in (("loss", LOSSES), ("pair_score", PAIR_SCORES),
                               ("refine_method", REFINE_METHODS), ("loss_on", LOSS_ON),
                               ("sampson", SAMPSON)):

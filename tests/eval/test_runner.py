@@ -237,9 +237,11 @@ def test_symmetric_fusion_in_the_evaluation(robi_fixture, tmp_path):
 
     root, scenes, ckpt = robi_fixture
     gear = get_object("gear")
-    oracle = SatOracle(gear, gear.keypoints(64), gear.mesh.vertices, scenes, noise_px=0.5)
     res = {}
     for mode, value in (("false", "false"), ("true", "true"), ("auto", "null")):
+        # a fresh oracle per mode: its noise is drawn as it goes, and auto must see the
+        # same keypoints as false to be compared with it
+        oracle = SatOracle(gear, gear.keypoints(64), gear.mesh.vertices, scenes, noise_px=0.5)
         cfg = compose_eval(_base(root, ckpt, "[dkpmv]") + [f"symmetric_fusion={value}"])
         report = ev.evaluate(cfg, tmp_path / mode, keypoint_source=oracle)
         estimator = _built(cfg, oracle).estimator
@@ -249,7 +251,7 @@ def test_symmetric_fusion_in_the_evaluation(robi_fixture, tmp_path):
     assert compose_eval(_base(root, ckpt)).symmetric_fusion is None  # auto by default
     assert all(res["true"][m] == 100.0 for m in METRICS)
     assert res["false"]["rt_2_3"] < 100.0
-    assert all(res["auto"][m] == res["false"][m] for m in METRICS)
+    assert all(res["auto"][m] == res["false"][m] for m in METRICS), res
     with pytest.raises(ValueError, match=r"symmetric_fusion: expected null \(auto\), true or "
                        "false, got 'maybe'"):
         ev.plan_jobs(compose_eval(_base(root, ckpt, "[dkpmv]") + ["symmetric_fusion=maybe"]))

@@ -3,8 +3,15 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from dkpmv.pose import SolverConfig, estimate_pose
-from dkpmv.pose.noise import chi_median, residual_scale, truncated_second_moment
+from dkpmv.geometry.transforms import rotation_angle_deg
+from dkpmv.pose import MultiViewKeypoints, SolverConfig, estimate_pose
+from dkpmv.pose.noise import (
+    chi_median,
+    residual_scale,
+    truncated_second_moment,
+    view_residual_scales,
+)
+from dkpmv.pose.refine import model_point_errors, round_gates, stage3_scales, view_noise_weights
 from dkpmv.pose.simulation import SimulationConfig, simulate_case
 
 
@@ -71,10 +78,131 @@ def test_noise_adaptive_beats_fixed_thresholds_on_noisy_keypoints():
 @pytest.mark.parametrize("field, value", [
     ("gate_sigmas", 0.0), ("f_scale_sigmas", -1.0), ("sigma_cut", 0.0),
     ("sigma_min_px", 0.0), ("tau2_sigmas", 0.0), ("first_gate_factor", 0.0),
-    ("loss_on", "l2"), ("sampson", "cubed"),
+    ("loss_on", "l2"), ("sampson", "cubed"), ("view_prior_count", -1.0),
 ])
 def test_bad_noise_fields_raise_naming_the_field(field, value):
     with pytest.raises(ValueError, match=f"SolverConfig.{field}"):
         SolverConfig(**{field: value})
     with pytest.raises(ValueError, match="sigma_max_px"):
         SolverConfig(sigma_min_px=5.0, sigma_max_px=2.0)
+
+
+@settings(max_examples=25, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.lists(st.floats(0.5, 6.0), min_size=2, max_size=8),
+       st.floats(0.0, 0.3))
+def test_view_scales_recovered_per_view(seed, sigmas, outlier_ratio):
+    rng = np.random.default_rng(seed)
+    V, N = len(sigmas), 400
+    e = np.linalg.norm(rng.normal(0, 1, (V, N, 2)), axis=2) * np.array(sigmas)[:, None]
+    out = rng.random((V, N)) < outlier_ratio
+    e[out] = np.linalg.norm(rng.uniform(-80, 80, (out.sum(), 2)), axis=1)
+    e[rng.random((V, N)) < 0.1] = np.nan  # unusable observations
+    sv = view_residual_scales(e, sigma=2.0, prior_count=0.0)
+    assert np.all(sv > 0.85 * np.array(sigmas))
+    assert np.all(sv < 1.15 * np.array(sigmas) + 0.02 * outlier_ratio * 80)
+
+
+def test_view_scales_shrink_to_the_common_scale():
+    rng = np.random.default_rng(1)
+    e = np.linalg.norm(rng.normal(0, 1, (3, 200, 2)), axis=2) * np.array([1.0, 2.0, 4.0])[:, None]
+    e[2, 3:] = np.nan  # three residuals: too few to say anything about view 2
+    own = view_residual_scales(e, sigma=2.0, prior_count=0.0)
+    pooled = view_residual_scales(e, sigma=2.0, prior_count=200.0)
+    assert own[2] == 2.0 and pooled[2] == 2.0
+    assert own[0] < pooled[0] < 2.0
+    # Half weight to the view's own estimate at n_v = n0: sigma_v² halfway.
+    assert pooled[0] ** 2 == pytest.approx(0.5 * (own[0] ** 2 + 4.0), rel=1e-9)
+    # A view that is off as a whole gets its own (large) scale, not the common one.
+    far = np.full((1, 50), 30.0)
+    assert view_residual_scales(far, sigma=2.0, prior_count=0.0)[0] == pytest.approx(
+        residual_scale(far[0]))
+    assert view_residual_scales(far, sigma=2.0)[0] > 10.0
+
+
+@pytest.mark.parametrize("kwargs, match", [
+    ({"residuals": np.ones(5), "sigma": 1.0}, "residuals: expected shape"),
+    ({"residuals": np.ones((2, 5)), "sigma": 0.0}, "sigma: expected"),
+    ({"residuals": np.ones((2, 5)), "sigma": 1.0, "prior_count": -1.0}, "prior_count"),
+])
+def test_view_scales_reject_bad_arguments(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        view_residual_scales(**kwargs)
+
+
+def _with_view_noise(case, rng, view_noise_px):
+    """The case's exact projections plus Gaussian noise of view_noise_px[v] in view v."""
+    from dkpmv.geometry.camera import project_world_points
+
+    T = case.T_world_obj
+    uv = project_world_points(case.model_points @ T[:3, :3].T + T[:3, 3], case.obs.K,
+                              case.obs.T_cam_world)[0]
+    kp = uv + rng.normal(0, 1, uv.shape) * np.asarray(view_noise_px)[:, None, None]
+    return MultiViewKeypoints(kp, case.obs.visible, case.obs.K, case.obs.T_cam_world)
+
+
+@settings(max_examples=20, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.lists(st.floats(1.0, 3.5), min_size=3, max_size=6))
+def test_view_weights_are_the_relative_inverse_variances(seed, view_noise):
+    rng = np.random.default_rng(seed)
+    case = simulate_case(SimulationConfig(num_views=len(view_noise), num_points=256,
+                                          noise_px=0.0), rng)
+    obs = _with_view_noise(case, rng, view_noise)
+    w = view_noise_weights(obs, case.model_points, case.T_world_obj, obs.usable(),
+                           SolverConfig(view_prior_count=0.0))
+    expected = 1.0 / np.square(view_noise)
+    ratio = (w / w.sum()) / (expected / expected.sum())
+    assert np.all((ratio > 0.7) & (ratio < 1.4))
+
+
+def test_per_view_noise_weighs_noisier_views_down():
+    sim = SimulationConfig(num_views=4, num_points=128, noise_px=0.0)
+    rng = np.random.default_rng(11)
+    err = {False: [], True: []}
+    for _ in range(16):
+        case = simulate_case(sim, rng)
+        obs = _with_view_noise(case, rng, [5.0, 5.0, 1.0, 1.0])
+        for per_view in (False, True):
+            est = estimate_pose(obs, case.model_points, SolverConfig(per_view_noise=per_view))
+            assert est.success
+            err[per_view].append(np.linalg.norm(est.T_world_obj[:3, 3] - case.T_world_obj[:3, 3]))
+    assert np.median(err[True]) < 0.75 * np.median(err[False])
+
+
+def test_per_view_noise_keeps_the_weight_of_a_misregistered_view():
+    """A per-view pose error moves a view's keypoints as a whole: that view is not noisier,
+    and averaging over the views is what removes such errors."""
+    sim = SimulationConfig(num_views=4, num_points=256, noise_px=2.0, structured_rot_deg=3.0,
+                           structured_trans_mm=3.0)
+    case = simulate_case(sim, np.random.default_rng(4))
+    e = model_point_errors(case.obs, case.model_points, case.T_world_obj)
+    w = view_noise_weights(case.obs, case.model_points, case.T_world_obj, e < 40.0,
+                           SolverConfig())
+    raw = view_residual_scales(e, residual_scale(e), prior_count=16.0)
+    assert np.ptp(raw) > 0.5 * raw.min()  # the raw per-view scales differ a lot ...
+    assert np.all((w > 0.7) & (w < 1.4))  # ... the noise after the similarity does not
+
+
+def test_per_view_noise_changes_little_where_every_view_is_alike():
+    sim = SimulationConfig(num_views=4, num_points=256, noise_px=2.0, outlier_ratio=0.2)
+    rng = np.random.default_rng(3)
+    for _ in range(4):
+        case = simulate_case(sim, rng)
+        a = estimate_pose(case.obs, case.model_points, SolverConfig(per_view_noise=False))
+        b = estimate_pose(case.obs, case.model_points, SolverConfig(per_view_noise=True))
+        assert np.linalg.norm(a.T_world_obj[:3, 3] - b.T_world_obj[:3, 3]) < 0.3
+        assert rotation_angle_deg(a.T_world_obj[:3, :3], b.T_world_obj[:3, :3]) < 0.3
+
+
+def test_round_gates_are_the_common_gate_with_or_without_view_weights():
+    case = simulate_case(SimulationConfig(num_views=4, num_points=64, noise_px=2.0),
+                         np.random.default_rng(0))
+    e = model_point_errors(case.obs, case.model_points, case.T_world_obj)
+    off = SolverConfig(per_view_noise=False)
+    gate, vw, f = round_gates(e, 2.0, off, first=False)
+    assert vw is None and np.array_equal(gate, e < stage3_scales(off, 2.0, False)[0])
+    on = SolverConfig()
+    gate2, vw, f2 = round_gates(e, 2.0, on, False, case.obs, case.model_points,
+                                case.T_world_obj)
+    assert np.array_equal(gate2, gate) and f2 == f and vw.shape == (4,)
+    with pytest.raises(ValueError, match="per_view_noise needs obs"):
+        round_gates(e, 2.0, on, first=False)

@@ -202,7 +202,10 @@ def test_every_solver_takes_symmetries(name):
 
 def test_no_two_views_share_an_element_relabelled_hypothesis():
     """4 views, 6 elements, all different: no view pair triangulates; the relabelled-views
-    hypothesis still finds the pose (and without it the solver does not)."""
+    hypothesis still finds the pose. Without it the solver with the common noise scale does
+    not (the per-view noise weights, the default, recover these cases on their own: a view
+    resolved to a wrong element is not a 2D similarity of the right one, so it weighs
+    less)."""
     found = plain_ok = 0
     for seed in range(40):
         case = _case(seed, V=4, k=6, N=128, noise_px=0.5)
@@ -213,8 +216,12 @@ def test_no_two_views_share_an_element_relabelled_hypothesis():
         rot, trans = _sym_errors(est.T_world_obj, case.T_world_obj, case.symmetries)
         assert est.success and rot < 0.5 and trans < 0.5
         _check_view_symmetries(est, case)
-        off = estimate_pose(case.obs, case.model_points, SolverConfig(symmetry_relabel=False),
+        off = estimate_pose(case.obs, case.model_points,
+                            SolverConfig(symmetry_relabel=False, per_view_noise=False),
                             symmetries=case.symmetries)
+        plain = estimate_pose(case.obs, case.model_points, SolverConfig(symmetry_relabel=False),
+                              symmetries=case.symmetries)
+        assert plain.success
         r_off, t_off = _sym_errors(off.T_world_obj, case.T_world_obj, case.symmetries)
         plain_ok += r_off < 0.5 and t_off < 0.5
         if found == 4:

@@ -4,12 +4,14 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from dkpmv.geometry.transforms import rotation_angle_deg
-from dkpmv.pose import SolverConfig, refine_pose
+from dkpmv.pose import MultiViewKeypoints, SolverConfig, refine_pose
 from dkpmv.pose.refine import (
     _Problem,
     levenberg_marquardt,
+    model_point_errors,
     robust_cost,
     run_stage3,
+    similarity_residuals,
     so3_exp,
     so3_left_jacobian,
     stage3_scales,
@@ -214,3 +216,53 @@ def test_stage3_loss_scale_can_stay_fixed_while_the_gates_adapt():
     assert gate == pytest.approx(cfg.gate_sigmas * 2.0) and scale == cfg.f_scale_px
     # without an estimate both fall back to the fixed values
     assert stage3_scales(cfg, float("nan"), first=False) == (cfg.tau1_px, cfg.f_scale_px)
+
+
+def _similar(uv, scale, angle, shift):
+    """(N, 2) pixels mapped by the 2D similarity (scale, angle rad, shift (2,)) about the
+    image origin."""
+    c, s = np.cos(angle), np.sin(angle)
+    return scale * uv @ np.array([[c, s], [-s, c]]) + shift
+
+
+@settings(max_examples=25, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.floats(0.9, 1.1), st.floats(-0.1, 0.1),
+       st.floats(-15, 15), st.floats(0.3, 3.0))
+def test_similarity_residuals_remove_a_view_misregistration(seed, scale, angle, dx, noise):
+    from dkpmv.geometry.camera import project_world_points
+    from dkpmv.pose.noise import residual_scale
+
+    rng = np.random.default_rng(seed)
+    case = simulate_case(SimulationConfig(num_views=3, num_points=128, noise_px=0.0),
+                         rng)
+    obs, P, T = case.obs, case.model_points, case.T_world_obj
+    uv = project_world_points(P @ T[:3, :3].T + T[:3, 3], obs.K, obs.T_cam_world)[0]
+    kp = uv + rng.normal(0, noise, uv.shape)
+    centre = np.nanmean(uv[1], axis=0)
+    kp[1] = _similar(kp[1] - centre, scale, angle, np.array([dx, -dx])) + centre
+    obs = MultiViewKeypoints(kp, obs.visible, obs.K, obs.T_cam_world)
+    raw = model_point_errors(obs, P, T)
+    r = similarity_residuals(obs, P, T, obs.usable())
+    assert r.shape == raw.shape
+    for v in range(3):
+        assert 0.75 * noise < residual_scale(r[v]) < 1.25 * noise
+    # outliers left out of the fit do not move it
+    out = obs.usable() & (rng.random(raw.shape) < 0.2)
+    kp2 = kp.copy()
+    kp2[out] += rng.uniform(30, 60, (out.sum(), 2))
+    obs2 = MultiViewKeypoints(kp2, obs.visible, obs.K, obs.T_cam_world)
+    r2 = similarity_residuals(obs2, P, T, obs.usable() & ~out)
+    keep = obs.usable() & ~out
+    assert np.median(r2[keep]) < 1.3 * np.median(r[keep]) + 0.05
+
+
+def test_similarity_residuals_mark_unusable_and_underdetermined_views():
+    case = simulate_case(SimulationConfig(num_views=3, num_points=64, dropout=0.3),
+                         np.random.default_rng(2))
+    obs, P, T = case.obs, case.model_points, case.T_world_obj
+    fit = obs.usable().copy()
+    fit[2, np.flatnonzero(fit[2])[2:]] = False  # two fitted points in view 2
+    r = similarity_residuals(obs, P, T, fit)
+    assert np.all(np.isinf(r[:2][~obs.usable()[:2]]))
+    assert np.all(np.isfinite(r[:2][obs.usable()[:2]]))
+    assert np.all(np.isnan(r[2]))
