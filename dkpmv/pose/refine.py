@@ -506,28 +506,29 @@ def similarity_residuals(
     For every view the similarity (scale, rotation, translation in the image) that maps the
     projected model points at T_world_obj onto the observed keypoints is fitted by least
     squares on the observations ``fit`` (V, N) bool, and the residuals of all usable
-    observations are taken after it (inf where unusable; NaN in a view with fewer than 3
-    fitted points). What is left is the keypoints' own noise, without the view's rigid
-    misregistration. In complex numbers a 2D similarity is z -> c z + d, so the fit is
-    closed form: c = sum conj(x) y / sum |x|² on the centred points, batched over views.
+    observations are taken after it; inf where unusable and in every view with fewer than
+    3 fitted points. What is left is the keypoints' own noise, without the view's rigid
+    misregistration. The fit is closed form, batched over views: with centred points x, y
+    (as complex numbers) the similarity is y = c x, c = sum conj(x) y / sum |x|².
     """
     X = transform_model_points(model_points, T_world_obj)
     uv = project_world_points(X, obs.K, obs.T_cam_world, per_view=model_points.ndim == 3)[0]
-    use = obs.usable() & np.all(np.isfinite(uv), axis=2)
-    x = np.where(use, uv[..., 0] + 1j * uv[..., 1], 0.0)
-    y = np.where(use, obs.keypoints[..., 0] + 1j * obs.keypoints[..., 1], 0.0)
-    m = fit & use
+    use = obs.usable() & np.isfinite(uv[..., 0])
+    m = (fit & use).astype(np.float64)
     cnt = m.sum(axis=1)
-    n = np.maximum(cnt, 1)
-    mx = np.where(m, x, 0.0).sum(axis=1) / n
-    my = np.where(m, y, 0.0).sum(axis=1) / n
-    xc, yc = x - mx[:, None], y - my[:, None]
-    num = np.where(m, np.conj(xc) * yc, 0.0).sum(axis=1)
-    den = np.where(m, (xc * np.conj(xc)).real, 0.0).sum(axis=1)
-    c = num / np.maximum(den, 1e-12)
-    r = np.abs(yc - c[:, None] * xc)
-    r[~use] = np.inf
-    r[cnt < 3] = np.nan
+    uv = np.where(use[..., None], uv, 0.0)
+    kp = np.where(use[..., None], obs.keypoints, 0.0)
+    n = np.maximum(cnt, 1.0)[:, None]
+    xc = uv - (np.einsum("vn,vnc->vc", m, uv) / n)[:, None]
+    yc = kp - (np.einsum("vn,vnc->vc", m, kp) / n)[:, None]
+    xu, xv, yu, yv = xc[..., 0], xc[..., 1], yc[..., 0], yc[..., 1]
+    den = np.maximum(np.einsum("vn,vn->v", m, xu * xu + xv * xv), 1e-12)
+    a = np.einsum("vn,vn->v", m, xu * yu + xv * yv) / den   # Re c
+    b = np.einsum("vn,vn->v", m, xu * yv - xv * yu) / den   # Im c
+    du = yu - (a[:, None] * xu - b[:, None] * xv)
+    dv = yv - (b[:, None] * xu + a[:, None] * xv)
+    r = np.sqrt(du * du + dv * dv)
+    r[~use | (cnt < 3)[:, None]] = np.inf
     return r
 
 
@@ -547,7 +548,6 @@ def view_noise_weights(
     can be estimated.
     """
     r = similarity_residuals(obs, model_points, T_world_obj, fit)
-    r = np.where(np.isnan(r), np.inf, r)  # a view without a fit says nothing
     ref = residual_scale(r, dof=2, cut=config.sigma_cut)
     if not (np.isfinite(ref) and ref > 0):
         return None

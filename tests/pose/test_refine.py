@@ -265,4 +265,4 @@ def test_similarity_residuals_mark_unusable_and_underdetermined_views():
     r = similarity_residuals(obs, P, T, fit)
     assert np.all(np.isinf(r[:2][~obs.usable()[:2]]))
     assert np.all(np.isfinite(r[:2][obs.usable()[:2]]))
-    assert np.all(np.isnan(r[2]))
+    assert np.all(np.isinf(r[2]))  # too few fitted points: nothing to say
