@@ -95,7 +95,8 @@ class DetectorTrainer(Trainer):
     def losses(self, batch: dict[str, torch.Tensor]) -> Any:
         with self.autocast():
             out = self.train_net(batch["image"])
-        return centernet_loss(out, {k: batch[k] for k in _TARGETS}, self.model_config)
+        return centernet_loss(out, {k: batch[k] for k in _TARGETS + ("shift",) if k in batch},
+                              self.model_config)
 
     def step_scalars(self, losses: Any, batch: dict[str, torch.Tensor]) -> dict[str, float]:
         return {"train/objects_per_image": losses.num_objects / batch["image"].shape[0]}

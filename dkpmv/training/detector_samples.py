@@ -105,6 +105,20 @@ def frame_ground_truth(mask: np.ndarray, instances: Sequence[Any]
     return boxes_from_mask(mask, ids), vis, ids, counts
 
 
+def projected_origins(frame: Any, mask_ids: np.ndarray) -> np.ndarray:
+    """(G, 2) image px of the object-frame origins of the frame's instances with these mask
+    ids (the order of ``mask_ids``), NaN where an origin is not in front of the camera."""
+    by_id = {inst.mask_id: k for k, inst in enumerate(frame.instances)}
+    if not len(mask_ids):
+        return np.zeros((0, 2))
+    t = frame.T_cam_obj()[[by_id[int(i)] for i in mask_ids], :3, 3]   # (G, 3) mm, camera
+    uvw = t @ np.asarray(frame.K, dtype=np.float64).T
+    with np.errstate(divide="ignore", invalid="ignore"):
+        uv = uvw[:, :2] / uvw[:, 2:]
+    uv[t[:, 2] <= 0] = np.nan
+    return uv
+
+
 @dataclass
 class CanvasSample:
     """One training canvas before target encoding.
@@ -114,12 +128,16 @@ class CanvasSample:
         boxes: (P, 4) positive boxes, canvas px, by ascending visibility.
         ignore_boxes: (Q, 4) boxes of the instances treated as ignore regions.
         affine: (2, 3) image px -> canvas px.
+        centres, ignore_centres: (P, 2) / (Q, 2) the same instances' projected object
+            origins, canvas px (NaN where the origin is behind the camera).
     """
 
     canvas: np.ndarray
     boxes: np.ndarray
     ignore_boxes: np.ndarray
     affine: np.ndarray
+    centres: np.ndarray | None = None
+    ignore_centres: np.ndarray | None = None
 
 
 class DetectionFrameDataset(torch.utils.data.Dataset):
@@ -134,8 +152,9 @@ class DetectionFrameDataset(torch.utils.data.Dataset):
 
     Items (dict of tensors; (W, H) = ``data.train_size``, Hf = H / 4, Wf = W / 4):
         image float32 (C, H, W); heatmap, weight float32 (num_classes, Hf, Wf); size,
-        offset float32 (2, Hf, Wf); reg_mask float32 (Hf, Wf); boxes float32 (32, 4) the
-        first 32 positive boxes (NaN padding, for drawing); index int64 ().
+        offset float32 (2, Hf, Wf); reg_mask float32 (Hf, Wf); with ``model.center ==
+        "origin"`` also shift float32 (2, Hf, Wf); boxes float32 (32, 4) the first 32
+        positive boxes (NaN padding, for drawing); index int64 ().
     """
 
     MAX_BOXES = 32
@@ -191,7 +210,8 @@ class DetectionFrameDataset(torch.utils.data.Dataset):
         if self.data.augment_on:
             canvas = photometric_augment(canvas, rng, self.data.augment)
         if not len(ids):
-            return CanvasSample(canvas, np.zeros((0, 4)), np.zeros((0, 4)), A)
+            return CanvasSample(canvas, np.zeros((0, 4)), np.zeros((0, 4)), A,
+                                np.zeros((0, 2)), np.zeros((0, 2)))
         s2 = abs(float(np.linalg.det(A[:, :2])))
         kept = np.bincount(warped.ravel(), minlength=int(ids.max()) + 1)[ids]
         frac = np.clip(kept / np.maximum(counts * s2, 1e-9), 0.0, 1.0)
@@ -200,12 +220,17 @@ class DetectionFrameDataset(torch.utils.data.Dataset):
         pos = has & (vis * frac >= self.data.min_visibility) & (
             kept >= self.data.min_mask_pixels)
         order = np.flatnonzero(pos)[np.argsort(vis[pos], kind="stable")]
-        return CanvasSample(canvas, wboxes[order], wboxes[has & ~pos], A)
+        origins = projected_origins(self.frames[index][1], ids) @ A[:, :2].T + A[:, 2]
+        bad = ~np.all(np.isfinite(origins), axis=1)   # no origin in front: the box centre
+        origins[bad] = (wboxes[bad, :2] + wboxes[bad, 2:]) / 2
+        return CanvasSample(canvas, wboxes[order], wboxes[has & ~pos], A, origins[order],
+                            origins[has & ~pos])
 
     def __getitem__(self, index: int) -> dict[str, torch.Tensor]:
         sample = self.sample(index)
         canvas, pos, ign = sample.canvas, sample.boxes, sample.ignore_boxes
-        t = encode_targets(pos, self.data.train_size, self.model, ignore_boxes=ign)
+        t = encode_targets(pos, self.data.train_size, self.model, ignore_boxes=ign,
+                           centres=sample.centres, ignore_centres=sample.ignore_centres)
         boxes = np.full((self.MAX_BOXES, 4), np.nan, np.float32)
         boxes[:min(len(pos), self.MAX_BOXES)] = pos[:self.MAX_BOXES]
         return {
@@ -215,6 +240,7 @@ class DetectionFrameDataset(torch.utils.data.Dataset):
             "size": torch.from_numpy(t.size),
             "offset": torch.from_numpy(t.offset),
             "reg_mask": torch.from_numpy(t.reg_mask),
+            **({"shift": torch.from_numpy(t.shift)} if self.model.center == "origin" else {}),
             "boxes": torch.from_numpy(boxes),
             "index": torch.tensor(index, dtype=torch.int64),
         }

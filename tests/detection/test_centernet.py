@@ -213,3 +213,80 @@ def test_overfit_a_batch_reaches_ap50_one():
         acc.add_view(d.boxes, d.scores, gt)
     s = acc.summary()
     assert s.ap50 == 1.0 and s.recall == 1.0
+
+
+ORIGIN = CenterNetConfig(**{**MICRO.__dict__, "center": "origin"})
+
+
+def test_origin_centres_encode_and_decode_the_visible_boxes_exactly():
+    """center='origin': the peaks mark the given points (e.g. projected object origins, here
+    off the boxes' centres, one outside the image), and decoding peak + offset + shift gives
+    back the visible boxes."""
+    boxes = np.array([[10.3, 20.7, 50.1, 44.9], [60.5, 5.25, 95.5, 40.0],
+                      [-0.5, 30.0, 14.0, 63.5]])
+    centres = np.array([[22.0, 40.0], [90.0, 10.0], [-6.0, 50.0]])
+    t = encode_targets(boxes, (128, 64), ORIGIN, centres=centres)
+    peaks = np.argwhere(t.heatmap[0] == 1.0)                       # (row, col) cells
+    clipped = np.clip(centres, -0.5, [127.5, 63.5])
+    expected = np.floor((clipped + 0.5) / OUTPUT_STRIDE).astype(int)[:, ::-1]
+    assert sorted(map(tuple, peaks)) == sorted(map(tuple, expected))
+    # the shift points from the peak's point to the box centre, in cells
+    r, c = expected[0]
+    np.testing.assert_allclose(t.shift[:, r, c],
+                               ((boxes[0, :2] + boxes[0, 2:]) / 2 - clipped[0]) / OUTPUT_STRIDE,
+                               rtol=1e-6)
+    out = _perfect_output(t)
+    out.shift = torch.from_numpy(t.shift)[None].double()
+    det = decode_output(out, score_threshold=0.5, image_size=(128, 64))[0]
+    order = np.lexsort((det.boxes[:, 1], det.boxes[:, 0]))
+    ref = boxes[np.lexsort((boxes[:, 1], boxes[:, 0]))]
+    np.testing.assert_allclose(det.boxes[order], ref, atol=1e-5)
+    # box mode ignores the centres and has no shift to regress
+    assert np.all(encode_targets(boxes, (128, 64), MICRO, centres=centres).shift == 0)
+
+
+def test_origin_centres_are_required_and_the_head_has_a_shift():
+    boxes = np.array([[8.0, 8.0, 40.0, 30.0]])
+    with pytest.raises(ValueError, match=r"centres: expected finite \(1, 2\) projected origins"):
+        encode_targets(boxes, (64, 64), ORIGIN)
+    with pytest.raises(ValueError, match="ignore_centres"):
+        encode_targets(boxes, (64, 64), ORIGIN, centres=[[20.0, 20.0]], ignore_boxes=boxes)
+    with pytest.raises(ValueError, match="CenterNetConfig.center"):
+        CenterNetConfig(center="middle")
+    net = CenterNet(ORIGIN)
+    out = net(torch.zeros(1, 1, 64, 64))
+    assert out.shift.shape == (1, 2, 16, 16)
+    assert CenterNet(MICRO)(torch.zeros(1, 1, 64, 64)).shift is None
+    t = encode_targets(boxes, (64, 64), ORIGIN, centres=[[20.0, 25.0]])
+    targets = {**_batch([t]), "shift": torch.from_numpy(t.shift)[None]}
+    losses = centernet_loss(out, targets, ORIGIN)
+    assert losses.shift.item() > 0 and "shift" in losses.as_dict()
+    losses.total.backward()
+    assert net.reg_out.bias.grad[4:].abs().sum() > 0   # the shift channels learn
+    with pytest.raises(ValueError, match="'shift' entry"):
+        centernet_loss(net(torch.zeros(1, 1, 64, 64)), _batch([t]), ORIGIN)
+
+
+def test_overfit_a_batch_with_origin_centres():
+    torch.manual_seed(0)
+    rng = np.random.default_rng(0)
+    images, boxes = _blob_images(4, rng)
+    # points inside each box but off its centre, as a half-hidden part's origin would be
+    centres = [b[:, :2] + (b[:, 2:] - b[:, :2]) * np.array([0.3, 0.6]) for b in boxes]
+    x = preprocess_images(images, PreprocessConfig(), scale=1.0).tensor
+    ts = [encode_targets(b, (64, 64), ORIGIN, centres=c) for b, c in zip(boxes, centres)]
+    targets = {**_batch(ts), "shift": torch.from_numpy(np.stack([t.shift for t in ts]))}
+    net = CenterNet(ORIGIN)
+    opt = torch.optim.Adam(net.parameters(), lr=1e-2)
+    for _ in range(250):
+        loss = centernet_loss(net(x), targets, ORIGIN)
+        opt.zero_grad()
+        loss.total.backward()
+        opt.step()
+    net.eval()
+    with torch.no_grad():
+        dets = decode_output(net(x), score_threshold=0.05, nms_iou=0.7, image_size=(64, 64))
+    acc = DetectionAccumulator(score_threshold=0.3)
+    for d, gt in zip(dets, boxes):
+        acc.add_view(d.boxes, d.scores, gt)
+    assert acc.summary().ap50 == 1.0

@@ -12,6 +12,7 @@ from dkpmv.training.detector_samples import (
     DetectionFrameDataset,
     frame_ground_truth,
     photometric_augment,
+    projected_origins,
 )
 
 
@@ -78,3 +79,33 @@ def test_canvas_boxes_follow_the_warp(synth_root):
     assert len(smp.boxes) == keep.sum() and len(smp.ignore_boxes) == (~keep).sum()
     d = np.abs(np.sort(smp.boxes, axis=0) - np.sort(expect, axis=0))
     assert d.max() <= 1.0
+
+
+def test_projected_origins_lie_on_their_parts_and_follow_the_warp(synth_root):
+    """The points an origin-centred detector's peaks mark: each instance's object origin
+    projected with the frame's camera (inside its visible box for a well-visible part), and
+    moved by the same warp as the canvas."""
+    frames = load_frames(synth_root / "Gear_synthetic")
+    _, frame = frames[0]
+    boxes, vis, ids, _ = frame_ground_truth(frame.load_mask(), frame.instances)
+    uv = projected_origins(frame, ids)
+    ok = vis > 0.75
+    assert ok.any()
+    inside = ((uv[:, 0] >= boxes[:, 0]) & (uv[:, 0] <= boxes[:, 2])
+              & (uv[:, 1] >= boxes[:, 1]) & (uv[:, 1] <= boxes[:, 3]))
+    assert inside[ok].all()
+    data = DetectorDataConfig(train_size=(64, 96), min_visibility=0.3)
+    model = CenterNetConfig(center="origin")
+    ds = DetectionFrameDataset(frames, data, model, PreprocessConfig(), seed=1)
+    smp = ds.sample(0)
+    assert smp.centres.shape == (len(smp.boxes), 2)
+    assert smp.ignore_centres.shape == (len(smp.ignore_boxes), 2)
+    item = ds[0]
+    assert item["shift"].shape == (2, 24, 16)
+    assert "shift" not in DetectionFrameDataset(frames, data, CenterNetConfig(),
+                                                PreprocessConfig(), seed=1)[0]
+    # a peak sits at every positive's (clipped) origin cell
+    if len(smp.boxes):
+        c = np.clip(smp.centres, -0.5, [63.5, 95.5])
+        cells = np.floor((c + 0.5) / 4).astype(int)
+        assert np.all(item["heatmap"][0, cells[:, 1], cells[:, 0]].numpy() == 1.0)

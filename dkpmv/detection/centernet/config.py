@@ -31,9 +31,14 @@ class CenterNetConfig:
         reg_level: size / offset are regressed where an object's Gaussian >= this (1.0 =
             the centre cell only, as CenterNet).
         focal_alpha, focal_beta: exponents of the penalty-reduced focal loss.
-        heatmap_weight, size_weight, offset_weight: loss weights.
+        heatmap_weight, size_weight, offset_weight, shift_weight: loss weights (shift:
+            ``center="origin"`` only).
         prior_prob: initial heatmap probability (bias init, CenterNet's -2.19 for 0.1).
         size_divisor: input H and W are padded to a multiple of this (the coarsest stride).
+        center: the point each object's heatmap peak marks: "box" (the centre of its
+            visible box, CenterNet's) or "origin" (the projection of its object-frame
+            origin, which does not move when part of the object is hidden; a third head,
+            ``shift``, then regresses the visible box's centre from that point).
     """
 
     in_channels: int = 1
@@ -53,8 +58,10 @@ class CenterNetConfig:
     heatmap_weight: float = 1.0
     size_weight: float = 1.0
     offset_weight: float = 1.0
+    shift_weight: float = 1.0
     prior_prob: float = 0.1
     size_divisor: int = 32
+    center: str = "box"
 
     def __post_init__(self) -> None:
         self.widths = tuple(int(w) for w in self.widths)
@@ -84,6 +91,9 @@ class CenterNetConfig:
         if not 0.0 < self.reg_level <= 1.0:
             raise ValueError(f"CenterNetConfig.reg_level: expected in (0, 1], got "
                              f"{self.reg_level}")
+        if self.center not in ("box", "origin"):
+            raise ValueError(f"CenterNetConfig.center: expected 'box' or 'origin', got "
+                             f"{self.center!r}")
         if not self.gaussian_alpha > 0 or not self.min_sigma > 0:
             raise ValueError("CenterNetConfig.gaussian_alpha / min_sigma: expected > 0")
 

@@ -75,6 +75,9 @@ def decode_output(out: CenterNetOutput, *, top_k: int = 100, score_threshold: fl
     off = torch.gather(offset, 2, g)
     cx = (xs + off[:, 0]) * R - 0.5
     cy = (ys + off[:, 1]) * R - 0.5
+    if out.shift is not None:  # the peak marks the object's origin: move to the box centre
+        shift = torch.gather(out.shift.float().reshape(B, 2, -1), 2, g) * R
+        cx, cy = cx + shift[:, 0], cy + shift[:, 1]
     boxes = torch.stack([cx - wh[:, 0] / 2, cy - wh[:, 1] / 2, cx + wh[:, 0] / 2,
                          cy + wh[:, 1] / 2], dim=-1).double().cpu().numpy()
     scores = scores.double().cpu().numpy()

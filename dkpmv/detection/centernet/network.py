@@ -68,11 +68,14 @@ class CenterNetOutput:
         heatmap: (B, num_classes, Hf, Wf) centre logits.
         size: (B, 2, Hf, Wf) log(w / R), log(h / R).
         offset: (B, 2, Hf, Wf) centre offset in its cell (x, y), nominally [0, 1).
+        shift: (B, 2, Hf, Wf) visible-box centre minus the peak's point, cells (only with
+            ``center="origin"``; None otherwise).
     """
 
     heatmap: torch.Tensor
     size: torch.Tensor
     offset: torch.Tensor
+    shift: torch.Tensor | None = None
 
 
 class CenterNet(nn.Module):
@@ -97,13 +100,13 @@ class CenterNet(nn.Module):
         self.heat_trunk = DSBlock(F_, H, 1, 3)
         self.reg_trunk = DSBlock(F_, H, 1, 3)
         self.heat_out = nn.Conv2d(H, cfg.num_classes, 1)
-        self.reg_out = nn.Conv2d(H, 4, 1)
+        self.reg_out = nn.Conv2d(H, 6 if cfg.center == "origin" else 4, 1)
         nn.init.constant_(self.heat_out.bias, -math.log((1 - cfg.prior_prob) / cfg.prior_prob))
         nn.init.normal_(self.reg_out.weight, std=1e-3)
         nn.init.constant_(self.reg_out.bias, 0.0)
         with torch.no_grad():  # start at offset 0.5 (cell centre) and ~8-cell boxes
             self.reg_out.bias[:2] = math.log(8.0)
-            self.reg_out.bias[2:] = 0.5
+            self.reg_out.bias[2:4] = 0.5
 
     def forward(self, x: torch.Tensor) -> CenterNetOutput:
         """x: (B, in_channels, H, W), H and W multiples of 32 -> stride-4 outputs."""
@@ -123,7 +126,7 @@ class CenterNet(nn.Module):
             p = self.smooth[i](p)
         reg = self.reg_out(self.reg_trunk(p))
         return CenterNetOutput(heatmap=self.heat_out(self.heat_trunk(p)), size=reg[:, :2],
-                               offset=reg[:, 2:])
+                               offset=reg[:, 2:4], shift=reg[:, 4:] if reg.shape[1] > 4 else None)
 
     def fuse(self) -> CenterNet:
         """Fold every BatchNorm into its conv (inference only; call after ``eval()``)."""
