@@ -144,14 +144,16 @@ def _with_view_noise(case, rng, view_noise_px):
 @given(st.integers(0, 2**32 - 1), st.lists(st.floats(1.0, 3.5), min_size=3, max_size=6))
 def test_view_weights_are_the_relative_inverse_variances(seed, view_noise):
     rng = np.random.default_rng(seed)
-    case = simulate_case(SimulationConfig(num_views=len(view_noise), num_points=256,
+    case = simulate_case(SimulationConfig(num_views=len(view_noise), num_points=512,
                                           noise_px=0.0), rng)
     obs = _with_view_noise(case, rng, view_noise)
     w = view_noise_weights(obs, case.model_points, case.T_world_obj, obs.usable(),
                            SolverConfig(view_prior_count=0.0))
     expected = 1.0 / np.square(view_noise)
     ratio = (w / w.sum()) / (expected / expected.sum())
-    assert np.all((ratio > 0.7) & (ratio < 1.4))
+    # each scale is estimated from a few hundred residuals: ~5 % error each, so the
+    # relative weights are good to ~20 % (the bound allows ~3 standard errors)
+    assert np.all((ratio > 0.7) & (ratio < 1.4)), ratio
 
 
 def test_per_view_noise_weighs_noisier_views_down():
