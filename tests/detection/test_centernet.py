@@ -196,23 +196,34 @@ def test_overfit_a_batch_reaches_ap50_one():
     x = preprocess_images(images, pre, scale=1.0).tensor
     targets = _batch([encode_targets(b, (64, 64), cfg) for b in boxes])
     net = CenterNet(cfg)
+    first, last = _fit(net, x, targets, cfg)
+    assert last < 0.2 * first
+    s = _summary(net, x, boxes)
+    assert s.ap50 == 1.0 and s.recall == 1.0
+
+
+def _fit(net, x, targets, cfg, steps: int = 250) -> tuple[float, float]:
+    """Adam at 1e-2 on one batch: (first, last) total loss."""
     opt = torch.optim.Adam(net.parameters(), lr=1e-2)
-    first = None
-    for _ in range(250):
+    losses = []
+    for _ in range(steps):
         loss = centernet_loss(net(x), targets, cfg)
-        first = first if first is not None else loss.total.item()
+        losses.append(loss.total.item())
         opt.zero_grad()
         loss.total.backward()
         opt.step()
-    assert loss.total.item() < 0.2 * first
+    return losses[0], losses[-1]
+
+
+def _summary(net, x, boxes):
+    """Detection summary of the network on its training batch (score threshold 0.3)."""
     net.eval()
     with torch.no_grad():
         dets = decode_output(net(x), score_threshold=0.05, nms_iou=0.7, image_size=(64, 64))
     acc = DetectionAccumulator(score_threshold=0.3)
     for d, gt in zip(dets, boxes):
         acc.add_view(d.boxes, d.scores, gt)
-    s = acc.summary()
-    assert s.ap50 == 1.0 and s.recall == 1.0
+    return acc.summary()
 
 
 ORIGIN = CenterNetConfig(**{**MICRO.__dict__, "center": "origin"})
@@ -277,16 +288,5 @@ def test_overfit_a_batch_with_origin_centres():
     ts = [encode_targets(b, (64, 64), ORIGIN, centres=c) for b, c in zip(boxes, centres)]
     targets = {**_batch(ts), "shift": torch.from_numpy(np.stack([t.shift for t in ts]))}
     net = CenterNet(ORIGIN)
-    opt = torch.optim.Adam(net.parameters(), lr=1e-2)
-    for _ in range(250):
-        loss = centernet_loss(net(x), targets, ORIGIN)
-        opt.zero_grad()
-        loss.total.backward()
-        opt.step()
-    net.eval()
-    with torch.no_grad():
-        dets = decode_output(net(x), score_threshold=0.05, nms_iou=0.7, image_size=(64, 64))
-    acc = DetectionAccumulator(score_threshold=0.3)
-    for d, gt in zip(dets, boxes):
-        acc.add_view(d.boxes, d.scores, gt)
-    assert acc.summary().ap50 == 1.0
+    _fit(net, x, targets, ORIGIN)
+    assert _summary(net, x, boxes).ap50 == 1.0
