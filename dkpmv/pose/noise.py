@@ -124,10 +124,9 @@ def view_residual_scales(
     than ``min_count`` finite residuals gets ``sigma``; one that has them but none a
     consistent scale could be estimated from keeps its spread (root mean square).
 
-    Why per view: network keypoints are not independent across a crop. A crop whose
-    keypoints are all a few px off (a wrong track member, a scaled or rotated prediction)
-    is one view-wide error, and at the common scale its residuals pass the gates and pull
-    the pose; with its own scale it is weighted down by (sigma / sigma_v)².
+    Stage 3 feeds it the residuals left after each view's best 2D similarity
+    (:func:`dkpmv.pose.refine.view_noise_weights`), so sigma_v measures how sharply the
+    view's keypoints are predicted, not how far the view is misregistered as a whole.
 
     Args:
         residuals: (V, N) residual norms (px); non-finite entries are ignored.

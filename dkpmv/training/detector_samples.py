@@ -129,7 +129,8 @@ class CanvasSample:
         ignore_boxes: (Q, 4) boxes of the instances treated as ignore regions.
         affine: (2, 3) image px -> canvas px.
         centres, ignore_centres: (P, 2) / (Q, 2) the same instances' projected object
-            origins, canvas px (NaN where the origin is behind the camera).
+            origins, canvas px (the box centre where the origin is behind the camera);
+            None unless the model's peaks mark origins (``center="origin"``).
     """
 
     canvas: np.ndarray
@@ -220,6 +221,8 @@ class DetectionFrameDataset(torch.utils.data.Dataset):
         pos = has & (vis * frac >= self.data.min_visibility) & (
             kept >= self.data.min_mask_pixels)
         order = np.flatnonzero(pos)[np.argsort(vis[pos], kind="stable")]
+        if self.model.center != "origin":
+            return CanvasSample(canvas, wboxes[order], wboxes[has & ~pos], A)
         origins = projected_origins(self.frames[index][1], ids) @ A[:, :2].T + A[:, 2]
         bad = ~np.all(np.isfinite(origins), axis=1)   # no origin in front: the box centre
         origins[bad] = (wboxes[bad, :2] + wboxes[bad, 2:]) / 2
