@@ -156,12 +156,16 @@ def build_keypoint_source(keypoints_node, obj, checkpoint: str | Path | None,
     if not checkpoint:
         raise ValueError("checkpoint: keypoints=network needs a trained KeypointNet "
                          "checkpoint (or use keypoints=oracle)")
-    from dkpmv.models import KeypointPredictor
+    from dkpmv.models import KeypointPredictor, TestTimeAugmentation
 
     decoding = _get(keypoints_node, "decoding", None)
+    tta = TestTimeAugmentation(
+        pattern=str(_get(keypoints_node, "tta", "none")),
+        shift=float(_get(keypoints_node, "tta_shift", 0.1)),
+        scales=tuple(_get(keypoints_node, "tta_scales", None) or (1.0,)))
     predictor = KeypointPredictor.from_checkpoint(
         checkpoint, device=None if device == "auto" else device,
-        decoding=None if decoding is None else str(decoding))
+        decoding=None if decoding is None else str(decoding), tta=tta)
     return predictor, None
 
 

@@ -205,10 +205,15 @@ class NetworkKeypointsNode:
 
     ``decoding``: ``expectation`` / ``hard`` overrides how the network's bits become
     locations (:class:`dkpmv.models.KeypointNetConfig` ``decoding``); null keeps the
-    checkpoint's."""
+    checkpoint's. ``tta``, ``tta_shift``, ``tta_scales``: test-time augmentation
+    (:class:`dkpmv.models.TestTimeAugmentation` ``pattern``, ``shift``, ``scales``;
+    ``none`` = one crop per detection)."""
 
     name: str = "network"
     decoding: str | None = None
+    tta: str = "none"
+    tta_shift: float = 0.1
+    tta_scales: list[float] = field(default_factory=lambda: [1.0])
 
 
 def register_configs() -> None:

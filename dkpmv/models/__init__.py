@@ -13,7 +13,7 @@ from dkpmv.models.checkpoint import (
 from dkpmv.models.config import GNN_TYPES, KeypointNetConfig, LossConfig, register_model_schema
 from dkpmv.models.keypoint_net import KeypointNetOutput, KeypointNetSAT
 from dkpmv.models.losses import LossBreakdown, keypoint_loss
-from dkpmv.models.predictor import KeypointPrediction, KeypointPredictor
+from dkpmv.models.predictor import KeypointPrediction, KeypointPredictor, TestTimeAugmentation
 
 __all__ = [
     "GNN_TYPES",
@@ -24,6 +24,7 @@ __all__ = [
     "KeypointPredictor",
     "LossBreakdown",
     "LossConfig",
+    "TestTimeAugmentation",
     "build_model_from_checkpoint",
     "keypoint_loss",
     "load_checkpoint",

@@ -1,5 +1,6 @@
 """Predictor: crops made as in training, crop px -> image px, checkpoints (contract 5)."""
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
@@ -159,3 +160,100 @@ def test_keypoints_node_decoding_reaches_the_predictor(tmp_path):
     source, _ = build_keypoint_source({"name": "network", "decoding": None}, None, path,
                                       device="cpu")
     assert source.model.config.decoding == "hard"
+
+
+# ----------------------------------------------------------- test-time augmentation
+def _dot_scene(h=240, w=320):
+    """An image with one bright dot per box (the dot off the box centre)."""
+    image = np.zeros((h, w), np.uint8)
+    dots = np.array([[60, 70], [200, 120], [150, 190]])
+    boxes = []
+    for (u, v), side in zip(dots, [40, 60, 50]):
+        image[v, u] = 255
+        boxes.append([u - 0.2 * side - side / 2, v + 0.1 * side - side / 2,
+                      u - 0.2 * side + side / 2, v + 0.1 * side + side / 2])
+    return image, dots, np.array(boxes)
+
+
+def test_tta_offsets_and_validation():
+    from dkpmv.models import TestTimeAugmentation as TTA
+
+    assert TTA().copies == 1 and TTA("cross").copies == 5 and TTA("grid").copies == 9
+    off = TTA("grid", shift=0.04, scales=(0.9, 1.0, 1.1)).offsets()
+    assert off.shape == (11, 3)
+    np.testing.assert_array_equal(off[0], [0.0, 0.0, 1.0])  # row 0: the plain window
+    assert set(np.round(off[:9, :2].ravel(), 6)) == {-0.04, 0.0, 0.04}
+    np.testing.assert_array_equal(off[9:, 2], [0.9, 1.1])
+    assert len({tuple(r) for r in off}) == 11
+    for kwargs, field in [({"pattern": "ring"}, "tta.pattern"), ({"shift": 0.5}, "tta.shift"),
+                          ({"shift": 0.0}, "tta.shift"), ({"scales": ()}, "tta.scales"),
+                          ({"scales": (1.0, -1.0)}, "tta.scales")]:
+        with pytest.raises(ValueError, match=field):
+            TTA(**kwargs)
+    with pytest.raises(ValueError, match="tta"):
+        KeypointPredictor(_model(), 64, device="cpu", tta="grid")
+
+
+@pytest.mark.parametrize("pattern", ["cross", "grid"])
+def test_tta_fuses_the_crops_in_image_pixels(monkeypatch, pattern):
+    from dkpmv.models import TestTimeAugmentation
+
+    model = _model()
+    monkeypatch.setattr(model, "forward", _fake_forward(model))
+    tta = TestTimeAugmentation(pattern, shift=0.05, scales=(0.95, 1.0, 1.05))
+    pred = KeypointPredictor(model, 64, enlarge=1.5, device="cpu", batch_size=7, tta=tta)
+    image, dots, boxes = _dot_scene()
+    out = pred.predict(image, boxes)
+    n = model.num_keypoints
+    assert out.keypoints.shape == (3, n, 2) and out.roi_prob.shape == (3, n)
+    # Every crop finds the dot; the fused location is within one image pixel of it.
+    assert np.abs(out.keypoints - dots[:, None, :]).max() <= 1.0
+    # windows / keypoints_crop are those of the plain crops.
+    for i, box in enumerate(boxes):
+        win = crop_window_from_box(box, 64, 1.5)
+        np.testing.assert_allclose(out.windows[i], win.as_array())
+        np.testing.assert_allclose(win.crop_to_image(out.keypoints_crop[i]), out.keypoints[i],
+                                   atol=1e-3)
+    # The fake ROI probabilities are the same in every crop: their mean is unchanged.
+    np.testing.assert_allclose(out.roi_prob[:, :2], [[0.9, 0.1]] * 3, atol=1e-3)
+    assert out.visible[:, 0].all() and not out.visible[:, 1].any()
+
+
+def test_tta_median_outvotes_a_wrong_crop(monkeypatch):
+    """One crop of nine per detection is 20 crop px off: the median ignores it; the same
+    prediction without augmentation is off by it."""
+    from dkpmv.models import TestTimeAugmentation
+
+    model = _model()
+    base = _fake_forward(model)
+    image, dots, boxes = _dot_scene()
+    m = len(boxes)
+
+    def forward(images, teacher_codes=None):
+        out = base(images)
+        kp = out.keypoints_crop.clone()
+        kp[:m] += 20.0  # the first m crops of the batch: every detection's plain crop
+        return dataclasses.replace(out, keypoints_crop=kp)
+
+    monkeypatch.setattr(model, "forward", forward)
+    plain = KeypointPredictor(model, 64, device="cpu").predict(image, boxes)
+    assert np.abs(plain.keypoints - dots[:, None, :]).max() > 5.0
+    tta = KeypointPredictor(model, 64, device="cpu", batch_size=64,
+                            tta=TestTimeAugmentation("grid", shift=0.04))
+    out = tta.predict(image, boxes)
+    assert np.abs(out.keypoints - dots[:, None, :]).max() <= 1.0
+
+
+def test_keypoints_node_tta_reaches_the_predictor(tmp_path):
+    from dkpmv.build import build_keypoint_source
+
+    path = tmp_path / "net.pt"
+    torch.save(model_checkpoint_entries(_model(seed=6).eval(), "gear", _Crop()), path)
+    node = {"name": "network", "tta": "grid", "tta_shift": 0.04, "tta_scales": [1.0, 1.1]}
+    source, _ = build_keypoint_source(node, None, path, device="cpu")
+    assert source.tta.pattern == "grid" and source.tta.shift == 0.04
+    assert source.tta.copies == 10
+    source, _ = build_keypoint_source({"name": "network"}, None, path, device="cpu")
+    assert source.tta is None
+    with pytest.raises(ValueError, match="tta.pattern"):
+        build_keypoint_source({"name": "network", "tta": "many"}, None, path, device="cpu")
