@@ -35,6 +35,7 @@ TOP_LEVEL = {
     "show_keypoints": "show_keypoints.py",
     "show_dataset": "show_dataset.py",
     "write_models_info": "write_models_info.py",
+    "error_axes": "error_axes.py",
 }
 
 

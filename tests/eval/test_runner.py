@@ -389,3 +389,23 @@ def test_workers_refuse_sources_changed_since_the_evaluation_started():
     assert len(ev.SOURCE_FINGERPRINT) == 12
     with pytest.raises(RuntimeError, match="sources changed.*0123456789ab"):
         ev._run_chunk([], expected_source="0123456789ab")
+
+
+def test_error_axes_of_a_finished_run(robi_fixture, tmp_path):
+    """scripts/error_axes.py's analysis of a run: the oracle's matched valid instances,
+    all within a degree about every axis; the JSON is written next to the run."""
+    from dkpmv.eval.error_axes import ErrorAxesConfig, error_axes_main
+
+    root, scenes, ckpt = robi_fixture
+    ev.evaluate(compose_eval(_base(root, ckpt)), tmp_path / "run",
+                keypoint_source=_oracle(scenes, noise_px=0.2, seed=0))
+    rows = error_axes_main(ErrorAxesConfig(run_dir=str(tmp_path / "run"), solver="pnp_fusion"))
+    assert [r.object_name for r in rows] == ["gear"]
+    assert rows[0].count == 6 and rows[0].rotation_miss == 0.0
+    assert np.all(rows[0].median_components_deg < 1.0)
+    data = json.loads((tmp_path / "run" / "error_axes_pnp_fusion.json").read_text())
+    assert data["objects"][0]["count"] == 6
+    with pytest.raises(ValueError, match="solver"):
+        error_axes_main(ErrorAxesConfig(run_dir=str(tmp_path / "run"), solver="nope"))
+    with pytest.raises(FileNotFoundError, match="run_dir"):
+        error_axes_main(ErrorAxesConfig(run_dir=str(tmp_path / "missing")))
