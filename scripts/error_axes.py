@@ -1,6 +1,6 @@
 """Where the rotation errors of a finished evaluation are, by the object's principal axes:
 
-    python scripts/error_axes.py run_dir=outputs/eval/<run> [solver=dkpmv] ['objects=[gear]']
+    python scripts/error_axes.py run_dir=outputs/eval/<run> ['solvers=[dkpmv,min3p]']
 
 Prints one row per object (median |rotation| about the long / middle / short axis, which
 axis the rotation misses are about) and writes ``<run_dir>/error_axes_<solver>.json``:

@@ -5,7 +5,7 @@ rotation about one axis of the part (its symmetry axis, or the long axis of a sl
 where keypoints have the smallest lever arm). This module measures that from a finished
 evaluation (``scripts/eval_robi.py``'s ``scenes.json``), per object:
 
-    python scripts/error_axes.py run_dir=outputs/eval/<run> [solver=dkpmv]
+    python scripts/error_axes.py run_dir=outputs/eval/<run> ['solvers=[dkpmv,min3p]']
 
 For every valid ground truth that the protocol's ADD matching pairs with an estimate, the
 relative rotation ``R_gt_S^T R_est`` (object frame, for the symmetry element S nearest to
@@ -18,7 +18,7 @@ from __future__ import annotations
 import dataclasses
 import json
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -212,12 +212,12 @@ class ErrorAxesConfig:
 
     Fields:
         run_dir: a finished ``scripts/eval_robi.py`` run directory (required).
-        solver: which of its solvers' estimates to analyse.
+        solvers: which of its solvers' estimates to analyse, one table each.
         objects: only these objects (None: every object of the run).
     """
 
     run_dir: str = "???"
-    solver: str = "dkpmv"
+    solvers: list[str] = field(default_factory=lambda: ["dkpmv"])
     objects: list[str] | None = None
 
 
@@ -228,16 +228,19 @@ def register_configs() -> None:
     ConfigStore.instance().store(name="error_axes_schema", node=ErrorAxesConfig)
 
 
-def error_axes_main(cfg) -> list[ObjectAxisSummary]:
-    """Print the table of a run and write ``<run_dir>/error_axes_<solver>.json``."""
+def error_axes_main(cfg) -> dict[str, list[ObjectAxisSummary]]:
+    """Print one table per solver of a run and write ``<run_dir>/error_axes_<solver>.json``."""
     from dkpmv.io import atomic_write_json
 
     objects = None if cfg.objects is None else [str(o) for o in cfg.objects]
-    rows = error_axes_of_run(cfg.run_dir, str(cfg.solver), objects)
-    print(format_axis_table(rows, f"{cfg.run_dir}, solver {cfg.solver}: rotation error by "
-                                  "principal axis (ADD-matched valid ground truths)"))
-    out = Path(cfg.run_dir) / f"error_axes_{cfg.solver}.json"
-    atomic_write_json(out, {"run_dir": str(cfg.run_dir), "solver": str(cfg.solver),
-                            "objects": [r.as_dict() for r in rows]})
-    print(f"\nwritten {out}")
-    return rows
+    out = {}
+    for solver in [str(s) for s in cfg.solvers]:
+        rows = error_axes_of_run(cfg.run_dir, solver, objects)
+        print(format_axis_table(rows, f"{cfg.run_dir}, solver {solver}: rotation error by "
+                                      "principal axis (ADD-matched valid ground truths)"))
+        path = Path(cfg.run_dir) / f"error_axes_{solver}.json"
+        atomic_write_json(path, {"run_dir": str(cfg.run_dir), "solver": solver,
+                                 "objects": [r.as_dict() for r in rows]})
+        print(f"\nwritten {path}\n")
+        out[solver] = rows
+    return out

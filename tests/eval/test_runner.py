@@ -399,13 +399,14 @@ def test_error_axes_of_a_finished_run(robi_fixture, tmp_path):
     root, scenes, ckpt = robi_fixture
     ev.evaluate(compose_eval(_base(root, ckpt)), tmp_path / "run",
                 keypoint_source=_oracle(scenes, noise_px=0.2, seed=0))
-    rows = error_axes_main(ErrorAxesConfig(run_dir=str(tmp_path / "run"), solver="pnp_fusion"))
+    rows = error_axes_main(ErrorAxesConfig(run_dir=str(tmp_path / "run"),
+                                           solvers=["pnp_fusion"]))["pnp_fusion"]
     assert [r.object_name for r in rows] == ["gear"]
     assert rows[0].count == 6 and rows[0].rotation_miss == 0.0
     assert np.all(rows[0].median_components_deg < 1.0)
     data = json.loads((tmp_path / "run" / "error_axes_pnp_fusion.json").read_text())
     assert data["objects"][0]["count"] == 6
     with pytest.raises(ValueError, match="solver"):
-        error_axes_main(ErrorAxesConfig(run_dir=str(tmp_path / "run"), solver="nope"))
+        error_axes_main(ErrorAxesConfig(run_dir=str(tmp_path / "run"), solvers=["nope"]))
     with pytest.raises(FileNotFoundError, match="run_dir"):
         error_axes_main(ErrorAxesConfig(run_dir=str(tmp_path / "missing")))
