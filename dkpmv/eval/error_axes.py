@@ -148,7 +148,7 @@ def error_axes_of_run(run_dir: str | Path, solver: str = "dkpmv",
     records = json.loads((run_dir / "scenes.json").read_text())
     sensor = sensor_spec(config["sensor"])
     protocol = config.get("protocol") or {}
-    collected: dict[str, list] = {}
+    per_object: dict[str, dict] = {}  # name -> its constants and the matched errors
     for rec in records:
         name = rec["object"]
         if objects is not None and name not in objects:
@@ -156,11 +156,19 @@ def error_axes_of_run(run_dir: str | Path, solver: str = "dkpmv",
         if solver not in rec["solvers"]:
             raise ValueError(f"solver: {solver!r} not in {run_dir / 'scenes.json'} (it has "
                              f"{sorted(rec['solvers'])})")
-        obj = get_object(name)
+        if name not in per_object:
+            obj = get_object(name)
+            extent, axes = principal_axes(obj.keypoints(256))
+            per_object[name] = {
+                "extent": extent, "axes": axes,
+                "G": obj.symmetry_transforms() if obj.symmetric else None,
+                "eval_obj": EvalObject.from_object_model(
+                    obj, add_mode=protocol.get("add_mode", "min_sym")),
+                "comp": [], "rot": [], "trans": []}
+        acc = per_object[name]
         scene = read_robi_scene(Path(rec["scene"]), sensor)
         views = [v for v in scene.views if v.stem in set(rec["views"])]
         scene = dataclasses.replace(scene, views=views)
-        eval_obj = EvalObject.from_object_model(obj, add_mode=protocol.get("add_mode", "min_sym"))
         ids = [inst.instance_id for inst in scene.instances]
         vis = np.array([scene.visibility(i) for i in ids]).reshape(len(ids), len(views))
         valid = valid_gt_mask(vis, protocol.get("visibility_threshold", 0.75),
@@ -168,25 +176,19 @@ def error_axes_of_run(run_dir: str | Path, solver: str = "dkpmv",
         T = np.asarray(rec["solvers"][solver]["T_world_obj"], dtype=np.float64).reshape(-1, 4, 4)
         scores = np.asarray(rec["solvers"][solver]["scores"], dtype=np.float64).reshape(-1)
         T_gt = scene.T_world_obj
-        res = evaluate_scene(T, scores, T_gt, valid, eval_obj, DEFAULT_CRITERIA)
+        res = evaluate_scene(T, scores, T_gt, valid, acc["eval_obj"], DEFAULT_CRITERIA)
         match = res.matches[DEFAULT_CRITERIA[0].name].estimate_of_gt
         g = np.flatnonzero(valid & (match >= 0))
-        entry = collected.setdefault(name, [obj, [], [], []])
-        if len(g):
-            G = obj.symmetry_transforms() if obj.symmetric else None
-            _, axes = principal_axes(obj.keypoints(256))
-            entry[1].append(rotation_error_components(T[match[g]], T_gt[g], axes, G))
-            rot, trans = rotation_translation_errors(T[match[g]], T_gt[g], G)
-            k = np.argmin(np.maximum(rot / 10.0, trans / 5.0), axis=1)
-            entry[2].append(rot[np.arange(len(g)), k])
-            entry[3].append(trans[np.arange(len(g)), k])
-    out = []
-    for name, (obj, comp, rot, trans) in collected.items():
-        extent, _ = principal_axes(obj.keypoints(256))
-        cat = (lambda xs, w: np.concatenate(xs) if xs else np.zeros((0, 3) if w else (0,)))
-        out.append(_summary(name, extent, AxisErrors(cat(comp, True), cat(rot, False),
-                                                      cat(trans, False))))
-    return out
+        T_est, T_ref = T[match[g]], T_gt[g]
+        acc["comp"].append(rotation_error_components(T_est, T_ref, acc["axes"], acc["G"]))
+        rot, trans = rotation_translation_errors(T_est, T_ref, acc["G"])
+        k = np.argmin(np.maximum(rot / 10.0, trans / 5.0), axis=1)  # the (5mm,10°) element
+        acc["rot"].append(rot[np.arange(len(g)), k])
+        acc["trans"].append(trans[np.arange(len(g)), k])
+    return [_summary(name, acc["extent"],
+                     AxisErrors(np.concatenate(acc["comp"]), np.concatenate(acc["rot"]),
+                                np.concatenate(acc["trans"])))
+            for name, acc in per_object.items()]
 
 
 def format_axis_table(rows: Sequence[ObjectAxisSummary], title: str = "") -> str:
