@@ -145,28 +145,12 @@ def view_residual_scales(
         raise ValueError(f"sigma: expected a finite common scale > 0, got {sigma}")
     if prior_count < 0:
         raise ValueError(f"prior_count: expected >= 0, got {prior_count}")
-    # residual_scale's fixed point, run on all rows at once (sorted rows, prefix sums).
-    V = len(e)
-    es = np.sort(np.where(np.isfinite(e), e, np.inf), axis=1)
-    n = np.isfinite(es).sum(axis=1)
-    e0 = np.where(np.isfinite(es), es, 0.0)
-    cw2 = np.cumsum(e0 * e0, axis=1)
-    rows = np.arange(V)
-    k = np.minimum((0.25 * n).astype(np.int64), np.maximum(n - 1, 0))
-    s = e0[rows, k] / chi_quantile(dof, 0.25)
-    rms = np.sqrt(cw2[rows, np.maximum(n - 1, 0)] / np.maximum(n, 1) / dof)
-    s = np.where(s > 0, s, rms)
-    kappa = truncated_second_moment(dof, cut) * dof
-    failed = np.zeros(V, dtype=bool)
-    for _ in range(30):
-        m = (es < cut * s[:, None]).sum(axis=1)
-        failed = m < min_count
-        new = np.sqrt(cw2[rows, np.maximum(m - 1, 0)] / np.maximum(m, 1) / kappa)
-        new = np.where(failed | ~(new > 0), s, new)
-        done = np.all(np.abs(new - s) <= 1e-3 * s)
-        s = new
-        if done:
-            break
-    s = np.where(failed, rms, s)  # no consistent scale: the view's spread
+    # One residual_scale per view: V is small (4-8), and each row stops at its own fixed
+    # point (a batched iteration runs every row until the slowest has converged).
+    n = np.isfinite(e).sum(axis=1)
+    s = np.array([residual_scale(row, dof, cut, min_count=min_count) for row in e])
+    e0 = np.where(np.isfinite(e), e, 0.0)
+    rms = np.sqrt((e0 * e0).sum(axis=1) / np.maximum(n, 1) / dof)
+    s = np.where(np.isfinite(s) & (s > 0), s, rms)  # no consistent scale: the view's spread
     pooled = np.sqrt((n * s * s + prior_count * sigma * sigma) / np.maximum(n + prior_count, 1e-12))
     return np.where(n >= min_count, pooled, float(sigma))

@@ -36,6 +36,7 @@ from scipy.optimize import least_squares
 from dkpmv.geometry.camera import project_world_points
 from dkpmv.geometry.transforms import cross_rows
 from dkpmv.pose.noise import residual_scale, view_residual_scales
+from dkpmv.pose.stage1 import projection_errors
 from dkpmv.pose.symmetry import model_point_errors, transform_model_points
 from dkpmv.pose.types import MultiViewKeypoints, SolverConfig, check_model_points
 
@@ -50,9 +51,11 @@ __all__ = [
     "robust_cost",
     "noise_scale",
     "stage3_scales",
+    "model_point_projections",
     "similarity_residuals",
     "view_noise_weights",
-    "round_gates",
+    "RoundSetup",
+    "round_setup",
     "run_stage3",
 ]
 
@@ -154,6 +157,8 @@ class _Problem:
             w = w * view_weights[self.v]
         self.sw = np.sqrt(w)  # (L,)
         self.V = Rc.shape[0]
+        # How far a unit rotation step moves the farthest model point (mm per radian).
+        self.radius_mm = float(np.sqrt((self.P * self.P).sum(axis=-1).max()))
         self._key = None
         self._C0 = self._C1 = self._R2 = None
 
@@ -309,6 +314,7 @@ def levenberg_marquardt(
     loss_on: str = "coordinate",
     max_iter: int = 30,
     tol: float = 1e-8,
+    step_tol_mm: float = 0.0,
 ) -> tuple[np.ndarray, int, str]:
     """Minimise the robust cost of ``prob`` from x0 (6,) by IRLS Levenberg-Marquardt.
 
@@ -321,13 +327,16 @@ def levenberg_marquardt(
     ``least_squares`` finds from the same start.
 
     Stops when the actual or the predicted (quadratic-model) cost decrease is below
-    ``0.01 tol`` times the cost (a criterion independent of the world frame's origin and
-    of the parameters' units), or after ``max_iter`` residual evaluations.
+    ``0.01 tol`` times the cost, when an accepted step moves no model point by more than
+    ``step_tol_mm`` (bounded by ``|d omega| max|P| + |dt|``; 0 turns this off), or after
+    ``max_iter`` residual evaluations. Both criteria are independent of the world frame's
+    origin and of the parameters' units.
 
     Returns:
         ``(x, nfev, message)``.
     """
     x = np.asarray(x0, dtype=np.float64).copy()
+    radius = prob.radius_mm
     r = prob.residuals(x).copy()
     c = robust_cost(r, loss, f_scale, loss_on)
     nfev, lam, msg = 1, 1e-4, "max iterations"
@@ -378,7 +387,8 @@ def levenberg_marquardt(
         drop = c - c_new
         x, r, c = x_new, r_new, c_new
         lam = max(lam / 10.0, 1e-12)
-        if drop <= 0.01 * tol * c:
+        moved = np.sqrt(dx[:3] @ dx[:3]) * radius + np.sqrt(dx[3:] @ dx[3:])
+        if drop <= 0.01 * tol * c or moved <= step_tol_mm:
             msg = "converged"
             break
     return x, nfev, msg
@@ -393,6 +403,7 @@ def refine_pose(
     tol: float = 1e-8,
     f_scale_px: float | None = None,
     view_weights: np.ndarray | None = None,
+    step_tol_mm: float | None = None,
 ) -> RefineResult:
     """Refine T_init (4, 4) on ``observations`` (V, N) bool (default: gated at T_init).
 
@@ -402,9 +413,10 @@ def refine_pose(
     The default gate keeps usable observations within ``config.refine_tau_px`` (default
     2 tau1) of the initial pose's reprojection. Needs >= 3 observations (6 residuals);
     otherwise T_init is returned with ``success=False``. ``tol`` is the optimiser's
-    tolerance (ftol/xtol/gtol for scipy). ``f_scale_px`` overrides ``config.f_scale_px``
+    tolerance (ftol/xtol/gtol for scipy) and ``step_tol_mm`` the LM's step tolerance
+    (default ``config.refine_step_tol_mm``). ``f_scale_px`` overrides ``config.f_scale_px``
     (the noise-adaptive scale). ``view_weights`` (V,) >= 0 multiply each view's
-    observation weights (the per-view noise model, :func:`round_gates`). The optimiser is
+    observation weights (the per-view noise model, :func:`round_setup`). The optimiser is
     ``config.refine_method`` ("lm": IRLS Levenberg-Marquardt, "scipy": ``least_squares``
     trf), the loss ``config.loss`` on ``config.loss_on`` ("coordinate" or "norm").
     """
@@ -427,8 +439,9 @@ def refine_pose(
         )
         x, nfev, msg = sol.x, int(sol.nfev), str(sol.message)
     else:
+        step_tol = config.refine_step_tol_mm if step_tol_mm is None else step_tol_mm
         x, nfev, msg = levenberg_marquardt(prob, x0, config.loss, f, config.loss_on,
-                                           config.max_nfev, tol)
+                                           config.max_nfev, tol, step_tol)
     if not np.all(np.isfinite(x)):
         return RefineResult(T_init, observations, nfev, False, "non-finite solution")
     return RefineResult(_pose_from_params(x, T_init[:3, :3]), observations, nfev, True, msg)
@@ -497,9 +510,18 @@ def stage3_scales(config: SolverConfig, sigma_px: float, first: bool) -> tuple[f
     return tau, f
 
 
+def model_point_projections(
+    obs: MultiViewKeypoints, model_points: np.ndarray, T_world_obj: np.ndarray
+) -> np.ndarray:
+    """(V, N, 2) projections, px, of the model points (N, 3) or per-view (V, N, 3) at
+    T_world_obj (NaN behind a camera)."""
+    X = transform_model_points(model_points, T_world_obj)
+    return project_world_points(X, obs.K, obs.T_cam_world, per_view=model_points.ndim == 3)[0]
+
+
 def similarity_residuals(
     obs: MultiViewKeypoints, model_points: np.ndarray, T_world_obj: np.ndarray,
-    fit: np.ndarray,
+    fit: np.ndarray, projections: np.ndarray | None = None,
 ) -> np.ndarray:
     """(V, N) residual norms (px) after each view's best 2D similarity of the projections.
 
@@ -510,23 +532,26 @@ def similarity_residuals(
     3 fitted points. What is left is the keypoints' own noise, without the view's rigid
     misregistration. The fit is closed form, batched over views: with centred points x, y
     (as complex numbers) the similarity is y = c x, c = sum conj(x) y / sum |x|².
+    ``projections``: the (V, N, 2) :func:`model_point_projections` at T_world_obj, when
+    the caller has them.
     """
-    X = transform_model_points(model_points, T_world_obj)
-    uv = project_world_points(X, obs.K, obs.T_cam_world, per_view=model_points.ndim == 3)[0]
+    uv = (model_point_projections(obs, model_points, T_world_obj) if projections is None
+          else projections)
     use = obs.usable() & np.isfinite(uv[..., 0])
     m = (fit & use).astype(np.float64)
     cnt = m.sum(axis=1)
     uv = np.where(use[..., None], uv, 0.0)
     kp = np.where(use[..., None], obs.keypoints, 0.0)
-    n = np.maximum(cnt, 1.0)[:, None]
-    xc = uv - (np.einsum("vn,vnc->vc", m, uv) / n)[:, None]
-    yc = kp - (np.einsum("vn,vnc->vc", m, kp) / n)[:, None]
+    n = np.maximum(cnt, 1.0)[:, None, None]
+    mw = m[:, None, :]  # (V, 1, N): weighted sums over the points as (V, 1, 2) matmuls
+    xc = uv - (mw @ uv) / n
+    yc = kp - (mw @ kp) / n
     xu, xv, yu, yv = xc[..., 0], xc[..., 1], yc[..., 0], yc[..., 1]
-    den = np.maximum(np.einsum("vn,vn->v", m, xu * xu + xv * xv), 1e-12)
-    a = np.einsum("vn,vn->v", m, xu * yu + xv * yv) / den   # Re c
-    b = np.einsum("vn,vn->v", m, xu * yv - xv * yu) / den   # Im c
-    du = yu - (a[:, None] * xu - b[:, None] * xv)
-    dv = yv - (b[:, None] * xu + a[:, None] * xv)
+    den = np.maximum((m * (xu * xu + xv * xv)).sum(axis=1), 1e-12)
+    a = ((m * (xu * yu + xv * yv)).sum(axis=1) / den)[:, None]  # Re c
+    b = ((m * (xu * yv - xv * yu)).sum(axis=1) / den)[:, None]  # Im c
+    du = yu - (a * xu - b * xv)
+    dv = yv - (b * xu + a * xv)
     r = np.sqrt(du * du + dv * dv)
     r[~use | (cnt < 3)[:, None]] = np.inf
     return r
@@ -534,7 +559,7 @@ def similarity_residuals(
 
 def view_noise_weights(
     obs: MultiViewKeypoints, model_points: np.ndarray, T_world_obj: np.ndarray,
-    fit: np.ndarray, config: SolverConfig,
+    fit: np.ndarray, config: SolverConfig, projections: np.ndarray | None = None,
 ) -> np.ndarray | None:
     """(V,) per-view weights (sigma / sigma_v)² of stage 3's per-view noise model.
 
@@ -545,9 +570,9 @@ def view_noise_weights(
     than the others' weighs less, one predicted more sharply weighs more; a view that is
     only misregistered as a whole (a per-view pose error, which averages out across views)
     keeps its weight. sigma_v / sigma is clipped to [1/4, 8]. None when no pooled scale
-    can be estimated.
+    can be estimated. ``projections`` as in :func:`similarity_residuals`.
     """
-    r = similarity_residuals(obs, model_points, T_world_obj, fit)
+    r = similarity_residuals(obs, model_points, T_world_obj, fit, projections)
     ref = residual_scale(r, dof=2, cut=config.sigma_cut)
     if not (np.isfinite(ref) and ref > 0):
         return None
@@ -555,25 +580,48 @@ def view_noise_weights(
     return np.clip(sv / ref, 0.25, 8.0) ** -2
 
 
-def round_gates(
-    errors: np.ndarray, sigma_px: float, config: SolverConfig, first: bool,
-    obs: MultiViewKeypoints | None = None, model_points: np.ndarray | None = None,
-    T_world_obj: np.ndarray | None = None,
-) -> tuple[np.ndarray, np.ndarray | None, float]:
-    """What a stage-3 round refines on: (observations (V, N) bool within the gate, view
-    weights (V,) or None, loss scale px), from the (V, N) reprojection errors (px) at the
-    round's start pose T_world_obj and the common noise scale there
-    (:func:`stage3_scales`). With ``per_view_noise`` (and a finite sigma) the views are
-    weighted by :func:`view_noise_weights`, which needs ``obs`` and ``model_points``.
+@dataclass
+class RoundSetup:
+    """What a stage-3 round refines on, measured at its start pose.
+
+    Attributes:
+        errors: (V, N) reprojection errors at the start pose, px (inf where unusable).
+        sigma_px: the common noise scale there (NaN without ``noise_adaptive`` or when it
+            cannot be estimated).
+        tau_px: the round's gate, px (:func:`stage3_scales`).
+        observations: (V, N) bool, the usable observations within the gate.
+        view_weights: (V,) per-view weights (:func:`view_noise_weights`) or None.
+        f_scale_px: the round's robust loss scale, px.
     """
-    gate, f = stage3_scales(config, sigma_px, first)
-    observations = errors < gate
-    if not (config.per_view_noise and config.noise_adaptive and np.isfinite(sigma_px)):
-        return observations, None, f
-    if obs is None or model_points is None or T_world_obj is None:
-        raise ValueError("round_gates: per_view_noise needs obs, model_points and T_world_obj")
-    return observations, view_noise_weights(obs, model_points, T_world_obj, observations,
-                                            config), f
+
+    errors: np.ndarray
+    sigma_px: float
+    tau_px: float
+    observations: np.ndarray
+    view_weights: np.ndarray | None
+    f_scale_px: float
+
+
+def round_setup(
+    obs: MultiViewKeypoints, model_points: np.ndarray, T_world_obj: np.ndarray,
+    config: SolverConfig, first: bool,
+) -> RoundSetup:
+    """Gate, view weights and loss scale of a stage-3 round starting at T_world_obj (4, 4).
+
+    One projection of the model points (N, 3) or per-view (V, N, 3) serves the errors, the
+    noise scale (with ``noise_adaptive``) and, with ``per_view_noise`` and a finite
+    scale, the per-view weights; the gates are the common ones either way.
+    """
+    uv = model_point_projections(obs, model_points, T_world_obj)
+    e = projection_errors(uv, obs.keypoints, obs.usable())
+    sigma = noise_scale(obs, model_points, T_world_obj, config, e) if config.noise_adaptive \
+        else float("nan")
+    gate, f = stage3_scales(config, sigma, first)
+    observations = e < gate
+    weights = None
+    if config.per_view_noise and config.noise_adaptive and np.isfinite(sigma):
+        weights = view_noise_weights(obs, model_points, T_world_obj, observations, config, uv)
+    return RoundSetup(e, sigma, gate, observations, weights, f)
 
 
 def run_stage3(
@@ -586,7 +634,7 @@ def run_stage3(
     first pose could not yet tell apart are decided by the better one. With
     ``noise_adaptive`` each round's gate and loss scale are ``gate_sigmas`` and
     ``f_scale_sigmas`` times the noise scale estimated at the round's start pose
-    (:func:`noise_scale`); otherwise the fixed ``refine_tau_px`` (default 2 tau1) /
+    (:func:`round_setup`); otherwise the fixed ``refine_tau_px`` (default 2 tau1) /
     ``tau1_px`` gates and ``f_scale_px``.
 
     With more than one round and ``refine_coarse_observations`` > 0 the first round uses
@@ -595,10 +643,8 @@ def run_stage3(
     prepare the re-gate).
     """
     model_points = check_model_points(model_points, obs.num_points, obs.num_views)
-    e = model_point_errors(obs, model_points, T_init)
-    sigma = noise_scale(obs, model_points, T_init, config, e) if config.noise_adaptive else np.nan
-    tau = stage3_scales(config, sigma, first=True)[0]
-    gate, vw, f = round_gates(e, sigma, config, True, obs, model_points, T_init)
+    setup = round_setup(obs, model_points, T_init, config, first=True)
+    gate, f, vw = setup.observations, setup.f_scale_px, setup.view_weights
     coarse = config.refine_coarse_observations
     if config.refine_rounds > 1 and coarse and gate.sum() > coarse:
         # The first round only has to bring the pose close enough for the re-gate:
@@ -614,22 +660,20 @@ def run_stage3(
         res = RefineResult(T1, gate, config.refine_coarse_steps, True, "coarse IRLS")
     else:
         # A coarse first round (before a re-gate) needs no tight convergence.
-        first_tol = 1e-5 if config.refine_rounds > 1 else 1e-8
-        res = refine_pose(obs, model_points, T_init, config, observations=gate, tol=first_tol,
-                          f_scale_px=f, view_weights=vw)
-    res.sigma_px, res.tau_px = sigma, tau
+        several = config.refine_rounds > 1
+        res = refine_pose(obs, model_points, T_init, config, observations=gate,
+                          tol=1e-5 if several else 1e-8, f_scale_px=f, view_weights=vw,
+                          step_tol_mm=config.refine_step_tol_mm * (10.0 if several else 1.0))
+    res.sigma_px, res.tau_px = setup.sigma_px, setup.tau_px
     for _ in range(config.refine_rounds - 1):
         if not res.success:
             break
-        e = model_point_errors(obs, model_points, res.T_world_obj)
-        if config.noise_adaptive:
-            sigma = noise_scale(obs, model_points, res.T_world_obj, config, errors=e)
-        tau = stage3_scales(config, sigma, first=False)[0]
-        gate, vw, f = round_gates(e, sigma, config, False, obs, model_points, res.T_world_obj)
-        nxt = refine_pose(obs, model_points, res.T_world_obj, config, observations=gate,
-                          f_scale_px=f, view_weights=vw)
+        setup = round_setup(obs, model_points, res.T_world_obj, config, first=False)
+        nxt = refine_pose(obs, model_points, res.T_world_obj, config,
+                          observations=setup.observations, f_scale_px=setup.f_scale_px,
+                          view_weights=setup.view_weights)
         if not nxt.success:
             break
         res = RefineResult(nxt.T_world_obj, nxt.observations, res.nfev + nxt.nfev, True,
-                           nxt.message, sigma, tau)
+                           nxt.message, setup.sigma_px, setup.tau_px)
     return res

@@ -14,7 +14,7 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 
-from dkpmv.pose.refine import noise_scale, refine_pose, round_gates, run_stage3, stage3_scales
+from dkpmv.pose.refine import noise_scale, refine_pose, round_setup, run_stage3, stage3_scales
 from dkpmv.pose.stage1 import reconstruct_points
 from dkpmv.pose.stage2 import align_points
 from dkpmv.pose.symmetry import (
@@ -120,11 +120,9 @@ def resolve_and_refine(
         new, _ = resolve_view_symmetries(obs, sym_points, T, tau)
         if np.any(new != index):
             index, Pv = new, per_view_model_points(model_points, sym_points, new)
-            e = model_point_errors(obs, Pv, T)
-            sigma = noise_scale(obs, Pv, T, config, errors=e) if config.noise_adaptive else np.nan
-            gate, vw, f = round_gates(e, sigma, config, False, obs, Pv, T)
-            res = refine_pose(obs, Pv, T, config, observations=gate, f_scale_px=f,
-                              view_weights=vw)
+            setup = round_setup(obs, Pv, T, config, first=False)
+            res = refine_pose(obs, Pv, T, config, observations=setup.observations,
+                              f_scale_px=setup.f_scale_px, view_weights=setup.view_weights)
             if res.success:
                 T = res.T_world_obj
     return SymmetryResolution(T, Pv, index)

@@ -19,7 +19,7 @@ from dkpmv.geometry.ransac import all_pairs, sample_pairs
 from dkpmv.geometry.triangulation import triangulate_multiview, triangulate_two_view
 from dkpmv.pose.types import MultiViewKeypoints, SolverConfig
 
-__all__ = ["Stage1Result", "reprojection_errors", "reconstruct_points"]
+__all__ = ["Stage1Result", "reprojection_errors", "projection_errors", "reconstruct_points"]
 
 
 @dataclass
@@ -49,7 +49,14 @@ def reprojection_errors(
     views, or with ``per_view`` (..., V, N, 3) view v's own points (as
     :func:`~dkpmv.geometry.camera.project_world_points`); inf where unusable or NaN
     (including behind the camera)."""
-    d = project_world_points(X, K, T_cam_world, per_view=per_view)[0] - keypoints
+    return projection_errors(project_world_points(X, K, T_cam_world, per_view=per_view)[0],
+                             keypoints, usable)
+
+
+def projection_errors(uv: np.ndarray, keypoints: np.ndarray, usable: np.ndarray) -> np.ndarray:
+    """Distances (..., V, N), px, of projections uv (..., V, N, 2) to the keypoints
+    (V, N, 2); inf where unusable (V, N) or the projection is NaN."""
+    d = uv - keypoints
     e = np.sqrt(d[..., 0] ** 2 + d[..., 1] ** 2)
     e[~(usable & np.isfinite(e))] = np.inf
     return e

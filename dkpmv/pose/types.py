@@ -191,6 +191,9 @@ class SolverConfig:
         f_scale_px: robust loss scale, px (without ``noise_adaptive``, or as the fallback
             when the noise scale cannot be estimated).
         max_nfev: cap on residual evaluations in stage 3 (per round).
+        refine_step_tol_mm: the LM of stage 3 stops after a step that moves no model
+            point by more than this (mm; the first of several rounds, which only prepares
+            the re-gate, uses 10x it); 0 leaves only the cost criterion.
         refine_method: stage-3 optimiser: "lm" (vectorised IRLS Levenberg-Marquardt) or
             "scipy" (``scipy.optimize.least_squares``, trf; it needs
             ``loss_on="coordinate"``).
@@ -260,6 +263,7 @@ class SolverConfig:
     loss: str = "huber"
     f_scale_px: float = 2.0
     max_nfev: int = 30
+    refine_step_tol_mm: float = 1e-2
     symmetry_pair_hypotheses: int = 3
     symmetry_relabel: bool = True
     seed: int = 0
@@ -291,7 +295,8 @@ class SolverConfig:
                         "stage1_complete_views", "refine_coarse_steps"),
                  lambda v: int(v) >= 0, ">= 0")
         _require(self, ("refine_tau_px",), lambda v: v is None or float(v) > 0, "> 0 or None")
-        _require(self, ("view_prior_count",), lambda v: float(v) >= 0, ">= 0")
+        _require(self, ("view_prior_count", "refine_step_tol_mm"), lambda v: float(v) >= 0,
+                 ">= 0")
         for name, allowed in (("loss", LOSSES), ("pair_score", PAIR_SCORES),
                               ("refine_method", REFINE_METHODS), ("loss_on", LOSS_ON),
                               ("sampson", SAMPSON)):

@@ -11,7 +11,13 @@ from dkpmv.pose.noise import (
     truncated_second_moment,
     view_residual_scales,
 )
-from dkpmv.pose.refine import model_point_errors, round_gates, stage3_scales, view_noise_weights
+from dkpmv.pose.refine import (
+    model_point_errors,
+    noise_scale,
+    round_setup,
+    stage3_scales,
+    view_noise_weights,
+)
 from dkpmv.pose.simulation import SimulationConfig, simulate_case
 
 
@@ -195,16 +201,23 @@ def test_per_view_noise_changes_little_where_every_view_is_alike():
         assert rotation_angle_deg(a.T_world_obj[:3, :3], b.T_world_obj[:3, :3]) < 0.3
 
 
-def test_round_gates_are_the_common_gate_with_or_without_view_weights():
+@pytest.mark.parametrize("first", [True, False])
+def test_round_setup_is_the_common_gate_with_or_without_view_weights(first):
     case = simulate_case(SimulationConfig(num_views=4, num_points=64, noise_px=2.0),
                          np.random.default_rng(0))
-    e = model_point_errors(case.obs, case.model_points, case.T_world_obj)
+    obs, P, T = case.obs, case.model_points, case.T_world_obj
+    e = model_point_errors(obs, P, T)
     off = SolverConfig(per_view_noise=False)
-    gate, vw, f = round_gates(e, 2.0, off, first=False)
-    assert vw is None and np.array_equal(gate, e < stage3_scales(off, 2.0, False)[0])
-    on = SolverConfig()
-    gate2, vw, f2 = round_gates(e, 2.0, on, False, case.obs, case.model_points,
-                                case.T_world_obj)
-    assert np.array_equal(gate2, gate) and f2 == f and vw.shape == (4,)
-    with pytest.raises(ValueError, match="per_view_noise needs obs"):
-        round_gates(e, 2.0, on, first=False)
+    a = round_setup(obs, P, T, off, first)
+    assert np.array_equal(a.errors, e) and a.view_weights is None
+    assert a.sigma_px == noise_scale(obs, P, T, off, e)
+    assert (a.tau_px, a.f_scale_px) == stage3_scales(off, a.sigma_px, first)
+    assert np.array_equal(a.observations, e < a.tau_px)
+    b = round_setup(obs, P, T, SolverConfig(), first)
+    assert np.array_equal(b.observations, a.observations) and b.f_scale_px == a.f_scale_px
+    assert np.array_equal(b.view_weights,
+                          view_noise_weights(obs, P, T, a.observations, SolverConfig()))
+    fixed = round_setup(obs, P, T, SolverConfig(noise_adaptive=False), first)
+    assert np.isnan(fixed.sigma_px) and fixed.view_weights is None
+    tau1 = SolverConfig().tau1_px
+    assert fixed.tau_px == (2 * tau1 if first else tau1)

@@ -131,8 +131,9 @@ def test_lm_and_scipy_reach_the_same_optimum(seed, loss):
     out = {}
     for method in ("lm", "scipy"):
         cfg = SolverConfig(loss=loss, refine_method=method, loss_on="coordinate", max_nfev=200)
+        # The cost criterion alone (no step tolerance): the optimum itself is compared.
         out[method] = refine_pose(case.obs, case.model_points, T0, cfg, observations=gate,
-                                  tol=1e-12)
+                                  tol=1e-12, step_tol_mm=0.0)
         assert out[method].success
     a, b = out["lm"].T_world_obj, out["scipy"].T_world_obj
     # The same optimum, to within scipy's own stopping point (it stops first on ftol): with
@@ -172,6 +173,23 @@ def test_lm_ends_at_a_stationary_point_of_the_robust_cost(loss, loss_on):
     scale = np.array([(cost(x + d) + cost(x - d) - 2 * c) / 1e-6 for d in 1e-3 * np.eye(6)])
     # Newton step left by the gradient: far below a micro-radian / micro-millimetre.
     assert np.all(np.abs(grad) / np.maximum(scale, 1e-9) < 1e-5)
+
+
+@settings(max_examples=25, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.sampled_from([1e-2, 1e-1]))
+def test_step_tolerance_stops_within_it_of_the_tight_optimum(seed, step_tol):
+    """The default stop (a step that moves no model point by more than step_tol_mm) lands
+    within step_tol of where the cost criterion alone ends, in no more evaluations."""
+    rng = np.random.default_rng(seed)
+    case = simulate_case(SimulationConfig(num_views=4, num_points=64, noise_px=2.0,
+                                          outlier_ratio=0.2), rng)
+    T0 = _perturbed(case, rng)
+    gate = model_point_errors(case.obs, case.model_points, T0) < 24.0
+    out = [refine_pose(case.obs, case.model_points, T0, SolverConfig(), observations=gate,
+                       f_scale_px=3.0, step_tol_mm=tol) for tol in (step_tol, 0.0)]
+    assert out[0].success and out[1].success and out[0].nfev <= out[1].nfev
+    X = [case.model_points @ r.T_world_obj[:3, :3].T + r.T_world_obj[:3, 3] for r in out]
+    assert np.linalg.norm(X[0] - X[1], axis=1).max() < step_tol
 
 
 def test_norm_loss_differs_from_coordinate_loss_only_through_the_loss():
