@@ -614,8 +614,8 @@ def round_setup(
     """
     uv = model_point_projections(obs, model_points, T_world_obj)
     e = projection_errors(uv, obs.keypoints, obs.usable())
-    sigma = noise_scale(obs, model_points, T_world_obj, config, e) if config.noise_adaptive \
-        else float("nan")
+    sigma = (noise_scale(obs, model_points, T_world_obj, config, e) if config.noise_adaptive
+             else float("nan"))
     gate, f = stage3_scales(config, sigma, first)
     observations = e < gate
     weights = None
