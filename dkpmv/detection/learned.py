@@ -41,12 +41,15 @@ import torch
 
 from dkpmv.detection.base import Detection, DetectionContext, detections_to_arrays
 from dkpmv.detection.centernet import (
+    OUTPUT_STRIDE,
     CenterNet,
     CenterNetConfig,
     LoadedDetector,
     PreprocessConfig,
     decode_output,
+    flip_input,
     load_detector_checkpoint,
+    merge_flipped,
     preprocess_images,
 )
 
@@ -78,6 +81,10 @@ class LearnedDetectorConfig:
             width / the view's width (1 for views rendered like the training set).
         device: "auto" (cuda when present), "cpu" or "cuda[:i]".
         fuse: fold BatchNorm into the convolutions (faster, same outputs).
+        flip_test: also run the mirrored views and average the centre heatmaps and box
+            sizes of both passes (:func:`~dkpmv.detection.centernet.merge_flipped`);
+            twice the network time (a view whose network width is not a multiple of
+            the output stride, 4, is decoded from the plain pass alone).
         assign_gt_ids: label detections with ground-truth ids when the context has masks
             or poses (:func:`assign_gt_instance_ids`; evaluation only: matching scores).
     """
@@ -89,6 +96,7 @@ class LearnedDetectorConfig:
     input_scale: float | None = None
     device: str = "auto"
     fuse: bool = True
+    flip_test: bool = False
     assign_gt_ids: bool = False
 
     def __post_init__(self) -> None:
@@ -215,7 +223,11 @@ class LearnedDetector:
         for group in _same_size_groups(images):
             batch = preprocess_images([images[i] for i in group], loaded.preprocess,
                                       scale=cfg.input_scale)
-            raw = loaded.model(batch.tensor.to(self.device))
+            x = batch.tensor.to(self.device)
+            raw = loaded.model(x)
+            width = batch.sizes[0][0]  # a group shares its size
+            if cfg.flip_test and width % OUTPUT_STRIDE == 0:
+                raw = merge_flipped(raw, loaded.model(flip_input(x, width)), width)
             decoded = decode_output(raw, top_k=cfg.top_k, score_threshold=cfg.score_threshold,
                                     nms_iou=cfg.nms_iou, image_size=batch.sizes[0])
             for i, d in zip(group, decoded):

@@ -3,6 +3,7 @@ protocol on a checkpoint, resolution mapping, ground-truth ids and scoring helpe
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 import numpy as np
@@ -17,7 +18,10 @@ from dkpmv.detection.centernet import (
     CenterNetOutput,
     PreprocessConfig,
     checkpoint_entries,
+    decode_output,
     encode_targets,
+    flip_input,
+    merge_flipped,
 )
 from dkpmv.detection.learned import (
     LearnedDetector,
@@ -137,6 +141,49 @@ def test_views_of_another_resolution_are_resized_and_boxes_mapped_back():
                                      LearnedDetectorConfig(device="cpu", input_scale=1.0))
     det.detect([np.zeros((64, 96), np.uint8)], DetectionContext(class_id=GEAR))
     assert oracle.seen == [(1, 1, 64, 96)]
+
+
+def _mirrored(boxes: np.ndarray, width: int) -> np.ndarray:
+    """xyxy boxes of the left-right mirrored image (pixel x -> width - 1 - x)."""
+    return np.stack([width - 1 - boxes[:, 2], boxes[:, 1], width - 1 - boxes[:, 0],
+                     boxes[:, 3]], axis=1)
+
+
+def test_flip_test_maps_the_mirrored_pass_back_onto_the_image():
+    """A network that sees the boxes where they are in each pass (the oracle: the mirrored
+    boxes in the mirrored input) gives back exactly the boxes; the padding stays out."""
+    width = 120  # padded to 128: the last two output cells are padding
+    boxes = np.array([[4.5, 8.5, 20.5, 30.5], [70.0, 2.0, 110.0, 20.0]])
+    plain, mirror = _Oracle(boxes), _Oracle(_mirrored(boxes, width))
+    x = torch.rand(1, 1, 64, 128)
+    flipped = flip_input(x, width)
+    assert torch.equal(flipped[..., :width], x[..., :width].flip(-1))
+    assert torch.equal(flipped[..., width:], x[..., width:])
+    merged = merge_flipped(plain(x), mirror(flipped), width)
+    np.testing.assert_allclose(torch.sigmoid(merged.heatmap).numpy(),
+                               torch.sigmoid(plain(x).heatmap).numpy(), atol=1e-6)
+    got = decode_output(merged, score_threshold=0.5, image_size=(width, 64))[0].boxes
+    np.testing.assert_allclose(got[np.argsort(got[:, 0])], boxes, atol=1e-4)
+    with pytest.raises(ValueError, match="multiple of the output stride"):
+        merge_flipped(plain(x), mirror(flipped), 122)
+
+
+def test_flip_test_scores_are_mirror_invariant():
+    """With the flip test the centre heatmap of a mirrored view is the mirror of the
+    view's, for any network: the same peaks, the same scores."""
+    torch.manual_seed(3)
+    net = CenterNet(MICRO).eval()
+    cfg = LearnedDetectorConfig(device="cpu", score_threshold=0.0, top_k=20, nms_iou=None)
+    plain = LearnedDetector.from_model(net, PreprocessConfig(train_width=96), GEAR,
+                                       dataclasses.replace(cfg, flip_test=False))
+    det = LearnedDetector.from_model(net, PreprocessConfig(train_width=96), GEAR,
+                                     dataclasses.replace(cfg, flip_test=True))
+    image = np.random.default_rng(0).integers(0, 255, (64, 96), dtype=np.uint8)
+    ctx = DetectionContext(class_id=GEAR)
+    a, b = (det.detect([im], ctx)[0] for im in (image, image[:, ::-1].copy()))
+    np.testing.assert_allclose([d.score for d in a], [d.score for d in b], atol=1e-5)
+    p, q = (plain.detect([im], ctx)[0] for im in (image, image[:, ::-1].copy()))
+    assert not np.allclose([d.score for d in p], [d.score for d in q], atol=1e-5)
 
 
 def _scene():

@@ -47,7 +47,13 @@ from dkpmv.detection.centernet.config import (
     PreprocessConfig,
     config_dict,
 )
-from dkpmv.detection.centernet.decode import DecodedBoxes, box_nms, decode_output
+from dkpmv.detection.centernet.decode import (
+    DecodedBoxes,
+    box_nms,
+    decode_output,
+    flip_input,
+    merge_flipped,
+)
 from dkpmv.detection.centernet.inputs import PreparedBatch, preprocess_images
 from dkpmv.detection.centernet.network import CenterNet, CenterNetOutput
 from dkpmv.detection.centernet.targets import (
@@ -68,6 +74,8 @@ __all__ = [
     "encode_targets",
     "centernet_loss",
     "decode_output",
+    "flip_input",
+    "merge_flipped",
     "box_nms",
     "preprocess_images",
     "PreparedBatch",

@@ -12,7 +12,7 @@ import torch.nn.functional as F
 from dkpmv.detection.centernet.config import OUTPUT_STRIDE
 from dkpmv.detection.centernet.network import CenterNetOutput
 
-__all__ = ["DecodedBoxes", "box_nms", "decode_output"]
+__all__ = ["DecodedBoxes", "box_nms", "decode_output", "flip_input", "merge_flipped"]
 
 
 @dataclass
@@ -43,6 +43,41 @@ def box_nms(boxes: np.ndarray, scores: np.ndarray, iou_threshold: float) -> np.n
         keep.append(order[i])
         suppressed |= iou[i] > iou_threshold
     return np.asarray(keep, dtype=np.int64)
+
+
+def flip_input(x: torch.Tensor, width: int) -> torch.Tensor:
+    """The batch (B, C, H, W) with its first ``width`` columns (the images; the rest is
+    padding) mirrored left-right, the padding left in place."""
+    out = x.clone()
+    out[..., :width] = x[..., :width].flip(-1)
+    return out
+
+
+def merge_flipped(out: CenterNetOutput, flipped: CenterNetOutput, width: int
+                  ) -> CenterNetOutput:
+    """Flip test: ``out`` with its heatmap and box sizes averaged with those of the
+    mirrored input (:func:`flip_input` at ``width`` px, a multiple of the stride).
+
+    Under the mirror, input pixel x goes to width - 1 - x, i.e. output cell j to
+    width / R - 1 - j, so the mirrored maps are flipped back over the image's cells and
+    averaged there: centre probabilities (returned as logits again, for
+    :func:`decode_output`) and log-sizes. Offsets and shifts stay the unflipped pass's:
+    they are sub-cell vectors whose x sense the mirror reverses.
+    """
+    if width % OUTPUT_STRIDE:
+        raise ValueError(f"merge_flipped: width {width} px is not a multiple of the output "
+                         f"stride {OUTPUT_STRIDE}")
+    wf = width // OUTPUT_STRIDE
+
+    def back(t: torch.Tensor) -> torch.Tensor:
+        return t[..., :wf].flip(-1)
+
+    p = torch.sigmoid(out.heatmap.float())
+    p[..., :wf] = 0.5 * (p[..., :wf] + torch.sigmoid(back(flipped.heatmap.float())))
+    p = p.clamp(1e-7, 1 - 1e-7)
+    size = out.size.float().clone()
+    size[..., :wf] = 0.5 * (size[..., :wf] + back(flipped.size.float()))
+    return CenterNetOutput(torch.log(p / (1 - p)), size, out.offset, out.shift)
 
 
 @torch.no_grad()
