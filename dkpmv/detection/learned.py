@@ -397,11 +397,13 @@ class DetectorTiming:
 def benchmark_detector(detector: LearnedDetector | None = None, *, views: int = 4,
                        image_size: tuple[int, int] = (640, 512), threads: int = 1,
                        iterations: int = 10, warmup: int = 2, seed: int = 0,
-                       images: Sequence[np.ndarray] | None = None) -> DetectorTiming:
+                       images: Sequence[np.ndarray] | None = None,
+                       config: LearnedDetectorConfig | None = None) -> DetectorTiming:
     """Time a detector on ``views`` gray views of ``image_size`` with ``threads`` threads.
 
     Args:
-        detector: default = an untrained default :class:`CenterNet` (same cost as trained).
+        detector: default = an untrained default :class:`CenterNet` (same cost as trained)
+            behind ``config`` (default: :class:`LearnedDetectorConfig`'s, on the CPU).
         images: views to use (default: random-noise views, the worst case for decoding).
     """
     prev = torch.get_num_threads()
@@ -411,7 +413,7 @@ def benchmark_detector(detector: LearnedDetector | None = None, *, views: int = 
             torch.manual_seed(seed)
             detector = LearnedDetector.from_model(
                 CenterNet(CenterNetConfig()), PreprocessConfig(train_width=image_size[0]), 0,
-                LearnedDetectorConfig(device="cpu"))
+                config or LearnedDetectorConfig(device="cpu"))
         if images is None:
             rng = np.random.default_rng(seed)
             images = [rng.integers(0, 256, (image_size[1], image_size[0]), dtype=np.uint8)
@@ -443,14 +445,18 @@ def _main(argv: Sequence[str] | None = None) -> None:
     p.add_argument("--size", type=int, nargs=2, default=(640, 512), metavar=("W", "H"))
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--iterations", type=int, default=10)
+    p.add_argument("--flip-test", action=argparse.BooleanOptionalAction,
+                   default=LearnedDetectorConfig.flip_test,
+                   help="run the mirrored views too (LearnedDetectorConfig.flip_test)")
     a = p.parse_args(argv)
-    det = (LearnedDetector(LearnedDetectorConfig(weights=a.weights, device="cpu"))
-           if a.weights else None)
+    cfg = LearnedDetectorConfig(weights=a.weights or "pretrained", device="cpu",
+                                flip_test=a.flip_test)
+    det = LearnedDetector(cfg) if a.weights else None
     t = benchmark_detector(det, views=a.views, image_size=tuple(a.size), threads=a.threads,
-                           iterations=a.iterations)
+                           iterations=a.iterations, config=cfg)
     print(f"learned detector: {t.ms_per_view:.1f} ms/view wall, {t.cpu_ms_per_view:.1f} ms/view "
           f"CPU ({t.views} views of {t.image_size[0]}x{t.image_size[1]}, {t.threads} thread(s), "
-          f"median of {t.iterations})")
+          f"flip test {'on' if a.flip_test else 'off'}, median of {t.iterations})")
 
 
 if __name__ == "__main__":

@@ -245,6 +245,15 @@ def test_benchmark_reports_ms_per_view():
     assert t.image_size == (64, 64) and t.threads == 1
 
 
+def test_benchmark_command_line_takes_the_flip_test(capsys):
+    from dkpmv.detection.learned import _main
+
+    _main(["--views", "1", "--size", "64", "64", "--iterations", "1", "--flip-test"])
+    assert "flip test on" in capsys.readouterr().out
+    _main(["--views", "1", "--size", "64", "64", "--iterations", "1", "--no-flip-test"])
+    assert "flip test off" in capsys.readouterr().out
+
+
 @pytest.mark.slow
 def test_default_network_meets_100ms_per_half_resolution_view_on_one_core():
     t = benchmark_detector(views=4, image_size=(640, 512), iterations=5)
