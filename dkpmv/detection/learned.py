@@ -96,7 +96,7 @@ class LearnedDetectorConfig:
     input_scale: float | None = None
     device: str = "auto"
     fuse: bool = True
-    flip_test: bool = False
+    flip_test: bool = True
     assign_gt_ids: bool = False
 
     def __post_init__(self) -> None:

@@ -106,7 +106,9 @@ def test_hydra_config_instantiates_lazily(zoo, compose_detector):
 
 
 class _Oracle(torch.nn.Module):
-    """Stands in for the network: the perfect outputs of fixed boxes (network px)."""
+    """Stands in for the network: the perfect outputs of fixed boxes (network px). The
+    boxes do not move with the image, so detectors around it run without the flip test
+    (whose own tests mirror the boxes for the mirrored pass)."""
 
     def __init__(self, boxes: np.ndarray) -> None:
         super().__init__()
@@ -130,7 +132,8 @@ def test_views_of_another_resolution_are_resized_and_boxes_mapped_back():
     net_boxes = np.array([[4.5, 8.5, 20.5, 30.5], [30.0, 2.0, 60.0, 20.0]])
     oracle = _Oracle(net_boxes)
     det = LearnedDetector.from_model(oracle, PreprocessConfig(train_width=64), GEAR,
-                                     LearnedDetectorConfig(device="cpu", score_threshold=0.5))
+                                     LearnedDetectorConfig(device="cpu", score_threshold=0.5,
+                                                           flip_test=False))
     out = det.detect([np.zeros((128, 128), np.uint8)] * 2, DetectionContext(class_id=GEAR))
     assert oracle.seen == [(2, 1, 64, 64)]  # resized 2x down, one batch of both views
     got = np.stack(sorted((d.box_xyxy for d in out[0]), key=lambda b: b[0]))
@@ -138,7 +141,8 @@ def test_views_of_another_resolution_are_resized_and_boxes_mapped_back():
     # input_scale overrides the automatic factor
     oracle.seen.clear()
     det = LearnedDetector.from_model(oracle, PreprocessConfig(train_width=64), GEAR,
-                                     LearnedDetectorConfig(device="cpu", input_scale=1.0))
+                                     LearnedDetectorConfig(device="cpu", input_scale=1.0,
+                                                           flip_test=False))
     det.detect([np.zeros((64, 96), np.uint8)], DetectionContext(class_id=GEAR))
     assert oracle.seen == [(1, 1, 64, 96)]
 
@@ -231,7 +235,8 @@ def test_assign_gt_ids_switch_in_detect():
     ctx, images = _scene()
     oracle = _Oracle(np.array([[9.5, 9.5, 29.5, 29.5]]))
     det = LearnedDetector.from_model(oracle, PreprocessConfig(train_width=64), GEAR,
-                                     LearnedDetectorConfig(device="cpu", assign_gt_ids=True))
+                                     LearnedDetectorConfig(device="cpu", assign_gt_ids=True,
+                                                           flip_test=False))
     out = det.detect(images, ctx)
     assert [d.gt_instance_id for d in out[0]] == [7] and out[1][0].gt_instance_id is None
 
