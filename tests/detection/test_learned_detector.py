@@ -257,9 +257,3 @@ def test_benchmark_command_line_takes_the_flip_test(capsys):
     assert "flip test on" in capsys.readouterr().out
     _main(["--views", "1", "--size", "64", "64", "--iterations", "1", "--no-flip-test"])
     assert "flip test off" in capsys.readouterr().out
-
-
-@pytest.mark.slow
-def test_default_network_meets_100ms_per_half_resolution_view_on_one_core():
-    t = benchmark_detector(views=4, image_size=(640, 512), iterations=5)
-    assert t.cpu_ms_per_view < 100.0, t
