@@ -33,11 +33,13 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.optimize import least_squares
 
-from dkpmv.geometry.camera import project_world_points
 from dkpmv.geometry.transforms import cross_rows
 from dkpmv.pose.noise import residual_scale, view_residual_scales
 from dkpmv.pose.stage1 import projection_errors
-from dkpmv.pose.symmetry import model_point_errors, transform_model_points
+from dkpmv.pose.symmetry import (
+    model_point_errors,
+    model_point_projections,
+)
 from dkpmv.pose.types import MultiViewKeypoints, SolverConfig, check_model_points
 
 __all__ = [
@@ -51,7 +53,6 @@ __all__ = [
     "robust_cost",
     "noise_scale",
     "stage3_scales",
-    "model_point_projections",
     "similarity_residuals",
     "view_noise_weights",
     "RoundSetup",
@@ -510,15 +511,6 @@ def stage3_scales(config: SolverConfig, sigma_px: float, first: bool) -> tuple[f
     return tau, f
 
 
-def model_point_projections(
-    obs: MultiViewKeypoints, model_points: np.ndarray, T_world_obj: np.ndarray
-) -> np.ndarray:
-    """(V, N, 2) projections, px, of the model points (N, 3) or per-view (V, N, 3) at
-    T_world_obj (NaN behind a camera)."""
-    X = transform_model_points(model_points, T_world_obj)
-    return project_world_points(X, obs.K, obs.T_cam_world, per_view=model_points.ndim == 3)[0]
-
-
 def similarity_residuals(
     obs: MultiViewKeypoints, model_points: np.ndarray, T_world_obj: np.ndarray,
     fit: np.ndarray, projections: np.ndarray | None = None,
@@ -532,7 +524,8 @@ def similarity_residuals(
     3 fitted points. What is left is the keypoints' own noise, without the view's rigid
     misregistration. The fit is closed form, batched over views: with centred points x, y
     (as complex numbers) the similarity is y = c x, c = sum conj(x) y / sum |x|².
-    ``projections``: the (V, N, 2) :func:`model_point_projections` at T_world_obj, when
+    ``projections``: the (V, N, 2)
+    :func:`~dkpmv.pose.symmetry.model_point_projections` at T_world_obj, when
     the caller has them.
     """
     uv = (model_point_projections(obs, model_points, T_world_obj) if projections is None

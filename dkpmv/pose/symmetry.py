@@ -19,15 +19,16 @@ from functools import lru_cache
 import numpy as np
 from scipy.spatial import cKDTree
 
-from dkpmv.geometry.camera import project_points
+from dkpmv.geometry.camera import project_points, project_world_points
 from dkpmv.geometry.epipolar import fundamental_from_cameras, sampson_distance
-from dkpmv.pose.stage1 import reprojection_errors
+from dkpmv.pose.stage1 import projection_errors
 from dkpmv.pose.types import MultiViewKeypoints
 
 __all__ = [
     "check_symmetries",
     "symmetric_model_points",
     "project_symmetric_points",
+    "model_point_projections",
     "model_point_errors",
     "resolve_view_symmetries",
     "per_view_model_points",
@@ -93,17 +94,25 @@ def transform_model_points(model_points: np.ndarray, T_world_obj: np.ndarray) ->
     return model_points @ T_world_obj[:3, :3].T + T_world_obj[:3, 3]
 
 
-def model_point_errors(
+def model_point_projections(
     obs: MultiViewKeypoints, model_points: np.ndarray, T_world_obj: np.ndarray
 ) -> np.ndarray:
-    """Reprojection errors (V, N), px, of model points at T_world_obj; inf where unusable.
+    """(V, N, 2) projections, px, of the model points at T_world_obj (NaN behind a camera).
 
     ``model_points`` is (N, 3) (one model point per keypoint for all views) or (V, N, 3)
     (view v's keypoints are the projections of ``model_points[v]``).
     """
     X = transform_model_points(model_points, T_world_obj)
-    return reprojection_errors(obs.K, obs.T_cam_world, X, obs.keypoints, obs.usable(),
-                               per_view=model_points.ndim == 3)
+    return project_world_points(X, obs.K, obs.T_cam_world, per_view=model_points.ndim == 3)[0]
+
+
+def model_point_errors(
+    obs: MultiViewKeypoints, model_points: np.ndarray, T_world_obj: np.ndarray
+) -> np.ndarray:
+    """Reprojection errors (V, N), px, of model points (N, 3) or (V, N, 3) at T_world_obj
+    (:func:`model_point_projections`); inf where unusable."""
+    return projection_errors(model_point_projections(obs, model_points, T_world_obj),
+                             obs.keypoints, obs.usable())
 
 
 def resolve_view_symmetries(
