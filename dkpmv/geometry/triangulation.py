@@ -3,22 +3,22 @@
 * :func:`triangulate_two_view` — closed-form midpoint of the two viewing rays, for all N
   points (and any leading batch of view pairs) at once; exact without noise.
 * :func:`triangulate_multiview` — linear multi-view DLT per point from a (V, N) mask of
-  usable views and optional weights, batched over points: the homogeneous system is
-  preconditioned (world shifted and scaled to the cameras, pixels mapped by K^-1) and
-  its least singular vector taken from the 4x4 normal matrix.
-* :func:`dlt_normal_matrices` and :func:`solve_normal_equations` — the DLT's building
+  usable views and optional weights, batched over points and views: the weighted normal
+  matrices of every point's rows (in normalised camera coordinates, pixels mapped by
+  K^-1) are summed over its views and the finite point X_h = [X, 1] is solved for in
+  closed form.
+* :func:`dlt_normal_matrices` and :func:`solve_normal_equations` — the same DLT's building
   blocks: one view's normal matrices A^T A (..., N, 4, 4), which add up over views, so a
   caller can triangulate incrementally (the multi-view matcher adds one candidate view to
-  a track's summed matrices), and the inhomogeneous solve (X_h = [X, 1]) of a sum.
+  a track's summed matrices), and the closed-form solve of a sum.
 
-Why two multi-view DLT solves: :func:`triangulate_multiview` is the robust one-shot solve
-(any subset of views per point, weights, preconditioning, homogeneous eigenvector, so
-points at or near infinity stay well posed); the matcher instead triangulates thousands of
-candidate tracks incrementally, re-solving after each added view, where keeping the
-summed 4x4 matrices and a closed-form 3x3 inhomogeneous solve is what makes it cheap. The
-inhomogeneous form assumes a finite point (X_h[3] = 1), fine for keypoints in front of
-calibrated cameras; its rows are in normalised camera coordinates for conditioning. Both
-build their rows with the same :func:`_normal_matrices`, so they agree on noise-free data.
+Why the inhomogeneous solve (X_h[3] = 1) and not the homogeneous least eigenvector: the
+keypoints are finite points in front of calibrated cameras, so nothing needs the point at
+infinity that the homogeneous form allows; the inhomogeneous solution is invariant to an
+affine change of world frame, so it needs no preconditioning; and a batched adjugate solve
+of N 3x3 systems is an order of magnitude faster than LAPACK's eigh of N 4x4 matrices,
+which dominated stage 1 of the pose solver. On simulated ROBI-like keypoints the two are
+equally accurate (docs/benchmarks.md, session 15).
 
 Views are ``K`` (V, 3, 3) and ``T_cam_world`` (V, 4, 4); points are world mm.
 """
@@ -148,7 +148,8 @@ def triangulate_multiview(
 
     Returns:
         :class:`TriangulationResult` with points (N, 3); a point is valid when it has at
-        least two used views with positive weight and lies in front of all of them.
+        least two used views with positive weight, a non-singular system (not all rays
+        parallel) and lies in front of all of them.
     """
     K = check_intrinsics(K)
     T_cam_world = check_transforms(T_cam_world, "T_cam_world")
@@ -176,40 +177,48 @@ def triangulate_multiview(
         w = np.where(np.isfinite(weights) & (weights > 0), weights, 0.0)
     w = np.where(use, w, 0.0)
 
-    # Precondition: world origin at the mean camera centre, scaled by the mean distance
-    # of the centres to it, so the homogeneous unknown's columns are all of order one.
+    # One (N, 4, 4) normal matrix per point over all its views (rows in normalised
+    # camera coordinates, so every view's rows have the same scale), solved for the
+    # finite point X_h = [X, 1] in closed form.
     R = T_cam_world[:, :3, :3]
     t = T_cam_world[:, :3, 3]
-    centers = -np.einsum("vji,vj->vi", R, t)
-    c0 = centers.mean(axis=0)
-    scale = max(float(np.mean(np.linalg.norm(centers - c0, axis=1))), 1e-9)
-    P = np.concatenate([R * scale, (t + R @ c0)[:, :, None]], axis=2)  # (V, 3, 4)
-
-    M = sum(_normal_matrices(x[v], w[v], K[v], P[v]) for v in range(V))  # (N, 4, 4)
-    _, vecs = np.linalg.eigh(M)
-    X = vecs[:, :, 0]  # (N, 4) least eigenvector
+    M = _summed_normal_matrices(x, w, K, T_cam_world[:, :3, :])  # (N, 4, 4)
+    points = solve_normal_equations(M)
     count = np.sum(w > 0, axis=0)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        Xn = X[:, :3] / X[:, 3:4]
-        depth = P[:, 2, :3] @ Xn.T + P[:, 2, 3][:, None]
+    with np.errstate(invalid="ignore"):
+        depth = np.einsum("vj,nj->vn", R[:, 2], points) + t[:, 2:3]  # (V, N) camera z
     front = np.all((depth > 0) | (w <= 0), axis=0)
-    points = Xn * scale + c0
     valid = (count >= 2) & front & np.all(np.isfinite(points), axis=1)
     points = np.where(valid[:, None], points, np.nan)
     return TriangulationResult(points=points, valid=valid)
 
 
-def _normal_matrices(x: np.ndarray, w: np.ndarray, K: np.ndarray, P: np.ndarray) -> np.ndarray:
-    """Weighted normal matrices (..., N, 4, 4) of pixels x (..., N, 2) (weights w (..., N),
-    zero = unused, its pixel ignored) in one view with K (3, 3) and normalised camera
-    matrix P = [R | t] (3, 4): sum over the two DLT rows a = x_n P_2 - P_0, y_n P_2 - P_1
-    (normalised coordinates x_n = K^-1 [u, v, 1]) of w a a^T."""
+def _dlt_rows(x: np.ndarray, w: np.ndarray, K: np.ndarray, P: np.ndarray) -> np.ndarray:
+    """The two DLT rows (..., N, 2, 4) of pixels x (..., N, 2) in a view with K (..., 3, 3)
+    and camera matrix P = [R | t] (..., 3, 4), scaled by sqrt(w) (w (..., N), zero =
+    unused, its pixel ignored): x_n P_2 - P_0 and y_n P_2 - P_1 (normalised coordinates
+    x_n = K^-1 [u, v, 1])."""
     x = np.where((w > 0)[..., None], x, 0.0)
     xn = normalized_coordinates(K, x)
-    a1 = xn[..., 0:1] * P[2] - P[0]
-    a2 = xn[..., 1:2] * P[2] - P[1]
-    Q = a1[..., :, None] * a1[..., None, :] + a2[..., :, None] * a2[..., None, :]
-    return Q * w[..., None, None]
+    P = np.asarray(P)
+    rows = xn[..., :, None] * P[..., None, 2, :] - P[..., :2, :]  # (..., N, 2, 4)
+    return rows * np.sqrt(w)[..., None, None]
+
+
+def _normal_matrices(x: np.ndarray, w: np.ndarray, K: np.ndarray, P: np.ndarray) -> np.ndarray:
+    """Weighted normal matrices (..., N, 4, 4) of pixels x (..., N, 2) in one view: the sum
+    of w a a^T over the view's two :func:`_dlt_rows` a."""
+    A = _dlt_rows(x, w, K, P)
+    return np.swapaxes(A, -1, -2) @ A
+
+
+def _summed_normal_matrices(x: np.ndarray, w: np.ndarray, K: np.ndarray,
+                            P: np.ndarray) -> np.ndarray:
+    """Normal matrices (N, 4, 4) of N points summed over V views: x (V, N, 2), w (V, N),
+    K (V, 3, 3), P (V, 3, 4); one (N, 4, 2V) @ (N, 2V, 4) product over every view's rows."""
+    A = _dlt_rows(x, w, K, P[:, None])  # (V, N, 2, 4)
+    A = A.transpose(1, 0, 2, 3).reshape(A.shape[1], -1, 4)  # (N, 2V, 4)
+    return np.swapaxes(A, 1, 2) @ A
 
 
 def dlt_normal_matrices(

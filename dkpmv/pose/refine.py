@@ -523,29 +523,28 @@ def similarity_residuals(
     observations are taken after it; inf where unusable and in every view with fewer than
     3 fitted points. What is left is the keypoints' own noise, without the view's rigid
     misregistration. The fit is closed form, batched over views: with centred points x, y
-    (as complex numbers) the similarity is y = c x, c = sum conj(x) y / sum |x|².
+    (as complex numbers, so the 2D similarity is one complex factor) y = c x,
+    c = sum conj(x) y / sum |x|².
     ``projections``: the (V, N, 2)
     :func:`~dkpmv.pose.symmetry.model_point_projections` at T_world_obj, when
     the caller has them.
     """
     uv = (model_point_projections(obs, model_points, T_world_obj) if projections is None
           else projections)
-    use = obs.usable() & np.isfinite(uv[..., 0])
-    m = (fit & use).astype(np.float64)
+    # Pixels as complex numbers u + iv: (V, N) views of the (V, N, 2) arrays, no copies.
+    x = np.ascontiguousarray(uv, dtype=np.float64).view(np.complex128)[..., 0]
+    y = np.ascontiguousarray(obs.keypoints, dtype=np.float64).view(np.complex128)[..., 0]
+    use = obs.usable() & np.isfinite(x)
+    m = fit & use
     cnt = m.sum(axis=1)
-    uv = np.where(use[..., None], uv, 0.0)
-    kp = np.where(use[..., None], obs.keypoints, 0.0)
-    n = np.maximum(cnt, 1.0)[:, None, None]
-    mw = m[:, None, :]  # (V, 1, N): weighted sums over the points as (V, 1, 2) matmuls
-    xc = uv - (mw @ uv) / n
-    yc = kp - (mw @ kp) / n
-    xu, xv, yu, yv = xc[..., 0], xc[..., 1], yc[..., 0], yc[..., 1]
-    den = np.maximum((m * (xu * xu + xv * xv)).sum(axis=1), 1e-12)
-    a = ((m * (xu * yu + xv * yv)).sum(axis=1) / den)[:, None]  # Re c
-    b = ((m * (xu * yv - xv * yu)).sum(axis=1) / den)[:, None]  # Im c
-    du = yu - (a * xu - b * xv)
-    dv = yv - (b * xu + a * xv)
-    r = np.sqrt(du * du + dv * dv)
+    n = np.maximum(cnt, 1)
+    x = np.where(use, x, 0.0)
+    y = np.where(use, y, 0.0)
+    x = x - (np.where(m, x, 0.0).sum(axis=1) / n)[:, None]
+    y = y - (np.where(m, y, 0.0).sum(axis=1) / n)[:, None]
+    xm = np.where(m, x, 0.0)
+    c = (xm.conj() * y).sum(axis=1) / np.maximum((xm.real**2 + xm.imag**2).sum(axis=1), 1e-12)
+    r = np.abs(y - c[:, None] * x)
     r[~use | (cnt < 3)[:, None]] = np.inf
     return r
 

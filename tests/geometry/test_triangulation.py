@@ -4,7 +4,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from dkpmv.geometry.camera import make_intrinsics, project_world_points
-from dkpmv.geometry.transforms import invert_transform, make_transform
+from dkpmv.geometry.transforms import invert_transform, make_transform, random_rotation
 from dkpmv.geometry.triangulation import triangulate_multiview, triangulate_two_view
 
 
@@ -75,6 +75,29 @@ def test_parallel_rays_are_invalid():
     T = np.stack([np.eye(4), np.eye(4)])
     x = np.array([[[300.0, 200.0]], [[300.0, 200.0]]])
     assert not triangulate_two_view(K[0], T[0], x[0], K[1], T[1], x[1]).valid.any()
+    res = triangulate_multiview(K, T, x)  # one ray seen twice: a singular system
+    assert not res.valid.any() and np.isnan(res.points).all()
+
+
+@settings(max_examples=30, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.integers(2, 8))
+def test_multiview_is_invariant_to_the_world_frame(seed, V):
+    """Moving the world by a rigid H (cameras T_cam_world H^-1) moves every noisy
+    triangulated point by H: the solution does not depend on where the world origin is."""
+    rng = np.random.default_rng(seed)
+    K, T = _cameras(rng, V)
+    X = rng.uniform(-60, 60, (40, 3))
+    uv, _ = project_world_points(X, K, T)
+    uv = uv + rng.normal(0, 1.5, uv.shape)
+    mask = rng.random((V, 40)) < 0.8
+    mask[:2] = True
+    w = rng.uniform(0.1, 1, (V, 40))
+    R = random_rotation(rng)
+    H = make_transform(R, rng.uniform(-2000, 2000, 3))
+    ref = triangulate_multiview(K, T, uv, mask=mask, weights=w)
+    moved = triangulate_multiview(K, T @ invert_transform(H), uv, mask=mask, weights=w)
+    assert (moved.valid == ref.valid).all()
+    np.testing.assert_allclose(moved.points, ref.points @ R.T + H[:3, 3], atol=1e-6)
 
 
 def test_shape_errors():
@@ -94,7 +117,7 @@ def test_shape_errors():
 @given(st.integers(0, 2**32 - 1), st.integers(2, 6))
 def test_summed_normal_matrices_are_the_multiview_dlt(seed, V):
     """The incremental building blocks (per-view normal matrices, summed, solved) give the
-    points of :func:`triangulate_multiview`: exactly without noise, closely with it."""
+    points of :func:`triangulate_multiview`, with and without noise."""
     from dkpmv.geometry.triangulation import dlt_normal_matrices, solve_normal_equations
 
     rng = np.random.default_rng(seed)
