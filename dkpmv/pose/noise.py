@@ -95,15 +95,22 @@ def residual_scale(
         if not sigma > 0:
             return 0.0
     kappa = truncated_second_moment(dof, cut) * dof
+    # Each step's new scale depends on the old one only through the count m of residuals
+    # below cut sigma: scale[m - 1] is the new scale for count m, and after the first step
+    # (from the quantile start) the next count is count_after[m - 1]. Both tables are
+    # vectorised once, so the iteration itself is integer look-ups.
+    scale = np.sqrt(cw2 / cw / kappa)
+    count_after = np.searchsorted(e, cut * scale, side="left")
+    m = int(np.searchsorted(e, cut * sigma, side="left"))  # residuals < cut sigma
     for _ in range(max_iter):
-        m = int(np.searchsorted(e, cut * sigma, side="left"))  # residuals < cut sigma
         if m < min_count:
             return float("nan")
-        new = float(np.sqrt(cw2[m - 1] / cw[m - 1] / kappa))
+        new = float(scale[m - 1])
         done = abs(new - sigma) <= 1e-3 * sigma
         sigma = new
         if done or not sigma > 0:
             break
+        m = int(count_after[m - 1])
     return sigma
 
 
