@@ -186,7 +186,7 @@ def triangulate_multiview(
     points = solve_normal_equations(M)
     count = np.sum(w > 0, axis=0)
     with np.errstate(invalid="ignore"):
-        depth = np.einsum("vj,nj->vn", R[:, 2], points) + t[:, 2:3]  # (V, N) camera z
+        depth = R[:, 2] @ points.T + t[:, 2:3]  # (V, N) camera z
     front = np.all((depth > 0) | (w <= 0), axis=0)
     valid = (count >= 2) & front & np.all(np.isfinite(points), axis=1)
     points = np.where(valid[:, None], points, np.nan)
@@ -200,7 +200,6 @@ def _dlt_rows(x: np.ndarray, w: np.ndarray, K: np.ndarray, P: np.ndarray) -> np.
     x_n = K^-1 [u, v, 1])."""
     x = np.where((w > 0)[..., None], x, 0.0)
     xn = normalized_coordinates(K, x)
-    P = np.asarray(P)
     rows = xn[..., :, None] * P[..., None, 2, :] - P[..., :2, :]  # (..., N, 2, 4)
     return rows * np.sqrt(w)[..., None, None]
 

@@ -36,10 +36,7 @@ from scipy.optimize import least_squares
 from dkpmv.geometry.transforms import cross_rows
 from dkpmv.pose.noise import residual_scale, view_residual_scales
 from dkpmv.pose.stage1 import projection_errors
-from dkpmv.pose.symmetry import (
-    model_point_errors,
-    model_point_projections,
-)
+from dkpmv.pose.symmetry import model_point_errors, model_point_projections
 from dkpmv.pose.types import MultiViewKeypoints, SolverConfig, check_model_points
 
 __all__ = [
